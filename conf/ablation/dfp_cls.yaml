@@ -1,0 +1,3 @@
+defaults: [base_ablation, _self_]
+name: dfp_cls
+fusion: dfp_cls   # CLIP's CLS token instead of the extraction

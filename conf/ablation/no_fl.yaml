@@ -1,0 +1,3 @@
+defaults: [base_ablation, _self_]
+name: no_fl
+use_fl: false   # OTTER w.o. f'_l

@@ -1,0 +1,3 @@
+defaults: [base_ablation, _self_]
+name: none
+fusion: otter

@@ -1,0 +1,3 @@
+defaults: [base_ablation, _self_]
+name: xattn
+fusion: xattn   # learned cross-attention between f_l and f_v instead of Eq. 4

@@ -1,0 +1,32 @@
+# Root config: python -m otter_exp [group=option ...] [key=value ...]
+defaults:
+  - otter_schema
+  - encoder: emb_small
+  - policy: base
+  - ablation: none
+  - data: pnp
+  - tasks: pnp
+  - train: cpu
+  - eval: cpu
+  - _self_
+  - override hydra/job_logging: stdout
+
+stage: all
+seed: 0
+device: auto
+precision: fp32
+out_root: runs
+out_dir: null
+data_root: data_cache
+
+hydra:
+  # The app picks its own run directory from the config hash (see otter_exp/rundir.py), so that
+  # rerunning a command resumes it. Hydra itself writes nothing next to the run.
+  output_subdir: null
+  run:
+    dir: .
+  sweep:
+    dir: ${out_root}/multirun
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

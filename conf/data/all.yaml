@@ -1,0 +1,8 @@
+# DS-ALL analog: all four primitives.
+defaults: [base_data, _self_]
+name: all
+mixture:
+  - {suite: pnp_train, episodes: 200}
+  - {suite: poke_train, episodes: 80}
+  - {suite: pour_train, episodes: 80}
+  - {suite: drawer_train, episodes: 80}

@@ -1,0 +1,6 @@
+# Open-X analog: more tasks and objects, a second embodiment. Robot-unseen attributes stay out.
+defaults: [base_data, _self_]
+name: pretrain
+mixture:
+  - {suite: pretrain_mix, episodes: 1000}
+embodiment: mixed

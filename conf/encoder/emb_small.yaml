@@ -1,0 +1,9 @@
+# Embedded CLIP-style encoder pretrained on the synthetic captioned world (otter_exp/pretrain).
+defaults: [base_encoder, _self_]
+name: emb_small
+kind: embedded
+model: otter-emb-small
+pretrained: shipped  # the safetensors shipped in otter_exp/assets, checksum-verified
+readout: value
+image_size: 96
+feature_dim: 128

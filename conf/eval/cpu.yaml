@@ -1,0 +1,5 @@
+defaults: [base_eval, _self_]
+name: cpu
+episodes_per_task: 4
+num_envs: 8
+videos_per_task: 1

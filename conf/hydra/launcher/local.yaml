@@ -1,0 +1,3 @@
+# Local multirun on the joblib launcher: python -m otter_exp --multirun hydra/launcher=local ...
+defaults: [joblib]
+n_jobs: 1

@@ -1,0 +1,6 @@
+# Multi-primitive: the four primitives, train and unseen.
+defaults: [base_tasks, _self_]
+name: all
+train_suites: [pnp_train, poke_train, pour_train, drawer_train]
+unseen_suites: [pnp_unseen, poke_unseen, pour_unseen, drawer_unseen]
+max_steps: 150

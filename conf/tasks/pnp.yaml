@@ -1,0 +1,6 @@
+# Single primitive: 10 in-distribution and 7 unseen pick-and-place tasks.
+defaults: [base_tasks, _self_]
+name: pnp
+train_suites: [pnp_train]
+unseen_suites: [pnp_unseen]
+max_steps: 120

@@ -1,0 +1,9 @@
+# The paper's pretraining / large budget: 60k steps.
+defaults: [base_train, _self_]
+name: paper_large
+steps: 60000
+batch_size: 64
+warmup_steps: 2000
+cache_views: 8
+log_every: 100
+ckpt_every: 2000

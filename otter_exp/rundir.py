@@ -1,0 +1,95 @@
+"""Run directories: named by what the run is, so that rerunning a command finds (and resumes) it.
+
+A run directory is ``<out_root>/<encoder>-<policy>-<ablation>-<data>-s<seed>-<hash>``, where the hash
+covers the resolved config minus the keys that do not change what is computed (the stage, paths,
+devices). Two different jobs started in the same second therefore never share a directory, and every
+rank of one DDP job computes the same one. A directory that already holds a different run is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+# Keys that select what to do or where, not what is computed.
+VOLATILE_KEYS = ("stage", "device", "out_root", "out_dir", "data_root", "precision")
+CONFIG_FILE = "config.yaml"
+IDENTITY_FILE = "run.json"
+
+
+class RunDirError(RuntimeError):
+    pass
+
+
+def stable_hash(obj: Any, n: int = 10) -> str:
+    """Hash of a JSON-able object, independent of key order."""
+    blob = json.dumps(obj, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:n]
+
+
+def identity(cfg: DictConfig) -> dict:
+    """The part of the config that defines a run (everything but VOLATILE_KEYS and eval)."""
+    d = OmegaConf.to_container(cfg, resolve=True)
+    for k in VOLATILE_KEYS:
+        d.pop(k, None)
+    # Evaluation settings may change between calls without changing the trained run.
+    d.pop("eval", None)
+    return d
+
+
+def run_name(cfg: DictConfig) -> str:
+    h = stable_hash(identity(cfg))
+    return f"{cfg.encoder.name}-{cfg.policy.name}-{cfg.ablation.name}-{cfg.data.name}-s{cfg.seed}-{h}"
+
+
+def resolve_run_dir(cfg: DictConfig) -> Path:
+    return Path(cfg.out_dir) if cfg.out_dir else Path(cfg.out_root) / run_name(cfg)
+
+
+def prepare_run_dir(cfg: DictConfig, write: bool = True) -> Path:
+    """Create (or reopen) the run directory and save the resolved config next to it.
+
+    Raises RunDirError if the directory holds a different run; nothing is overwritten then.
+    """
+    run_dir = resolve_run_dir(cfg)
+    ident = identity(cfg)
+    ident_hash = stable_hash(ident, 40)
+    id_file = run_dir / IDENTITY_FILE
+    if id_file.exists():
+        old = json.loads(id_file.read_text())
+        if old.get("hash") != ident_hash:
+            diff = _diff_keys(old.get("identity", {}), ident)
+            raise RunDirError(
+                f"{run_dir} holds a different run (differing keys: {', '.join(diff) or 'unknown'}); "
+                "choose another out_dir or remove it"
+            )
+    elif run_dir.exists() and any(run_dir.iterdir()) and write:
+        raise RunDirError(f"{run_dir} exists, is not empty and holds no {IDENTITY_FILE}: not an otter-exp run")
+    if write:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if not id_file.exists():
+            atomic_write_text(id_file, json.dumps({"hash": ident_hash, "identity": ident}, indent=1))
+        atomic_write_text(run_dir / CONFIG_FILE, OmegaConf.to_yaml(cfg, resolve=True))
+    return run_dir
+
+
+def _diff_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out: list[str] = []
+        for k in sorted(set(a) | set(b)):
+            out += _diff_keys(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write then rename, so a crash never leaves a half-written file under the final name."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
