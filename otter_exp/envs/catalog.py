@@ -89,3 +89,85 @@ def check_name(name: str, table: dict | tuple, kind: str) -> str:
         known = ", ".join(sorted(table))
         raise KeyError(f"unknown {kind} {name!r}; known {kind}s: {known}")
     return name
+
+
+# ----------------------------------------------------------------------------------------------
+# Scene specs: what to put where. Plain data; TabletopScene.place consumes them.
+
+
+def shape_half_extents(shape: str, size: str | float) -> tuple[float, float, float]:
+    """Axis-aligned half extents (x, y, z) of an upright object of this shape and size, in metres.
+
+    Layouts use them for collision-free placement, experts for grasp widths and heights.
+    """
+    check_name(shape, SHAPES, "shape")
+    s = size_value(size)
+    geom, mult = SHAPES[shape]["geom"], SHAPES[shape]["size"]
+    if geom == "box" or geom == "ellipsoid":
+        return (mult[0] * s, mult[1] * s, mult[2] * s)
+    if geom == "sphere":
+        return (mult[0] * s,) * 3
+    if geom == "cylinder":
+        return (mult[0] * s, mult[0] * s, mult[1] * s)
+    if geom == "capsule":  # upright: radius + half-length along z
+        return (mult[0] * s, mult[0] * s, (mult[0] + mult[1]) * s)
+    raise ValueError(f"no extent rule for geom type {geom!r}")
+
+
+def size_value(size: str | float) -> float:
+    """A size name from SIZES or a float scale in metres -> the scale."""
+    if isinstance(size, str):
+        return SIZES[check_name(size, SIZES, "size")]
+    s = float(size)
+    if not 0.005 <= s <= 0.05:
+        raise ValueError(f"object size scale {s} m outside [0.005, 0.05]")
+    return s
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """One graspable object: a catalog color and shape, a size name (or scale), table xy, yaw (rad)."""
+
+    color: str
+    shape: str
+    size: str | float = "medium"
+    xy: tuple[float, float] = (0.0, 0.0)
+    yaw: float = 0.0
+
+    def __post_init__(self):
+        check_name(self.color, COLORS, "color")
+        check_name(self.shape, SHAPES, "shape")
+        size_value(self.size)
+
+    @property
+    def name(self) -> str:
+        return f"{self.color} {self.shape}"
+
+
+@dataclass(frozen=True)
+class ContainerSpec:
+    """A bowl, plate or cup. Colors come from COLORS or CONTAINER_COLORS."""
+
+    kind: str
+    color: str
+    xy: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self):
+        check_name(self.kind, CONTAINERS, "container")
+        check_name(self.color, {**COLORS, **CONTAINER_COLORS}, "container color")
+
+    @property
+    def name(self) -> str:
+        return f"{self.color} {self.kind}"
+
+
+@dataclass(frozen=True)
+class DrawerSpec:
+    """The drawer cabinet: front face at table xy, facing +x (the primary camera), opening in [0, 1]."""
+
+    xy: tuple[float, float] = (0.0, 0.2)
+    opening: float = 0.0
+
+    def __post_init__(self):
+        if not 0.0 <= self.opening <= 1.0:
+            raise ValueError(f"drawer opening {self.opening} outside [0, 1]")

@@ -1,0 +1,1 @@
+"""The tabletop manipulation world: catalog, scenes, tasks and suites, experts, TorchRL envs."""
