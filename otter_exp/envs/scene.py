@@ -308,7 +308,9 @@ class TabletopScene:
     def gripper_pose10(self) -> np.ndarray:
         """(10,) float32 proprio: ee xyz, first two rows of R, gripper closure."""
         r = self.gripper_rot()
-        return np.concatenate([self.gripper_pos(), r[:2].reshape(6), [self.gripper_closure()]]).astype(np.float32)
+        return np.concatenate([self.gripper_pos(), r[:2].reshape(6), [self.gripper_closure()]]).astype(
+            np.float32
+        )
 
     def drawer_opening(self) -> float:
         return float(self.data.qpos[self._drawer_q] / sm.DRAWER_TRAVEL)

@@ -110,22 +110,43 @@ def _add_gripper(root: mjcf.RootElement) -> None:
     for side, sign in (("left", 1.0), ("right", -1.0)):
         f = g.add("body", name=f"finger_{side}", pos=[0, 0, 0], gravcomp=1)
         f.add(
-            "joint", name=f"finger_{side}_slide", type="slide", axis=[0, sign, 0],
-            range=[0, FINGER_TRAVEL], damping=2.0, armature=0.01,
+            "joint",
+            name=f"finger_{side}_slide",
+            type="slide",
+            axis=[0, sign, 0],
+            range=[0, FINGER_TRAVEL],
+            damping=2.0,
+            armature=0.01,
         )
         f.add(
-            "geom", name=f"finger_{side}", type="box", size=list(FINGER_HALF),
-            pos=[0, sign * FINGER_HALF[1], finger_z], rgba=[0.75, 0.75, 0.78, 1],
-            friction=[1.5, 0.02, 0.002], condim=4, mass=0.05,
+            "geom",
+            name=f"finger_{side}",
+            type="box",
+            size=list(FINGER_HALF),
+            pos=[0, sign * FINGER_HALF[1], finger_z],
+            rgba=[0.75, 0.75, 0.78, 1],
+            friction=[1.5, 0.02, 0.002],
+            condim=4,
+            mass=0.05,
         )
         root.actuator.add(
-            "position", name=f"finger_{side}_act", joint=f"finger_{side}_slide", kp=300,
-            ctrlrange=[0, FINGER_TRAVEL], forcerange=[-12, 12], forcelimited="true",
+            "position",
+            name=f"finger_{side}_act",
+            joint=f"finger_{side}_slide",
+            kp=300,
+            ctrlrange=[0, FINGER_TRAVEL],
+            forcerange=[-12, 12],
+            forcelimited="true",
         )
     # Wrist camera: behind the palm, looking along the approach axis and a little forward.
     cam_pos = (-0.075, 0.0, PALM_Z - 0.045)
-    g.add("camera", name="wrist", pos=cam_pos, xyaxes=look_at_xyaxes(cam_pos, (0.0, 0.0, 0.06), up=(-1, 0, 0)),
-          fovy=75)
+    g.add(
+        "camera",
+        name="wrist",
+        pos=cam_pos,
+        xyaxes=look_at_xyaxes(cam_pos, (0.0, 0.0, 0.06), up=(-1, 0, 0)),
+        fovy=75,
+    )
     root.equality.add("weld", name="gripper_weld", body1="gripper_mocap", body2="gripper", solref=[0.01, 1])
 
 
@@ -140,8 +161,14 @@ def _add_objects(root: mjcf.RootElement) -> None:
             b = root.worldbody.add("body", name=name, pos=[2.0 + 0.2 * k, 0, PARK_Z])
             b.add("freejoint", name=f"{name}_free")
             b.add(
-                "geom", name=f"{name}_geom", type=info["geom"], size=size, mass=0.05,
-                friction=[1.0, 0.01, 0.001], condim=4, rgba=[1, 1, 1, 1],
+                "geom",
+                name=f"{name}_geom",
+                type=info["geom"],
+                size=size,
+                mass=0.05,
+                friction=[1.0, 0.01, 0.001],
+                condim=4,
+                rgba=[1, 1, 1, 1],
             )
             k += 1
 
@@ -162,8 +189,16 @@ def _add_containers(root: mjcf.RootElement) -> None:
             b.add("geom", name=f"{name}_base", type="cylinder", size=[r, base_h / 2], pos=[0, 0, base_h / 2])
             if kind != "plate":
                 thick = 0.004 if kind == "cup" else 0.006
-                _ring(b, r - thick / 2, h - base_h, thick, 12 if kind == "bowl" else 10, [1, 1, 1, 1],
-                      name, base_h)
+                _ring(
+                    b,
+                    r - thick / 2,
+                    h - base_h,
+                    thick,
+                    12 if kind == "bowl" else 10,
+                    [1, 1, 1, 1],
+                    name,
+                    base_h,
+                )
             else:  # a low rim keeps objects from sliding off
                 _ring(b, r - 0.002, 0.006, 0.004, 14, [1, 1, 1, 1], name, base_h)
 
@@ -173,8 +208,14 @@ def _add_balls(root: mjcf.RootElement) -> None:
         b = root.worldbody.add("body", name=f"ball_{i}", pos=[0, 3.0 + 0.1 * i, PARK_Z])
         b.add("freejoint", name=f"ball_{i}_free")
         b.add(
-            "geom", name=f"ball_{i}_geom", type="sphere", size=[BALL_RADIUS], mass=0.004,
-            rgba=[0.95, 0.95, 0.95, 1], friction=[0.4, 0.005, 0.0005], condim=3,
+            "geom",
+            name=f"ball_{i}_geom",
+            type="sphere",
+            size=[BALL_RADIUS],
+            mass=0.004,
+            rgba=[0.95, 0.95, 0.95, 1],
+            friction=[0.4, 0.005, 0.0005],
+            condim=3,
         )
 
 
@@ -188,27 +229,61 @@ def _add_cabinet(root: mjcf.RootElement) -> None:
     c.add("geom", name="cab_bottom", type="box", size=[cx, cy, t], pos=[0, 0, t], rgba=wood)
     c.add("geom", name="cab_back", type="box", size=[t, cy, cz], pos=[-cx + t, 0, cz], rgba=wood)
     for side, sign in (("l", 1), ("r", -1)):
-        c.add("geom", name=f"cab_side_{side}", type="box", size=[cx, t, cz], pos=[0, sign * (cy - t), cz],
-              rgba=wood)
+        c.add(
+            "geom",
+            name=f"cab_side_{side}",
+            type="box",
+            size=[cx, t, cz],
+            pos=[0, sign * (cy - t), cz],
+            rgba=wood,
+        )
     dx, dy, dz = DRAWER_HALF
     d = c.add("body", name="drawer", pos=[cx - dx + 0.0, 0, 2 * t + dz + 0.002])
-    d.add("joint", name="drawer_slide", type="slide", axis=[1, 0, 0], range=[0, DRAWER_TRAVEL], damping=3.0,
-          frictionloss=0.3)
+    d.add(
+        "joint",
+        name="drawer_slide",
+        type="slide",
+        axis=[1, 0, 0],
+        range=[0, DRAWER_TRAVEL],
+        damping=3.0,
+        frictionloss=0.3,
+    )
     d.add("inertial", pos=[0, 0, 0], mass=0.3, diaginertia=[0.002, 0.002, 0.002])
     front = [0.8, 0.65, 0.45, 1]
     d.add("geom", name="drawer_front", type="box", size=[t, dy, dz], pos=[dx - t, 0, 0], rgba=front)
     d.add("geom", name="drawer_floor", type="box", size=[dx, dy, 0.004], pos=[0, 0, -dz + 0.004], rgba=wood)
-    d.add("geom", name="drawer_back", type="box", size=[t, dy, dz * 0.8], pos=[-dx + t, 0, -dz * 0.2], rgba=wood)
+    d.add(
+        "geom", name="drawer_back", type="box", size=[t, dy, dz * 0.8], pos=[-dx + t, 0, -dz * 0.2], rgba=wood
+    )
     for side, sign in (("l", 1), ("r", -1)):
-        d.add("geom", name=f"drawer_side_{side}", type="box", size=[dx, 0.004, dz * 0.8],
-              pos=[0, sign * (dy - 0.004), -dz * 0.2], rgba=wood)
+        d.add(
+            "geom",
+            name=f"drawer_side_{side}",
+            type="box",
+            size=[dx, 0.004, dz * 0.8],
+            pos=[0, sign * (dy - 0.004), -dz * 0.2],
+            rgba=wood,
+        )
     hx, hy, hz = HANDLE_HALF
     stand = 0.022  # handle bar stands off the front so fingers fit around it
     for side, sign in (("l", 1), ("r", -1)):
-        d.add("geom", name=f"handle_post_{side}", type="box", size=[stand / 2, 0.005, hz],
-              pos=[dx + stand / 2, sign * (hy - 0.005), 0], rgba=[0.2, 0.2, 0.2, 1])
-    d.add("geom", name="handle", type="box", size=[hx, hy, hz], pos=[dx + stand + hx, 0, 0],
-          rgba=[0.2, 0.2, 0.2, 1], friction=[1.5, 0.02, 0.002])
+        d.add(
+            "geom",
+            name=f"handle_post_{side}",
+            type="box",
+            size=[stand / 2, 0.005, hz],
+            pos=[dx + stand / 2, sign * (hy - 0.005), 0],
+            rgba=[0.2, 0.2, 0.2, 1],
+        )
+    d.add(
+        "geom",
+        name="handle",
+        type="box",
+        size=[hx, hy, hz],
+        pos=[dx + stand + hx, 0, 0],
+        rgba=[0.2, 0.2, 0.2, 1],
+        friction=[1.5, 0.02, 0.002],
+    )
 
 
 def build_mjcf() -> mjcf.RootElement:
@@ -228,17 +303,53 @@ def build_mjcf() -> mjcf.RootElement:
     vis.headlight.diffuse = [0.45, 0.45, 0.45]
     vis.headlight.specular = [0.05, 0.05, 0.05]
     wb = root.worldbody
-    wb.add("light", name="key", pos=[0.4, 0.2, 1.4], dir=[-0.3, -0.15, -1], directional="true",
-           castshadow="false", diffuse=[0.5, 0.5, 0.5], specular=[0.1, 0.1, 0.1])
-    wb.add("light", name="fill", pos=[-0.5, -0.4, 1.2], dir=[0.4, 0.3, -1], directional="true",
-           castshadow="false", diffuse=[0.25, 0.25, 0.25], specular=[0, 0, 0])
-    wb.add("geom", name="floor", type="plane", size=[3, 3, 0.1], pos=[0, 0, -0.75], rgba=[0.35, 0.33, 0.3, 1],
-           contype=0, conaffinity=0)
-    wb.add("geom", name="table", type="box", size=list(TABLE_HALF), pos=[0, 0, -TABLE_HALF[2]],
-           rgba=[0.72, 0.7, 0.66, 1], friction=[1.0, 0.01, 0.001])
+    wb.add(
+        "light",
+        name="key",
+        pos=[0.4, 0.2, 1.4],
+        dir=[-0.3, -0.15, -1],
+        directional="true",
+        castshadow="false",
+        diffuse=[0.5, 0.5, 0.5],
+        specular=[0.1, 0.1, 0.1],
+    )
+    wb.add(
+        "light",
+        name="fill",
+        pos=[-0.5, -0.4, 1.2],
+        dir=[0.4, 0.3, -1],
+        directional="true",
+        castshadow="false",
+        diffuse=[0.25, 0.25, 0.25],
+        specular=[0, 0, 0],
+    )
+    wb.add(
+        "geom",
+        name="floor",
+        type="plane",
+        size=[3, 3, 0.1],
+        pos=[0, 0, -0.75],
+        rgba=[0.35, 0.33, 0.3, 1],
+        contype=0,
+        conaffinity=0,
+    )
+    wb.add(
+        "geom",
+        name="table",
+        type="box",
+        size=list(TABLE_HALF),
+        pos=[0, 0, -TABLE_HALF[2]],
+        rgba=[0.72, 0.7, 0.66, 1],
+        friction=[1.0, 0.01, 0.001],
+    )
     for name, cam in PRIMARY_PLACEMENTS.items():
-        wb.add("camera", name="primary" if name == "default" else f"primary_{name}", pos=cam.pos,
-               xyaxes=look_at_xyaxes(cam.pos, cam.lookat), fovy=cam.fovy)
+        wb.add(
+            "camera",
+            name="primary" if name == "default" else f"primary_{name}",
+            pos=cam.pos,
+            xyaxes=look_at_xyaxes(cam.pos, cam.lookat),
+            fovy=cam.fovy,
+        )
     _add_gripper(root)
     _add_objects(root)
     _add_containers(root)
