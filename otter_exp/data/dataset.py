@@ -1,0 +1,528 @@
+"""On-disk demo dataset: a memory-mapped TensorDict, an episode table, normalisation stats, a manifest.
+
+Layout of one dataset directory::
+
+    <dir>/td/            TensorDict memmap (tensordict's own meta.json + one .memmap file per key)
+    <dir>/episodes.csv   one row per episode: task, suite, instruction, start, length, expert score ...
+    <dir>/stats.json     per-dimension mean / std / min / max of proprio, action and target
+    <dir>/manifest.json  what was collected and how, a content hash, and ``complete: true``
+
+Per-step keys of ``td`` (N steps over all episodes, episodes stored back to back):
+``("pixels", cam)`` uint8 (N, H, W, 3) per camera; ``proprio``, ``action``, ``target`` float32 (N, 10);
+``episode``, ``step``, ``task_id`` int64 (N,). ``action`` is the env action (delta of the target in the
+current ee frame, absolute gripper); ``target`` is the absolute target pose + gripper of that same
+action, so that a window sampler can label an H-step chunk relative to the *current* pose as
+``geometry.delta_action(proprio[t], target[t + i])``.
+
+The writer streams every episode straight into the final ``.memmap`` files of a hidden staging
+directory (no copy at the end) and renames the directory into place only once the manifest with
+``complete: true`` has been written: an interrupted collection leaves at most a staging directory,
+which never loads.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import os
+import re
+import shutil
+import time
+import uuid
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from tensordict import MemoryMappedTensor, TensorDict
+
+from otter_exp import geometry
+
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+EPISODES = "episodes.csv"
+STATS = "stats.json"
+TD_DIR = "td"
+STAGING_PREFIX = ".staging-"
+
+VEC_DIM = 10
+VEC_KEYS = ("proprio", "action", "target")  # float32 (N, 10)
+INDEX_KEYS = ("episode", "step", "task_id")  # int64 (N,)
+STAT_KEYS = VEC_KEYS
+EPISODE_COLUMNS = (
+    "episode", "task", "task_id", "suite", "instruction", "start", "length", "score", "success",
+    "attempts", "seed",
+)
+_CAMERA_RE = re.compile(r"^[A-Za-z0-9_]+$")
+
+
+class DatasetError(RuntimeError):
+    """A dataset directory that cannot be used as asked: missing, incomplete or mismatching."""
+
+
+class IncompleteDatasetError(DatasetError):
+    """No manifest, or a manifest without ``complete: true`` (an interrupted or foreign write)."""
+
+
+class DatasetMismatchError(DatasetError):
+    """The manifest differs from what the caller expects; ``fields`` names the differing fields."""
+
+    def __init__(self, path: Path, diffs: dict[str, tuple[Any, Any]]):
+        self.path = Path(path)
+        self.fields = sorted(diffs)
+        lines = [f"  {k}: found {found!r}, expected {want!r}" for k, (found, want) in sorted(diffs.items())]
+        super().__init__(f"dataset {path} does not match ({', '.join(self.fields)}):\n" + "\n".join(lines))
+
+
+def step_keys(cameras: Iterable[str]) -> list[tuple[str, ...] | str]:
+    """Every per-step key of a dataset with these cameras, in storage order."""
+    return [("pixels", c) for c in sorted(cameras)] + list(VEC_KEYS) + list(INDEX_KEYS)
+
+
+def _key_file(root: Path, key: tuple[str, ...] | str) -> Path:
+    """Where tensordict's ``memmap_`` stores this key under ``root`` (plain keys need no encoding)."""
+    parts = (key,) if isinstance(key, str) else key
+    return root.joinpath(*parts[:-1], f"{parts[-1]}.memmap")
+
+
+def _key_name(key: tuple[str, ...] | str) -> str:
+    return key if isinstance(key, str) else "/".join(key)
+
+
+# ----------------------------------------------------------------------------------------------
+# Running statistics
+
+
+class _RunningStats:
+    """Per-dimension count / sum / sum of squares / min / max in float64: exact enough, O(D) memory."""
+
+    def __init__(self, dim: int):
+        self.n = 0
+        self.s = np.zeros(dim)
+        self.ss = np.zeros(dim)
+        self.lo = np.full(dim, np.inf)
+        self.hi = np.full(dim, -np.inf)
+
+    def update(self, x: np.ndarray) -> None:  # x: (T, D)
+        x = x.astype(np.float64)
+        self.n += x.shape[0]
+        self.s += x.sum(0)
+        self.ss += (x * x).sum(0)
+        self.lo = np.minimum(self.lo, x.min(0))
+        self.hi = np.maximum(self.hi, x.max(0))
+
+    def as_dict(self) -> dict[str, list[float]]:
+        mean = self.s / max(self.n, 1)
+        var = np.maximum(self.ss / max(self.n, 1) - mean * mean, 0.0)
+        return {
+            "mean": mean.tolist(), "std": np.sqrt(var).tolist(),
+            "min": self.lo.tolist(), "max": self.hi.tolist(), "count": int(self.n),
+        }
+
+
+def _combine_digests(digests: Mapping[str, str], episodes_csv: bytes) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    for name in sorted(digests):
+        h.update(f"{name}={digests[name]};".encode())
+    h.update(hashlib.blake2b(episodes_csv, digest_size=16).hexdigest().encode())
+    return h.hexdigest()
+
+
+# ----------------------------------------------------------------------------------------------
+# Writer
+
+
+def _as_numpy(x: Any, name: str) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    if not isinstance(x, np.ndarray):
+        x = np.asarray(x)
+    return x
+
+
+class DatasetWriter:
+    """Streams episodes into a staging directory; ``finalize()`` makes it a dataset, atomically.
+
+    Use as a context manager: an exception inside the ``with`` block removes the staging directory,
+    so nothing that looks like a dataset is left behind. An episode is a dict::
+
+        {"pixels": {cam: uint8 (T, H, W, 3)}, "proprio": (T, 10), "action": (T, 10),
+         "target": (T, 10) (optional: derived from proprio and action when absent),
+         "task": str, "suite": str, "instruction": str, "score": float, "success": bool,
+         "attempts": int (optional, 1), "seed": int (optional, -1)}
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        cameras: Iterable[str],
+        image_size: int,
+        meta: Mapping[str, Any] | None = None,
+        tasks: Iterable[str] | None = None,
+    ):
+        self.path = Path(path)
+        self.cameras = sorted(cameras)
+        if not self.cameras:
+            raise ValueError("a dataset needs at least one camera")
+        for c in self.cameras:
+            if not _CAMERA_RE.match(c):
+                raise ValueError(f"camera name {c!r} must match {_CAMERA_RE.pattern}")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"duplicate camera names in {self.cameras}")
+        self.image_size = int(image_size)
+        if self.image_size <= 0:
+            raise ValueError(f"image_size must be positive, got {image_size}")
+        self.meta = dict(meta or {})
+        reserved = {"format_version", "complete", "content_hash", "n_episodes", "n_steps", "cameras",
+                    "image_size", "tasks"}
+        clash = reserved & set(self.meta)
+        if clash:
+            raise ValueError(f"meta may not set writer-owned manifest fields: {sorted(clash)}")
+        # Task ids index this list; a fixed vocabulary (all tasks of the mixture) keeps ids stable
+        # across datasets of the same suites, new names are appended in order of appearance.
+        self.tasks: list[str] = list(dict.fromkeys(tasks or []))
+        self.keys = step_keys(self.cameras)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.staging = self.path.parent / f"{STAGING_PREFIX}{self.path.name}-{uuid.uuid4().hex[:8]}"
+        self.staging.mkdir()
+        self._files: dict[str, Any] = {}
+        self._hash = {_key_name(k): hashlib.blake2b(digest_size=16) for k in self.keys}
+        for k in self.keys:
+            f = _key_file(self.staging / TD_DIR, k)
+            f.parent.mkdir(parents=True, exist_ok=True)
+            self._files[_key_name(k)] = open(f, "wb")  # closed in finalize() or abort()
+        self._stats = {k: _RunningStats(VEC_DIM) for k in STAT_KEYS}
+        self._rows: list[dict[str, Any]] = []
+        self.n_steps = 0
+        self._done = False
+        self._t0 = time.time()
+
+    # -- context manager: abort on error ------------------------------------------------------
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None or not self._done:
+            self.abort()
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self._rows)
+
+    def _task_id(self, name: str) -> int:
+        if name not in self.tasks:
+            self.tasks.append(name)
+        return self.tasks.index(name)
+
+    def _check_episode(self, ep: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """Validate shapes and dtypes, return the per-step arrays."""
+        for field in ("pixels", "proprio", "action", "task", "suite", "instruction", "score", "success"):
+            if field not in ep:
+                raise KeyError(f"episode dict lacks {field!r}; it has {sorted(ep)}")
+        proprio = _as_numpy(ep["proprio"], "proprio").astype(np.float32)
+        action = _as_numpy(ep["action"], "action").astype(np.float32)
+        t = proprio.shape[0] if proprio.ndim == 2 else -1
+        if t < 1:
+            raise ValueError(f"an episode needs at least one step; proprio has shape {proprio.shape}")
+        for name, arr in (("proprio", proprio), ("action", action)):
+            if arr.shape != (t, VEC_DIM):
+                raise ValueError(f"{name} must be ({t}, {VEC_DIM}), got {arr.shape}")
+        if "target" in ep and ep["target"] is not None:
+            target = _as_numpy(ep["target"], "target").astype(np.float32)
+            if target.shape != (t, VEC_DIM):
+                raise ValueError(f"target must be ({t}, {VEC_DIM}), got {target.shape}")
+        else:
+            target = geometry.absolute_target(proprio.astype(np.float64), action.astype(np.float64))
+            target = target.astype(np.float32)
+        out = {"proprio": proprio, "action": action, "target": target}
+        for name, arr in out.items():
+            if not np.isfinite(arr).all():
+                raise ValueError(f"{name} of task {ep['task']!r} contains NaN or inf")
+        pix = ep["pixels"]
+        if set(pix) != set(self.cameras):
+            raise ValueError(f"episode cameras {sorted(pix)} differ from the dataset's {self.cameras}")
+        hw = (self.image_size, self.image_size, 3)
+        for cam in self.cameras:
+            img = _as_numpy(pix[cam], cam)
+            if img.dtype != np.uint8 or img.shape != (t, *hw):
+                raise ValueError(f"pixels/{cam} must be uint8 ({t}, {hw[0]}, {hw[1]}, 3), "
+                                 f"got {img.dtype} {img.shape}")
+            out[f"pixels/{cam}"] = np.ascontiguousarray(img)
+        return out
+
+    def add_episode(self, ep: Mapping[str, Any]) -> int:
+        """Append one episode; returns its index."""
+        if self._done:
+            raise RuntimeError("writer already finalized or aborted")
+        arrays = self._check_episode(ep)
+        t = arrays["proprio"].shape[0]
+        e = self.n_episodes
+        tid = self._task_id(str(ep["task"]))
+        arrays["episode"] = np.full(t, e, dtype=np.int64)
+        arrays["step"] = np.arange(t, dtype=np.int64)
+        arrays["task_id"] = np.full(t, tid, dtype=np.int64)
+        for name, arr in arrays.items():
+            buf = np.ascontiguousarray(arr).tobytes()
+            self._files[name].write(buf)
+            self._hash[name].update(buf)
+        for k in STAT_KEYS:
+            self._stats[k].update(arrays[k])
+        self._rows.append({
+            "episode": e, "task": str(ep["task"]), "task_id": tid, "suite": str(ep["suite"]),
+            "instruction": str(ep["instruction"]), "start": self.n_steps, "length": t,
+            "score": float(ep["score"]), "success": bool(ep["success"]),
+            "attempts": int(ep.get("attempts", 1)), "seed": int(ep.get("seed", -1)),
+        })
+        self.n_steps += t
+        return e
+
+    def abort(self) -> None:
+        """Close files and remove the staging directory. Safe to call twice."""
+        for f in self._files.values():
+            if not f.closed:
+                f.close()
+        shutil.rmtree(self.staging, ignore_errors=True)
+        self._done = True
+
+    def finalize(self, extra: Mapping[str, Any] | None = None) -> DemoDataset:
+        """Write table, stats and manifest, then move the directory into place (replacing any old one)."""
+        if self._done:
+            raise RuntimeError("writer already finalized or aborted")
+        if self.n_episodes == 0:
+            raise ValueError("refusing to write a dataset with no episodes")
+        for f in self._files.values():
+            f.flush()
+            os.fsync(f.fileno())
+            f.close()
+        n, s = self.n_steps, self.image_size
+        shapes = {_key_name(("pixels", c)): ((n, s, s, 3), torch.uint8) for c in self.cameras}
+        shapes.update({k: ((n, VEC_DIM), torch.float32) for k in VEC_KEYS})
+        shapes.update({k: ((n,), torch.int64) for k in INDEX_KEYS})
+        td_root = self.staging / TD_DIR
+        leaves = {}
+        for k in self.keys:
+            shape, dtype = shapes[_key_name(k)]
+            leaves[k] = MemoryMappedTensor.from_filename(_key_file(td_root, k), dtype, shape)
+        td = TensorDict(leaves, batch_size=[n])
+        # Same filenames as the leaves already have: tensordict writes only its meta.json, no copy.
+        td.memmap_(td_root)
+
+        table = pd.DataFrame(self._rows, columns=list(EPISODE_COLUMNS))
+        csv_bytes = table.to_csv(index=False, quoting=csv.QUOTE_NONNUMERIC).encode()
+        (self.staging / EPISODES).write_bytes(csv_bytes)
+        stats = {k: st.as_dict() for k, st in self._stats.items()}
+        (self.staging / STATS).write_text(json.dumps(stats, indent=1))
+        digests = {name: h.hexdigest() for name, h in self._hash.items()}
+        manifest = {
+            "format_version": FORMAT_VERSION,
+            **self.meta,
+            "n_episodes": self.n_episodes,
+            "n_steps": n,
+            "image_size": s,
+            "cameras": self.cameras,
+            "tasks": self.tasks,
+            "expert_success_kept": int(table["success"].sum()),
+            "attempts": int(table["attempts"].sum()),
+            "write_seconds": round(time.time() - self._t0, 3),
+            **dict(extra or {}),
+            "key_digests": digests,
+            "content_hash": _combine_digests(digests, csv_bytes),
+            "complete": True,
+        }
+        _write_json_durable(self.staging / MANIFEST, manifest)
+        _replace_dir(self.staging, self.path)
+        self._done = True
+        return DemoDataset.open(self.path)
+
+
+def _write_json_durable(path: Path, obj: Any) -> None:
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _replace_dir(src: Path, dst: Path) -> None:
+    """Move ``src`` to ``dst``; an existing ``dst`` is first renamed aside, then removed."""
+    old = None
+    if dst.exists():
+        old = dst.parent / f"{STAGING_PREFIX}old-{dst.name}-{uuid.uuid4().hex[:8]}"
+        os.replace(dst, old)
+    os.replace(src, dst)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+# ----------------------------------------------------------------------------------------------
+# Reader
+
+
+def read_manifest(path: str | Path) -> dict[str, Any]:
+    """The manifest of a dataset directory; raises IncompleteDatasetError if absent or incomplete."""
+    path = Path(path)
+    f = path / MANIFEST
+    if not f.is_file():
+        raise IncompleteDatasetError(f"{path} has no {MANIFEST}: not a dataset, or its collection was "
+                                     "interrupted")
+    try:
+        manifest = json.loads(f.read_text())
+    except json.JSONDecodeError as e:
+        raise IncompleteDatasetError(f"{f} is not valid JSON ({e}); delete the directory, recollect") from e
+    if manifest.get("complete") is not True:
+        raise IncompleteDatasetError(f"{path} is marked incomplete; delete it and recollect")
+    return manifest
+
+
+def manifest_diffs(manifest: Mapping[str, Any], expect: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """Fields whose values differ between a manifest and an expectation (JSON-normalised)."""
+    norm = lambda v: json.loads(json.dumps(v))
+    want = {"format_version": FORMAT_VERSION, **{k: norm(v) for k, v in expect.items()}}
+    return {k: (manifest.get(k, "<absent>"), v) for k, v in want.items() if manifest.get(k, "<absent>") != v}
+
+
+def _private_map(leaf: MemoryMappedTensor) -> MemoryMappedTensor:
+    """A copy-on-write mapping of a memmap leaf: pages load lazily, writes never reach the file."""
+    shape = leaf.shape
+    t = torch.from_file(str(leaf.filename), shared=False, dtype=leaf.dtype, size=math.prod(shape))
+    out = MemoryMappedTensor(t.view(shape))
+    # Keep the filename, so that pickling (DataLoader workers) reopens the file instead of copying.
+    out.filename = leaf.filename
+    out.parent_shape = torch.Size(shape)
+    out.index = None
+    out._handler = None
+    return out
+
+
+@dataclass
+class DemoDataset:
+    """A complete dataset opened read-only; ``td`` stays on disk, pages load on access."""
+
+    path: Path
+    manifest: dict[str, Any]
+    td: TensorDict
+    episodes: pd.DataFrame
+    stats: dict[str, dict[str, list[float]]]
+
+    @classmethod
+    def open(cls, path: str | Path, expect: Mapping[str, Any] | None = None) -> DemoDataset:
+        """Open a dataset; raise if incomplete, of another format version, or differing from ``expect``.
+
+        ``expect`` maps manifest fields to required values, e.g. ``{"mixture": [...], "seed": 0}``.
+        """
+        path = Path(path)
+        manifest = read_manifest(path)
+        diffs = manifest_diffs(manifest, expect or {})
+        if diffs:
+            raise DatasetMismatchError(path, diffs)
+        loaded = TensorDict.load_memmap(path / TD_DIR)
+        n = manifest["n_steps"]
+        if tuple(loaded.batch_size) != (n,):
+            raise DatasetError(f"{path}: td has batch size {tuple(loaded.batch_size)}, manifest says {n}")
+        want_keys = {_key_name(k) for k in step_keys(manifest["cameras"])}
+        have_keys = {_key_name(k) for k in loaded.keys(include_nested=True, leaves_only=True)}
+        if want_keys != have_keys:
+            raise DatasetError(f"{path}: td keys {sorted(have_keys)} differ from {sorted(want_keys)}")
+        td = TensorDict(
+            {k: _private_map(v) for k, v in loaded.items(include_nested=True, leaves_only=True)},
+            batch_size=[n],
+        ).lock_()
+        episodes = pd.read_csv(path / EPISODES, keep_default_na=False)
+        if len(episodes) != manifest["n_episodes"]:
+            raise DatasetError(f"{path}: {len(episodes)} rows in {EPISODES}, manifest says "
+                               f"{manifest['n_episodes']}")
+        stats = json.loads((path / STATS).read_text())
+        return cls(path=path, manifest=manifest, td=td, episodes=episodes, stats=stats)
+
+    def __reduce__(self):
+        # Pickle by path (DataLoader workers, spawn): reopening maps the files again, nothing is copied.
+        return (DemoDataset.open, (self.path,))
+
+    # -- convenience --------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self.manifest["n_steps"])
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.manifest["n_episodes"])
+
+    @property
+    def cameras(self) -> list[str]:
+        return list(self.manifest["cameras"])
+
+    @property
+    def tasks(self) -> list[str]:
+        """Task names; ``td["task_id"]`` indexes this list."""
+        return list(self.manifest["tasks"])
+
+    @property
+    def instructions(self) -> list[str]:
+        """The instruction of each episode, in episode order."""
+        return self.episodes["instruction"].astype(str).tolist()
+
+    def episode_slices(self) -> list[slice]:
+        """Step range of each episode in ``td``, in episode order."""
+        starts, lengths = self.episodes["start"], self.episodes["length"]
+        return [slice(int(s), int(s) + int(n)) for s, n in zip(starts, lengths)]
+
+    def episode(self, i: int) -> TensorDict:
+        """Steps of episode ``i`` (a view on the memmap, nothing copied)."""
+        return self.td[self.episode_slices()[i]]
+
+    def verify(self, chunk_bytes: int = 1 << 24) -> None:
+        """Recompute the content hash from the files; raise DatasetError if the data changed."""
+        digests = {}
+        for k in step_keys(self.cameras):
+            h = hashlib.blake2b(digest_size=16)
+            with open(_key_file(self.path / TD_DIR, k), "rb") as f:
+                while buf := f.read(chunk_bytes):
+                    h.update(buf)
+            digests[_key_name(k)] = h.hexdigest()
+        got = _combine_digests(digests, (self.path / EPISODES).read_bytes())
+        if got != self.manifest["content_hash"]:
+            bad = [k for k, d in digests.items() if d != self.manifest["key_digests"].get(k)]
+            raise DatasetError(f"{self.path}: content hash {got} != manifest {self.manifest['content_hash']}"
+                               f" (changed: {bad or [EPISODES]})")
+
+
+# ----------------------------------------------------------------------------------------------
+# Synthetic episodes: exercise the format (and downstream samplers) without the simulator
+
+
+def synthetic_episode(
+    rng: np.random.Generator,
+    *,
+    length: int,
+    cameras: Iterable[str],
+    image_size: int,
+    task: str = "synthetic",
+    suite: str = "synthetic",
+    instruction: str = "move somewhere",
+) -> dict[str, Any]:
+    """A kinematically consistent random episode: each step's target becomes the next step's pose.
+
+    So ``proprio[t + 1][:9] == target[t][:9]`` (up to float32), which lets sampler tests check chunk
+    labels exactly. Images are random noise.
+    """
+    ee = np.zeros((length + 1, VEC_DIM))
+    pos = rng.uniform(-0.2, 0.2, 3)
+    rot = geometry.rot6d_to_matrix(rng.normal(size=6))
+    ee[0] = np.concatenate([pos, geometry.matrix_to_rot6d(rot), [1.0]])
+    for t in range(length):
+        d_rot = geometry.rot6d_to_matrix(np.array([1, 0, 0, 0, 1, 0]) + rng.normal(scale=0.05, size=6))
+        delta = np.concatenate([rng.normal(scale=0.01, size=3), geometry.matrix_to_rot6d(d_rot),
+                                [float(rng.random() < 0.5)]])
+        ee[t + 1] = geometry.absolute_target(ee[t], delta)
+    proprio = ee[:-1].astype(np.float32)  # (T, 10)
+    target = ee[1:].astype(np.float32)  # (T, 10)
+    action = geometry.delta_action(ee[:-1], ee[1:]).astype(np.float32)  # (T, 10)
+    pixels = {c: rng.integers(0, 256, (length, image_size, image_size, 3), dtype=np.uint8) for c in cameras}
+    return {
+        "pixels": pixels, "proprio": proprio, "action": action, "target": target, "task": task,
+        "suite": suite, "instruction": instruction, "score": 1.0, "success": True,
+    }
