@@ -1,13 +1,13 @@
 """Dataclass schemas for every config group, registered in Hydra's ConfigStore.
 
-Each group's YAML files extend its schema (``defaults: [base_<group>]``), so a typo'd key or a
-wrong type fails when the config is composed, before any work starts. Library code receives
+Each group's YAML files extend their schema (``defaults: [/schema/<group>@_here_: base]``), so a
+typo'd key or a wrong type fails when the config is composed, before any work starts. Library code receives
 these plain objects (or DictConfigs of them) and never asks Hydra for global state.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
@@ -102,6 +102,7 @@ class TrainConfig:
     cache_views: int = 2  # K augmented views per frame in the feature cache
     augment: bool = True
     crop_ratio: list[float] = field(default_factory=lambda: [0.9, 1.1])
+    crop_scale: list[float] = field(default_factory=lambda: [0.8, 1.0])  # area fraction (not in the paper)
     brightness: float = 0.2
     contrast: list[float] = field(default_factory=lambda: [0.8, 1.2])
     saturation: list[float] = field(default_factory=lambda: [0.8, 1.2])
@@ -154,15 +155,23 @@ GROUPS: dict[str, type] = {
 
 
 def register_configs() -> None:
-    """Register the root schema and one ``base_<group>`` schema per group."""
+    """Register the root schema and one ``schema/<group>`` node per group.
+
+    The schemas live outside the groups so that they do not show up as selectable options.
+    """
     cs = ConfigStore.instance()
     cs.store(name="otter_schema", node=OtterConfig)
     for group, schema in GROUPS.items():
-        cs.store(group=group, name=f"base_{group}", node=schema)
+        cs.store(group=f"schema/{group}", name="base", node=schema)
 
 
 def validate(cfg: Any) -> None:
-    """Checks a schema cannot express: enumerations and cross-group constraints."""
+    """Checks a schema cannot express: keys forced in with ``+``, enumerations, cross-group rules."""
+    for group, schema in GROUPS.items():
+        known = {f.name for f in fields(schema)}
+        unknown = sorted(set(cfg[group].keys()) - known)
+        if unknown:
+            raise ValueError(f"{group}: unknown keys {unknown}; known keys: {', '.join(sorted(known))}")
     choices = {
         ("stage",): STAGES,
         ("precision",): ("fp32", "bf16"),

@@ -69,7 +69,7 @@ def prepare_run_dir(cfg: DictConfig, write: bool = True) -> Path:
                 "choose another out_dir or remove it"
             )
     elif run_dir.exists() and any(run_dir.iterdir()) and write:
-        raise RunDirError(f"{run_dir} exists, is not empty and holds no {IDENTITY_FILE}: not an otter-exp run")
+        raise RunDirError(f"{run_dir} is not empty and holds no {IDENTITY_FILE}: not an otter-exp run")
     if write:
         run_dir.mkdir(parents=True, exist_ok=True)
         if not id_file.exists():

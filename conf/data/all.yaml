@@ -1,5 +1,5 @@
 # DS-ALL analog: all four primitives.
-defaults: [base_data, _self_]
+defaults: [{/schema/data@_here_: base}, _self_]
 name: all
 mixture:
   - {suite: pnp_train, episodes: 200}

@@ -1,5 +1,5 @@
 # Open-X analog: more tasks and objects, a second embodiment. Robot-unseen attributes stay out.
-defaults: [base_data, _self_]
+defaults: [{/schema/data@_here_: base}, _self_]
 name: pretrain
 mixture:
   - {suite: pretrain_mix, episodes: 1000}

@@ -1,4 +1,4 @@
-defaults: [base_data, _self_]
+defaults: [{/schema/data@_here_: base}, _self_]
 name: tiny
 mixture:
   - {suite: pnp_train, episodes: 4}

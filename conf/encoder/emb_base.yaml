@@ -1,5 +1,5 @@
 # Embedded CLIP-style encoder pretrained on the synthetic captioned world (otter_exp/pretrain).
-defaults: [base_encoder, _self_]
+defaults: [{/schema/encoder@_here_: base}, _self_]
 name: emb_base
 kind: embedded
 model: otter-emb-base

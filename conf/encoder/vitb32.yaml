@@ -1,4 +1,4 @@
-defaults: [base_encoder, _self_]
+defaults: [{/schema/encoder@_here_: base}, _self_]
 name: vitb32
 kind: open_clip
 model: ViT-B-32

@@ -1,4 +1,4 @@
-defaults: [base_eval, _self_]
+defaults: [{/schema/eval@_here_: base}, _self_]
 name: cpu
 episodes_per_task: 4
 num_envs: 8

@@ -1,5 +1,5 @@
 # The paper's protocol: 10 trials per task.
-defaults: [base_eval, _self_]
+defaults: [{/schema/eval@_here_: base}, _self_]
 name: paper
 episodes_per_task: 10
 num_envs: 8

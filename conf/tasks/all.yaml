@@ -1,5 +1,5 @@
 # Multi-primitive: the four primitives, train and unseen.
-defaults: [base_tasks, _self_]
+defaults: [{/schema/tasks@_here_: base}, _self_]
 name: all
 train_suites: [pnp_train, poke_train, pour_train, drawer_train]
 unseen_suites: [pnp_unseen, poke_unseen, pour_unseen, drawer_unseen]

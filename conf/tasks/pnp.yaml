@@ -1,5 +1,5 @@
 # Single primitive: 10 in-distribution and 7 unseen pick-and-place tasks.
-defaults: [base_tasks, _self_]
+defaults: [{/schema/tasks@_here_: base}, _self_]
 name: pnp
 train_suites: [pnp_train]
 unseen_suites: [pnp_unseen]

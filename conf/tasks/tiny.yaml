@@ -1,4 +1,4 @@
-defaults: [base_tasks, _self_]
+defaults: [{/schema/tasks@_here_: base}, _self_]
 name: tiny
 train_suites: [pnp_train]
 unseen_suites: [pnp_unseen]

@@ -1,5 +1,5 @@
 # CPU-sized budget for the default run (2 cores, minutes).
-defaults: [base_train, _self_]
+defaults: [{/schema/train@_here_: base}, _self_]
 name: cpu
 steps: 1500
 batch_size: 64

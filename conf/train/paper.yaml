@@ -1,5 +1,5 @@
 # The paper's budget (Table 5): 40k steps, warmup 2000, batch 64.
-defaults: [base_train, _self_]
+defaults: [{/schema/train@_here_: base}, _self_]
 name: paper
 steps: 40000
 batch_size: 64

@@ -1,5 +1,5 @@
 # The paper's pretraining / large budget: 60k steps.
-defaults: [base_train, _self_]
+defaults: [{/schema/train@_here_: base}, _self_]
 name: paper_large
 steps: 60000
 batch_size: 64

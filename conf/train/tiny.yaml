@@ -1,5 +1,5 @@
 # A few steps: tests and smoke runs.
-defaults: [base_train, _self_]
+defaults: [{/schema/train@_here_: base}, _self_]
 name: tiny
 steps: 6
 batch_size: 8

@@ -1,0 +1,30 @@
+"""Shared fixtures: compose configs through Hydra exactly as the app does."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+REPO = Path(__file__).resolve().parents[1]
+CONF = REPO / "conf"
+
+
+@pytest.fixture
+def compose():
+    """compose(overrides) -> DictConfig of conf/config.yaml with the schemas registered."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from otter_exp.config import register_configs
+
+    register_configs()
+
+    def _compose(overrides=(), return_hydra_config=False):
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            return hydra_compose("config", overrides=list(overrides), return_hydra_config=return_hydra_config)
+
+    return _compose

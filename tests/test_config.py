@@ -1,0 +1,82 @@
+"""Every option of every group composes; schemas reject typos and wrong types."""
+
+from __future__ import annotations
+
+import pytest
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+
+from otter_exp.config import GROUPS, validate
+from tests.conftest import CONF
+
+
+def group_options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+ALL_OPTIONS = [(g, o) for g in GROUPS for o in group_options(g)]
+
+
+def test_every_group_has_options():
+    for group in GROUPS:
+        assert group_options(group), f"conf/{group} has no options"
+
+
+@pytest.mark.parametrize(("group", "option"), ALL_OPTIONS)
+def test_every_option_composes_and_validates(compose, group, option):
+    cfg = compose([f"{group}={option}"])
+    assert cfg[group].name == option, f"{group}/{option}.yaml must set name: {option}"
+    validate(cfg)
+    # Resolves fully: no interpolation left dangling, no MISSING value.
+    OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+
+
+def test_required_groups_and_options():
+    assert {"emb_small", "vitb32", "vitb16", "vitl14"} <= set(group_options("encoder"))
+    assert {"base", "large"} <= set(group_options("policy"))
+    assert set(group_options("ablation")) >= {
+        "none", "dfp", "no_fe", "no_fl", "no_clip_vision", "finetune_clip", "dfp_cls", "xattn"
+    }
+
+
+def test_paper_sizes(compose):
+    cfg = compose(["encoder=vitl14", "policy=large"])
+    assert cfg.encoder.model == "ViT-L-14" and cfg.policy.n_layers == 8 and cfg.policy.mlp_dim == 768
+    base = compose(["policy=base"]).policy
+    assert (base.n_layers, base.n_heads, base.mlp_dim) == (4, 8, 512)
+
+
+def test_ablation_switches(compose):
+    a = compose(["ablation=no_fe"]).ablation
+    assert a.use_fe is False and a.use_fl is True and a.fusion == "otter"
+    assert compose(["ablation=finetune_clip"]).ablation.finetune_encoder is True
+    assert compose(["ablation=no_clip_vision"]).ablation.vision == "scratch_vit"
+
+
+def test_typo_key_rejected(compose):
+    with pytest.raises(ConfigCompositionException, match="n_layerz"):
+        compose(["policy.n_layerz=3"])
+    # `+key=` bypasses Hydra's struct mode; validate() still refuses keys outside the schema.
+    with pytest.raises(ValueError, match="n_layerz"):
+        validate(compose(["+policy.n_layerz=3"]))
+
+
+def test_wrong_type_rejected(compose):
+    with pytest.raises(ConfigCompositionException, match="n_layers"):
+        compose(["policy.n_layers=four"])
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("stage=trian", "stage"),
+        ("precision=fp8", "precision"),
+        ("encoder.readout=cls", "readout"),
+        ("policy.exec_horizon=20", "exec_horizon"),
+        ("device=tpu", "device"),
+    ],
+)
+def test_validate_rejects_bad_values(compose, override, message):
+    cfg = compose([override])
+    with pytest.raises(ValueError, match=message):
+        validate(cfg)

@@ -1,0 +1,47 @@
+"""Run directories: stable names, saved config, refusal of a directory holding another run."""
+
+from __future__ import annotations
+
+import pytest
+from omegaconf import OmegaConf
+
+from otter_exp.rundir import RunDirError, atomic_write_text, prepare_run_dir, resolve_run_dir
+
+
+def test_name_is_stable_and_ignores_stage(compose, tmp_path):
+    a = compose([f"out_root={tmp_path}", "stage=train"])
+    b = compose([f"out_root={tmp_path}", "stage=eval", "device=cpu"])
+    assert resolve_run_dir(a) == resolve_run_dir(b)
+    c = compose([f"out_root={tmp_path}", "seed=1"])
+    d = compose([f"out_root={tmp_path}", "train.lr=1e-4"])
+    assert len({resolve_run_dir(x) for x in (a, c, d)}) == 3
+
+
+def test_saves_resolved_config(compose, tmp_path):
+    cfg = compose([f"out_root={tmp_path}"])
+    run_dir = prepare_run_dir(cfg)
+    saved = OmegaConf.load(run_dir / "config.yaml")
+    assert saved.encoder.name == cfg.encoder.name
+    assert prepare_run_dir(cfg) == run_dir  # reopening the same run is fine
+
+
+def test_refuses_other_run(compose, tmp_path):
+    out = tmp_path / "run"
+    prepare_run_dir(compose([f"out_dir={out}"]))
+    before = (out / "config.yaml").read_text()
+    with pytest.raises(RunDirError, match="policy"):
+        prepare_run_dir(compose([f"out_dir={out}", "policy=large"]))
+    assert (out / "config.yaml").read_text() == before
+
+
+def test_refuses_foreign_directory(compose, tmp_path):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "notes.txt").write_text("mine")
+    with pytest.raises(RunDirError, match="not an otter-exp run"):
+        prepare_run_dir(compose([f"out_dir={tmp_path / 'x'}"]))
+
+
+def test_atomic_write_leaves_no_temp(tmp_path):
+    atomic_write_text(tmp_path / "a.txt", "hello")
+    assert (tmp_path / "a.txt").read_text() == "hello"
+    assert [p.name for p in tmp_path.iterdir()] == ["a.txt"]
