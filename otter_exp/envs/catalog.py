@@ -59,8 +59,13 @@ class Split:
     seen_colors: tuple[str, ...] = ("red", "green", "blue", "yellow", "purple", "orange")
     seen_shapes: tuple[str, ...] = ("cube", "sphere", "cylinder", "capsule")
     # Combinations of seen attributes that are kept out of robot data (the weaker unseen suite).
-    held_out_combos: tuple[tuple[str, str], ...] = (("red", "sphere"), ("blue", "capsule"))
-    extra: dict = field(default_factory=dict)
+    held_out_combos: tuple[tuple[str, str], ...] = (
+        ("red", "sphere"),
+        ("blue", "capsule"),
+        ("green", "cube"),
+        ("orange", "cylinder"),
+    )
+    extra: dict = field(default_factory=dict, compare=False, hash=False)
 
     @property
     def unseen_colors(self) -> tuple[str, ...]:
@@ -69,6 +74,14 @@ class Split:
     @property
     def unseen_shapes(self) -> tuple[str, ...]:
         return tuple(s for s in SHAPES if s not in self.seen_shapes)
+
+    def is_seen(self, color: str, shape: str | None = None) -> bool:
+        """Whether robot data may show this color (and shape): seen attributes, not a held-out combo."""
+        if color not in self.seen_colors and color not in CONTAINER_COLORS:
+            return False
+        if shape is None or shape in CONTAINERS:
+            return True
+        return shape in self.seen_shapes and (color, shape) not in self.held_out_combos
 
     def validate(self) -> None:
         for c in self.seen_colors:
