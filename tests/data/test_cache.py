@@ -1,0 +1,96 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from otter_exp.data import cache as cache_mod
+from otter_exp.data.augment import AugmentParams
+from otter_exp.data.cache import CacheError, build_cache, open_cache
+from tests.training.fakes import FakeEncoder, synthetic_dataset
+
+
+@pytest.fixture
+def ds(tmp_path):
+    return synthetic_dataset(tmp_path / "ds", episodes=3, length=60)  # 183 frames: two chunks
+
+
+def _build(enc, ds, root, views=2, augment=AugmentParams()):
+    return build_cache(enc, ds, root=root, encoder_name="fake", readout="value", views=views,
+                       augment=augment, progress=False, log=lambda *_: None)
+
+
+def test_cache_shapes_dtype_reuse_and_gather(ds, tmp_path):
+    enc = FakeEncoder()
+    c = _build(enc, ds, tmp_path / "c")
+    assert c.patches["primary"].shape == (len(ds), 2, 4, 8) and c.patches["primary"].dtype == np.float16
+    assert c.cls["wrist"].shape == (len(ds), 2, 8)
+    assert c.nbytes > 0 and c.text.shape[0] == 2 and c.text_mask.dtype == torch.bool
+    # The two views differ (augmented), and match the encoder run on the same augmented frames.
+    assert not np.array_equal(c.patches["primary"][:, 0], c.patches["primary"][:, 1])
+    frames = torch.tensor([[0, 5], [7, 182]])
+    views = torch.tensor([[0, 1], [1, 0]])
+    g = c.gather(frames, views)
+    assert g["patches", "wrist"].shape == (2, 2, 4, 8) and g["cls", "primary"].dtype == torch.float32
+    assert torch.equal(g["cls", "primary"][1, 1], torch.tensor(c.cls["primary"][182, 0]).float())
+    # A second call reuses the directory without encoding anything.
+    enc.encode_image = lambda *a: (_ for _ in ()).throw(AssertionError("re-encoded"))
+    c2 = _build(enc, ds, tmp_path / "c")
+    assert c2.path == c.path
+
+
+def test_without_augmentation_views_equal_the_plain_encoder(ds, tmp_path):
+    enc = FakeEncoder()
+    c = _build(enc, ds, tmp_path / "c", views=1, augment=None)
+    want = enc.encode_image(enc.preprocess(ds.td["pixels", "primary"][:4].clone()))["patches"]
+    assert torch.allclose(torch.from_numpy(c.patches["primary"][:4, 0]).float(), want, atol=2e-3)
+    with pytest.raises(ValueError, match="identical views"):
+        _build(enc, ds, tmp_path / "c", views=2, augment=None)
+
+
+def test_key_changes_give_their_own_directory(ds, tmp_path):
+    a = _build(FakeEncoder(seed=0), ds, tmp_path / "c")
+    b = _build(FakeEncoder(seed=1), ds, tmp_path / "c")  # other weights
+    c = _build(FakeEncoder(seed=0), ds, tmp_path / "c", augment=AugmentParams(hue=0.05))
+    assert len({a.path, b.path, c.path}) == 3
+
+
+def test_mismatching_cache_is_refused_not_used(ds, tmp_path):
+    enc = FakeEncoder()
+    c = _build(enc, ds, tmp_path / "c")
+    meta = json.loads((c.path / "meta.json").read_text())
+    meta["key"]["weights_id"] = "someone-else"
+    (c.path / "meta.json").write_text(json.dumps(meta))
+    before = (c.path / "patches_primary.npy").read_bytes()
+    with pytest.raises(CacheError, match="weights_id"):
+        _build(enc, ds, tmp_path / "c")
+    assert (c.path / "patches_primary.npy").read_bytes() == before
+    fields = cache_mod.key_fields(enc, ds, views=2, augment=AugmentParams(), readout="attn")
+    with pytest.raises(CacheError, match="readout"):
+        open_cache(c.path, fields)
+
+
+def test_interrupted_build_resumes_to_identical_bytes(ds, tmp_path):
+    ref = _build(FakeEncoder(), ds, tmp_path / "ref")
+    enc = FakeEncoder()
+    real, calls = enc.encode_image, [0]
+
+    def dying(x):
+        calls[0] += 1
+        if calls[0] > 5:  # chunk 0 finishes (4 calls), chunk 1 dies
+            raise KeyboardInterrupt
+        return real(x)
+
+    enc.encode_image = dying
+    with pytest.raises(KeyboardInterrupt):
+        _build(enc, ds, tmp_path / "c")
+    d = cache_mod.cache_dir(tmp_path / "c", "fake", cache_mod.key_fields(
+        enc, ds, views=2, augment=AugmentParams(), readout="value"))
+    assert json.loads((d / "progress.json").read_text())["done"] == cache_mod.CHUNK_FRAMES
+    with pytest.raises(CacheError, match="not marked complete|no meta"):
+        open_cache(d, {})
+    enc.encode_image = real
+    c = _build(enc, ds, tmp_path / "c")
+    for cam in ("primary", "wrist"):
+        assert np.array_equal(c.patches[cam], ref.patches[cam])
+        assert np.array_equal(c.cls[cam], ref.cls[cam])
