@@ -15,7 +15,10 @@ def ds(tmp_path):
     return synthetic_dataset(tmp_path / "ds", episodes=3, length=60)  # 183 frames: two chunks
 
 
-def _build(enc, ds, root, views=2, augment=AugmentParams()):
+PAPER_AUG = AugmentParams()
+
+
+def _build(enc, ds, root, views=2, augment=PAPER_AUG):
     return build_cache(enc, ds, root=root, encoder_name="fake", readout="value", views=views,
                        augment=augment, progress=False, log=lambda *_: None)
 

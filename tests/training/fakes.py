@@ -123,7 +123,7 @@ class FakePolicy(nn.Module):
 
     def load_checkpoint_state(self, state: dict) -> None:
         if state["signature"] != self.signature():
-            raise ValueError(f"checkpoint of another architecture: {state['signature']} != {self.signature()}")
+            raise ValueError(f"checkpoint of another architecture: {state['signature']}")
         self.load_state_dict(state["weights"], strict=False)
 
 
