@@ -110,6 +110,9 @@ class TrainConfig:
     log_every: int = 50
     ckpt_every: int = 500
     num_workers: int = 0
+    # OTTER-OXE analog: first train on this data option (e.g. "pretrain"), then finetune on `data`.
+    pretrain_data: Optional[str] = None
+    pretrain_steps: Optional[int] = None  # default: the same number of steps as `steps`
 
 
 @dataclass
@@ -131,6 +134,7 @@ class OtterConfig:
     tasks: TasksConfig = MISSING
     train: TrainConfig = MISSING
     eval: EvalConfig = MISSING
+    variant: Optional[str] = None  # the table row a sweep assigns (conf/variant); labels only
     stage: str = "all"  # collect | cache | train | eval | all | summary
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N

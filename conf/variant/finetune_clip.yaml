@@ -1,0 +1,5 @@
+# @package _global_
+# Table row: OTTER (Finetune CLIP)
+defaults:
+  - override /ablation: finetune_clip
+variant: finetune_clip

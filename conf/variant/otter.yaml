@@ -1,0 +1,5 @@
+# @package _global_
+# Table row: OTTER
+defaults:
+  - override /ablation: none
+variant: otter

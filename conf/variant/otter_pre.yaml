@@ -1,0 +1,7 @@
+# @package _global_
+# Table row: OTTER-OXE analog: pretrained on the pretraining mixture, then finetuned on the task data.
+defaults:
+  - override /ablation: none
+train:
+  pretrain_data: pretrain
+variant: otter_pre

@@ -1,0 +1,14 @@
+# The appendix's two extra ablations (paper Table 6): CLIP's CLS token and learned cross-attention.
+#   python -m otter_exp --config-dir sweeps --config-name extra_ablations --multirun [scale=paper]
+defaults:
+  - config
+  - scale: cpu
+  - _self_
+
+out_root: runs/sweeps/extra_ablations
+hydra:
+  searchpath: [file://conf]
+  sweeper:
+    params:
+      +variant: otter,dfp_cls,xattn
+      seed: 0,1,2

@@ -1,0 +1,16 @@
+# Multi-primitive table (paper Table 2): all four primitives, evaluated on their unseen suites.
+#   python -m otter_exp --config-dir sweeps --config-name multi_primitive --multirun [scale=paper hydra/launcher=slurm]
+defaults:
+  - config
+  - scale: cpu
+  - override data: all
+  - override tasks: all
+  - _self_
+
+out_root: runs/sweeps/multi_primitive
+hydra:
+  searchpath: [file://conf]
+  sweeper:
+    params:
+      +variant: otter,otter_l,otter_pre,otter_l_pre
+      seed: 0,1,2
