@@ -35,7 +35,14 @@ def test_required_groups_and_options():
     assert {"emb_small", "vitb32", "vitb16", "vitl14"} <= set(group_options("encoder"))
     assert {"base", "large"} <= set(group_options("policy"))
     assert set(group_options("ablation")) >= {
-        "none", "dfp", "no_fe", "no_fl", "no_clip_vision", "finetune_clip", "dfp_cls", "xattn"
+        "none",
+        "dfp",
+        "no_fe",
+        "no_fl",
+        "no_clip_vision",
+        "finetune_clip",
+        "dfp_cls",
+        "xattn",
     }
 
 

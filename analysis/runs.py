@@ -1,0 +1,123 @@
+"""Load a folder of runs (a sweep's out_root) into tidy DataFrames.
+
+A run is any directory holding ``run.json`` (written by otter_exp.rundir). Its state comes from
+``status.json`` (written by the pipeline) and the presence of ``eval/episodes.csv``; a run that failed
+or never finished is kept as a row with its reason, so that tables can report it instead of averaging it
+away.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+from omegaconf import OmegaConf
+
+EPISODE_COLUMNS = ("task", "split", "score", "success", "length")
+
+
+@dataclass
+class Runs:
+    runs: pd.DataFrame  # one row per run: run_dir, state, error, label, flattened config keys
+    episodes: pd.DataFrame  # one row per evaluated episode, with the run's columns joined
+    configs: dict[str, dict]  # run_dir -> resolved config (nested dict)
+
+
+def flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        elif isinstance(v, list):
+            out[key] = json.dumps(v, sort_keys=True)
+        else:
+            out[key] = v
+    return out
+
+
+def run_label(cfg: dict) -> str:
+    """The table row of a run: its sweep variant if it has one, else the ablation (and a non-base policy)."""
+    if cfg.get("variant"):
+        return str(cfg["variant"])
+    label = cfg["ablation"]["name"]
+    if cfg["policy"]["name"] != "base":
+        label += f"+{cfg['policy']['name']}"
+    return label
+
+
+def _state(run_dir: Path) -> tuple[str, str]:
+    status = run_dir / "status.json"
+    if status.exists():
+        s = json.loads(status.read_text())
+        state, error = s.get("state", "unknown"), s.get("error") or ""
+    else:
+        state, error = "unknown", "no status.json"
+    if state == "done" and not (run_dir / "eval" / "episodes.csv").exists():
+        state, error = "incomplete", "no eval/episodes.csv"
+    return state, error
+
+
+def load_runs(root: str | Path) -> Runs:
+    root = Path(root)
+    run_dirs = sorted(p.parent for p in root.rglob("run.json"))
+    if not run_dirs:
+        raise FileNotFoundError(f"no runs (no run.json) under {root}")
+    rows, episodes, configs = [], [], {}
+    for run_dir in run_dirs:
+        cfg_file = run_dir / "config.yaml"
+        if not cfg_file.exists():
+            rows.append({"run_dir": str(run_dir), "state": "broken", "error": "no config.yaml"})
+            continue
+        cfg = OmegaConf.to_container(OmegaConf.load(cfg_file), resolve=False)
+        configs[str(run_dir)] = cfg
+        state, error = _state(run_dir)
+        row = {"run_dir": str(run_dir), "state": state, "error": error, "label": run_label(cfg)}
+        row.update(flatten(cfg))
+        rows.append(row)
+        ep_file = run_dir / "eval" / "episodes.csv"
+        if state == "done" and ep_file.exists():
+            ep = pd.read_csv(ep_file)
+            missing = [c for c in EPISODE_COLUMNS if c not in ep.columns]
+            if missing:
+                raise ValueError(f"{ep_file} lacks columns {missing}")
+            ep = ep.rename(columns={"seed": "episode_seed"})
+            ep["run_dir"] = str(run_dir)
+            episodes.append(ep)
+    runs = pd.DataFrame(rows)
+    empty = pd.DataFrame(columns=[*EPISODE_COLUMNS, "run_dir"])
+    eps = pd.concat(episodes, ignore_index=True) if episodes else empty
+    keep = ["run_dir", "label", "seed", "encoder.name", "policy.name", "ablation.name"]
+    eps = eps.merge(runs[[c for c in keep if c in runs.columns]], on="run_dir", how="left")
+    return Runs(runs=runs, episodes=eps, configs=configs)
+
+
+# Keys that legitimately differ between the rows of one table (and seeds). Any other difference
+# means runs of different experiments were mixed.
+ROW_KEYS = ("variant", "seed", "ablation.", "policy.", "train.pretrain_data", "train.pretrain_steps")
+SCALING_KEYS = (*ROW_KEYS, "encoder.")
+
+
+def check_comparable(runs: pd.DataFrame, allowed: tuple[str, ...] = ROW_KEYS) -> None:
+    """Refuse a table over runs whose configs differ outside the row-defining keys."""
+    ignore = (
+        "run_dir",
+        "state",
+        "error",
+        "label",
+        "out_root",
+        "out_dir",
+        "stage",
+        "device",
+        "data_root",
+        "precision",
+        "eval.",
+    )
+    cols = [c for c in runs.columns if not c.startswith(allowed) and not c.startswith(ignore)]
+    differing = [c for c in cols if runs[c].astype(str).nunique(dropna=False) > 1]
+    if differing:
+        raise ValueError(
+            "runs of different configurations in one table; differing keys: " + ", ".join(sorted(differing))
+        )
