@@ -1,0 +1,378 @@
+"""Frozen (or trainable) CLIP encoders behind one interface, for any ``open_clip.CLIP``.
+
+The features OTTER needs are not what ``CLIP.encode_image`` returns, so the towers are run block by
+block here, with no forward hooks and no hidden state:
+
+- f_v (``encode_image(...)["patches"]``, (B, N, D)): the last vision block's feature chosen by
+  ``readout`` — "attn" X_attn = attn(ln_1(x)), before the residual and the MLP (ClearCLIP, the paper);
+  "value" the value projection -> out_proj with no q.k mixing (MaskCLIP); "out" the block output —
+  then CLS dropped, ``ln_post``, ``proj``, L2-normalised. ``["cls"]`` (B, D) is CLIP's own normalised
+  image embedding (the dfp_cls ablation).
+- f_l (``encode_text``): per-token transformer output -> ``ln_final`` -> ``text_projection``,
+  L2-normalised, the first K tokens, with a (B, K) mask True up to and including EOT. With CLIP's causal
+  mask the first K outputs depend only on the first K tokens, so only those are run.
+
+``build_encoder(enc_cfg, ablation_cfg)`` makes one from config: ``kind=open_clip`` (a tag, default
+"openai", a local checkpoint file in open_clip or OpenAI format, an offline ``cache_dir``, or "none"),
+``kind=embedded`` (``otter_exp.models.embedded.load_embedded``), and ``kind=scratch_vit`` or
+``ablation.vision=scratch_vit``: a ViT-Ti/16-style vision tower with half its layers, trained from
+scratch, next to the frozen CLIP text tower.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+from typing import Any, Callable
+
+import open_clip
+import torch
+import torch.nn.functional as F
+from open_clip.transformer import ResidualAttentionBlock, VisionTransformer
+from torch import nn
+
+READOUTS = ("attn", "value", "out")
+OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
+OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
+
+# ViT-Ti/16 (width 192, 3 heads, MLP 768) with half of its 12 layers: the paper's no_clip_vision tower.
+SCRATCH_VIT = {"width": 192, "heads": 3, "layers": 6, "mlp_ratio": 4.0, "patch_at_224": 16}
+
+
+def _check_tower(visual: nn.Module) -> None:
+    """The explicit forward below supports open_clip's plain ViT towers; say so clearly otherwise."""
+    if not isinstance(visual, VisionTransformer):
+        raise TypeError(f"OTTER needs an open_clip VisionTransformer image tower, got {type(visual).__name__}")
+    if visual.attn_pool is not None or visual.pool_type != "tok" or visual.final_ln_after_pool:
+        raise TypeError("OTTER's features need a CLS-token ViT without attentional pooling")
+    for blk in visual.transformer.resblocks:
+        if type(blk) is not ResidualAttentionBlock or not isinstance(blk.attn, nn.MultiheadAttention):
+            raise TypeError("OTTER's readouts need open_clip's default ResidualAttentionBlock")
+
+
+def _value_readout(attn: nn.MultiheadAttention, x: torch.Tensor) -> torch.Tensor:
+    """MaskCLIP: the value path of the attention alone, out_proj(v), each token kept to itself."""
+    w = attn.embed_dim
+    v = F.linear(x, attn.in_proj_weight[2 * w :], attn.in_proj_bias[2 * w :])  # (B, L, C)
+    return attn.out_proj(v)
+
+
+def vision_features(visual: VisionTransformer, images: torch.Tensor, readout: str) -> dict[str, torch.Tensor]:
+    """images: (B, 3, S, S) preprocessed -> {"patches": (B, N, D), "cls": (B, D)}, both L2-normalised."""
+    if readout not in READOUTS:
+        raise ValueError(f"readout={readout!r}: use one of {', '.join(READOUTS)}")
+    x = visual.conv1(images.to(visual.conv1.weight.dtype))  # (B, C, h, w)
+    x = x.flatten(2).transpose(1, 2)  # (B, N, C)
+    cls = visual.class_embedding.to(x.dtype).expand(x.shape[0], 1, -1)  # (B, 1, C)
+    x = torch.cat([cls, x], dim=1) + visual.positional_embedding.to(x.dtype)  # (B, 1+N, C)
+    x = visual.ln_pre(x)
+    blocks = visual.transformer.resblocks
+    batch_first = visual.transformer.batch_first
+    x = x if batch_first else x.transpose(0, 1)
+    for blk in blocks[:-1]:
+        x = blk(x)
+    x = x if batch_first else x.transpose(0, 1)  # (B, 1+N, C)
+    last = blocks[-1]
+    h = last.ln_1(x)
+    if batch_first:
+        attn = last.attn(h, h, h, need_weights=False)[0]
+    else:
+        attn = last.attn(*(h.transpose(0, 1),) * 3, need_weights=False)[0].transpose(0, 1)
+    attn = last.ls_1(attn)  # X_attn (B, 1+N, C)
+    out = x + attn
+    out = out + last.ls_2(last.mlp(last.ln_2(out)))  # X_out (B, 1+N, C)
+    if readout == "attn":
+        feat = attn
+    elif readout == "value":
+        feat = last.ls_1(_value_readout(last.attn, h))
+    else:
+        feat = out
+    patches = visual.ln_post(feat[:, 1:]) @ visual.proj  # (B, N, D)
+    cls_emb = visual.ln_post(out[:, 0]) @ visual.proj  # (B, D), as CLIP.encode_image
+    return {"patches": F.normalize(patches, dim=-1), "cls": F.normalize(cls_emb, dim=-1)}
+
+
+def _text_eot(clip: open_clip.CLIP, tokens: torch.Tensor) -> torch.Tensor:
+    """(B, L) token ids -> (B,) index of the end-of-text token, as open_clip's text pooling finds it."""
+    if getattr(clip, "text_pool_type", "argmax") == "eos" and getattr(clip, "text_eos_id", None) is not None:
+        return (tokens == clip.text_eos_id).int().argmax(-1)
+    return tokens.argmax(-1)
+
+
+def text_features(clip: open_clip.CLIP, tokens: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """tokens: (B, L) -> (f_l (B, K, D) L2-normalised per token, mask (B, K) True up to EOT)."""
+    if clip.attn_mask is None:
+        raise TypeError("per-token text features need CLIP's causal text mask")
+    k = min(k, tokens.shape[1])
+    eot = _text_eot(clip, tokens)  # (B,)
+    tokens = tokens[:, :k]  # causal: the first K outputs see only the first K tokens
+    cast = clip.transformer.get_cast_dtype()
+    x = clip.token_embedding(tokens).to(cast) + clip.positional_embedding[:k].to(cast)  # (B, K, C)
+    mask = clip.attn_mask[:k, :k]
+    if clip.transformer.batch_first:
+        x = clip.transformer(x, attn_mask=mask)
+    else:
+        x = clip.transformer(x.transpose(0, 1), attn_mask=mask).transpose(0, 1)
+    x = clip.ln_final(x)
+    proj = clip.text_projection
+    x = proj(x) if isinstance(proj, nn.Linear) else x @ proj  # (B, K, D)
+    real = torch.arange(k, device=tokens.device)[None] <= eot[:, None]  # (B, K)
+    return F.normalize(x, dim=-1), real
+
+
+def _scratch_patch(image_size: int) -> int:
+    """Patch 16 at 224 px, scaled with the image: the divisor of image_size nearest 16 * S / 224."""
+    want = SCRATCH_VIT["patch_at_224"] * image_size / 224
+    divisors = [p for p in range(1, image_size + 1) if image_size % p == 0]
+    return min(divisors, key=lambda p: (abs(p - want), -p))
+
+
+def scratch_vision_tower(image_size: int, feature_dim: int) -> VisionTransformer:
+    """The no_clip_vision tower, randomly initialised, as an open_clip VisionTransformer so that the
+    same explicit forward (and FLOP count) applies."""
+    return VisionTransformer(
+        image_size=image_size,
+        patch_size=_scratch_patch(image_size),
+        width=SCRATCH_VIT["width"],
+        layers=SCRATCH_VIT["layers"],
+        heads=SCRATCH_VIT["heads"],
+        mlp_ratio=SCRATCH_VIT["mlp_ratio"],
+        output_dim=feature_dim,
+    )
+
+
+class Encoder(nn.Module):
+    """One CLIP (image tower, or a scratch ViT in its place, and text tower) with OTTER's readouts.
+
+    Attributes: ``name``, ``feature_dim`` D, ``grid`` (h, w), ``image_size`` S, ``text_tokens`` K,
+    ``readout``, ``vision_trainable`` / ``text_trainable`` / ``trainable``, ``weights_id``."""
+
+    def __init__(
+        self,
+        clip: open_clip.CLIP,
+        tokenizer: Callable[[list[str]], torch.Tensor],
+        name: str,
+        readout: str = "attn",
+        text_tokens: int = 15,
+        finetune: bool = False,
+        scratch_visual: VisionTransformer | None = None,
+    ):
+        super().__init__()
+        if readout not in READOUTS:
+            raise ValueError(f"readout={readout!r}: use one of {', '.join(READOUTS)}")
+        visual = scratch_visual if scratch_visual is not None else clip.visual
+        _check_tower(visual)
+        pcfg = getattr(clip.visual, "preprocess_cfg", None) or {}
+        self.clip = clip
+        self.scratch_visual = scratch_visual
+        if scratch_visual is not None:
+            clip.visual = None  # the CLIP image tower is neither used nor stored
+        self.tokenizer = tokenizer
+        self.name = name
+        self.readout = "out" if scratch_visual is not None else readout  # a fresh ViT has no ClearCLIP prior
+        self.text_tokens = text_tokens
+        self.feature_dim = int(visual.proj.shape[1])
+        proj = clip.text_projection
+        text_dim = proj.out_features if isinstance(proj, nn.Linear) else int(proj.shape[1])
+        if text_dim != self.feature_dim:
+            raise ValueError(f"image features are {self.feature_dim}-d but text features {text_dim}-d")
+        self.grid = tuple(int(g) for g in visual.grid_size)
+        self.image_size = int(visual.image_size[0])
+        self.register_buffer("mean", torch.tensor(pcfg.get("mean", OPENAI_MEAN)).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(pcfg.get("std", OPENAI_STD)).view(1, 3, 1, 1), persistent=False)
+        self.vision_trainable = finetune or scratch_visual is not None
+        self.text_trainable = finetune
+        for q in clip.parameters():
+            q.requires_grad_(finetune)
+        clip.logit_scale.requires_grad_(False)  # unused by OTTER's readouts
+        if getattr(clip, "logit_bias", None) is not None:
+            clip.logit_bias.requires_grad_(False)
+        if scratch_visual is not None:
+            scratch_visual.requires_grad_(True)
+        if not self.trainable:
+            self.eval()
+        self._weights_id: str | None = None
+
+    @property
+    def trainable(self) -> bool:
+        return self.vision_trainable or self.text_trainable
+
+    @property
+    def visual(self) -> VisionTransformer:
+        return self.scratch_visual if self.scratch_visual is not None else self.clip.visual
+
+    def train(self, mode: bool = True) -> Encoder:
+        """Frozen towers stay in eval mode whatever the policy does."""
+        super().train(mode)
+        if not self.text_trainable:
+            self.clip.eval()
+        if self.vision_trainable and self.scratch_visual is None:
+            self.clip.visual.train(mode)
+        return self
+
+    def preprocess(self, images: torch.Tensor) -> torch.Tensor:
+        """uint8 (B, H, W, 3), or float in [0, 1] as (B, H, W, 3) or (B, 3, H, W) -> (B, 3, S, S)
+        normalised with the model's mean/std. Non-square frames are centre-cropped, then resized."""
+        if images.dim() != 4:
+            raise ValueError(f"images must be 4-D (B, H, W, 3) or (B, 3, H, W), got {tuple(images.shape)}")
+        if images.dtype == torch.uint8:
+            if images.shape[-1] != 3:
+                raise ValueError(f"uint8 images must be channels-last (B, H, W, 3), got {tuple(images.shape)}")
+            x = images.permute(0, 3, 1, 2).float() / 255.0
+        elif images.shape[-1] == 3 and images.shape[1] != 3:
+            x = images.permute(0, 3, 1, 2).float()
+        elif images.shape[1] == 3:
+            x = images.float()
+        else:
+            raise ValueError(f"images need 3 channels, got {tuple(images.shape)}")
+        x = x.to(self.mean.device)
+        h, w = x.shape[-2:]
+        if h != w:
+            s = min(h, w)
+            top, left = (h - s) // 2, (w - s) // 2
+            x = x[..., top : top + s, left : left + s]
+        if x.shape[-1] != self.image_size:
+            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True,
+                              align_corners=False)
+        return (x - self.mean) / self.std  # (B, 3, S, S)
+
+    def encode_image(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
+        """uint8 frames (B, H, W, 3) are preprocessed here; float (B, 3, S, S) input is taken as already
+        preprocessed (e.g. augmented by the feature cache). -> {"patches": (B, N, D), "cls": (B, D)}."""
+        if images.dtype == torch.uint8 or images.shape[1] != 3 or images.shape[-1] != self.image_size:
+            images = self.preprocess(images)
+        return vision_features(self.visual, images, self.readout)
+
+    def tokenize(self, texts: list[str]) -> torch.Tensor:
+        if isinstance(texts, str):
+            texts = [texts]
+        return self.tokenizer(list(texts)).to(self.clip.token_embedding.weight.device)
+
+    def encode_text(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        """B instructions -> (f_l (B, K, D), mask (B, K) bool)."""
+        return text_features(self.clip, self.tokenize(texts), self.text_tokens)
+
+    def flops_per_image(self) -> int:
+        """FLOPs (2 per multiply-accumulate, open_clip's profile convention) of one image tower pass."""
+        from otter_exp.models.flops import vision_tower_flops
+
+        return vision_tower_flops(self.visual)
+
+    @property
+    def weights_id(self) -> str:
+        """Stable hash of everything that determines the features: architecture, weights, readout, K
+        and image size. A feature cache keyed by it is never reused across any of these."""
+        if self._weights_id is None:
+            h = hashlib.sha256()
+            h.update(f"{type(self.clip).__name__}|{self.readout}|{self.text_tokens}|{self.image_size}".encode())
+            for name, t in self.state_dict().items():
+                t = t.detach().cpu().contiguous()
+                h.update(f"{name}:{tuple(t.shape)}:{t.dtype}".encode())
+                h.update(t.view(-1).view(torch.uint8).numpy().tobytes())
+            self._weights_id = h.hexdigest()[:16]
+        return self._weights_id
+
+
+# --------------------------------------------------------------------------------- weights
+
+NO_WEIGHTS_HELP = (
+    "pretrained weights for {model!r} ({pretrained!r}) cannot be had offline. Provide them one of these "
+    "ways: encoder.pretrained=/path/to/checkpoint (open_clip .bin/.pt/.safetensors or OpenAI .pt); "
+    "encoder.cache_dir=/path/to/an/open_clip/or/hf/cache holding the download; "
+    "or encoder.pretrained=none for random init (tests, FLOP counting)."
+)
+
+
+@contextlib.contextmanager
+def _hub_offline():
+    """No network retries: open_clip's hub lookup otherwise retries for ~46 s before failing."""
+    old_env = os.environ.get("HF_HUB_OFFLINE")
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    try:
+        from huggingface_hub import constants
+    except ImportError:  # pragma: no cover - open_clip installs it
+        constants = None
+    old = getattr(constants, "HF_HUB_OFFLINE", None)
+    if constants is not None:
+        constants.HF_HUB_OFFLINE = True
+    try:
+        yield
+    finally:
+        if constants is not None:
+            constants.HF_HUB_OFFLINE = old
+        if old_env is None:
+            os.environ.pop("HF_HUB_OFFLINE", None)
+        else:
+            os.environ["HF_HUB_OFFLINE"] = old_env
+
+
+def load_open_clip(model: str, pretrained: str = "openai", cache_dir: str | None = None) -> open_clip.CLIP:
+    """An open_clip CLIP from a tag, a local checkpoint file, or "none" (random init); fails at once."""
+    if pretrained in (None, "", "none"):
+        return open_clip.create_model(model, pretrained=None)
+    if os.path.isfile(pretrained):
+        try:
+            return open_clip.create_model(model, pretrained=pretrained)
+        except Exception as first:  # maybe an OpenAI TorchScript archive
+            try:
+                clip = open_clip.load_openai_model(pretrained, precision="fp32", device="cpu")
+            except Exception:
+                raise RuntimeError(f"cannot load checkpoint {pretrained!r} into {model}: {first}") from first
+            return clip
+    tag = open_clip.get_pretrained_cfg(model, pretrained)
+    if not tag:
+        raise ValueError(
+            f"encoder.pretrained={pretrained!r} is neither a file nor a tag of {model} "
+            f"(tags: {', '.join(open_clip.list_pretrained_tags_by_model(model))}); use none for random init"
+        )
+    try:
+        with _hub_offline():
+            return open_clip.create_model(
+                model, pretrained=pretrained, cache_dir=cache_dir, force_quick_gelu=bool(tag.get("quick_gelu"))
+            )
+    except Exception as err:
+        raise RuntimeError(NO_WEIGHTS_HELP.format(model=model, pretrained=pretrained)) from err
+
+
+def _get(cfg: Any, key: str, default: Any = None) -> Any:
+    return cfg.get(key, default) if isinstance(cfg, dict) else getattr(cfg, key, default)
+
+
+def build_encoder(enc_cfg: Any, ablation_cfg: Any = None) -> Encoder:
+    """EncoderConfig (+ AblationConfig) -> Encoder; see the module docstring for the kinds."""
+    kind = _get(enc_cfg, "kind", "open_clip")
+    scratch = kind == "scratch_vit" or _get(ablation_cfg, "vision", "clip") == "scratch_vit"
+    finetune = bool(_get(ablation_cfg, "finetune_encoder", False))
+    if scratch and finetune:
+        raise ValueError("no_clip_vision and finetune_clip are exclusive")
+    if kind == "embedded":
+        from otter_exp.models.embedded import load_embedded
+
+        clip, tokenizer = load_embedded(enc_cfg)
+    elif kind in ("open_clip", "scratch_vit"):
+        model = _get(enc_cfg, "model")
+        clip = load_open_clip(model, _get(enc_cfg, "pretrained", "openai"), _get(enc_cfg, "cache_dir"))
+        tokenizer = open_clip.get_tokenizer(model)
+    else:
+        raise ValueError(f"encoder.kind={kind!r}: use open_clip, embedded or scratch_vit")
+    image_size = int(_get(enc_cfg, "image_size", clip.visual.image_size[0]))
+    scratch_visual = None
+    if scratch:
+        scratch_visual = scratch_vision_tower(image_size, int(clip.visual.proj.shape[1]))
+    elif image_size != clip.visual.image_size[0]:
+        raise ValueError(f"encoder.image_size={image_size} but {_get(enc_cfg, 'model')} takes "
+                         f"{clip.visual.image_size[0]} px")
+    enc = Encoder(
+        clip,
+        tokenizer,
+        name=str(_get(enc_cfg, "name", _get(enc_cfg, "model"))) + ("+scratch_vit" if scratch else ""),
+        readout=_get(enc_cfg, "readout", "attn"),
+        text_tokens=int(_get(enc_cfg, "text_tokens", 15)),
+        finetune=finetune,
+        scratch_visual=scratch_visual,
+    )
+    want = _get(enc_cfg, "feature_dim")
+    if want is not None and int(want) != enc.feature_dim:
+        raise ValueError(f"encoder.feature_dim={want} but the model gives {enc.feature_dim}-d features")
+    return enc

@@ -1,0 +1,629 @@
+"""The OTTER policy: text-aware extraction -> per-camera pooling -> causal transformer -> action chunks.
+
+Every ablation of the paper is a switch of this one model (``AblationConfig``):
+``fusion`` otter (Eq. 4) | dfp (vision and text pooled separately, f_v + PE straight into the camera
+pooler) | dfp_cls (CLIP's CLS token, a one-token set, into the camera pooler) | xattn (learned
+cross-attention f_l -> f_v + PE in place of Eq. 4); ``use_fe`` / ``use_fl`` drop the proprio token f_e /
+the pooled text token f'_l; ``vision=scratch_vit`` and ``finetune_encoder`` make the encoder trainable.
+The step token is the concatenation [camera tokens in ``cameras`` order, f'_l, f_e], so its width
+(704 in the paper: 2 x 256 + 128 + 64) follows from which parts are present.
+
+API (LeRobot style)
+-------------------
+``OtterPolicy(policy_cfg, ablation_cfg, feature_dim, cameras, grid=(h, w), encoder=None,
+proprio_dim=10, action_dim=10)``. ``encoder`` (an ``encoders.Encoder``) is needed only to turn raw
+pixels or instruction strings into features; it is required when it is trainable.
+
+``forward(batch) -> (loss, info)``, batch a dict or TensorDict (nested keys as tuples) with
+- per camera, EITHER cached features ``("patches", cam)`` (B, T, N, D) float/fp16 (``("cls", cam)``
+  (B, T, D) for dfp_cls) OR ``("pixels", cam)`` uint8 (B, T, H, W, 3), required when the encoder is
+  trainable (finetune_clip, no_clip_vision);
+- ``"text"`` (B, K, D) with optional ``"text_mask"`` (B, K) bool (True = real token), OR
+  ``"instruction"`` (B strings), encoded by the policy's encoder;
+- ``"proprio"`` (B, T, 10) raw ee pose; ``"action_chunk"`` (B, T, H, 10) raw delta targets;
+- optional ``"chunk_mask"`` (B, T, H) bool (False: target past the episode's end) and ``"step_mask"``
+  (B, T) bool (False: padded context step; padding may sit on either side, positions count valid
+  steps only). loss = L1 in normalised action space (gripper included) over valid entries; info holds
+  0-d detached tensors: loss, l1_pos, l1_rot, l1_grip and tau/<cam> (otter fusion).
+Normalisation: ``set_stats({"action": {"mean", "std"}, "proprio": {"mean", "std"}})`` (each (10,),
+array-like) fills buffers that are saved with the checkpoint; std is clamped to >= 1e-3.
+
+``predict_action_chunk(obs) -> (B, H, 10)``: stateless; obs has the forward keys (targets not needed)
+with a time axis (B, T', ...) or without one (a single step); returns the un-normalised deltas, relative
+to the ee pose of the latest valid step, that the model predicts at that step.
+
+Closed loop (batched over environments; call ``eval()`` first):
+- ``reset(instructions=None, done=None, text=None, text_mask=None, naive=False)`` starts episodes for
+  all rows, or only for rows where ``done`` (B,) is True. The instruction is encoded here, once per
+  episode; text may instead come as features, or from the first observation.
+- ``select_action(obs) -> (B, 10)``: obs holds one step: per camera ``("pixels", cam)`` (B, H, W, 3)
+  uint8 or ``("patches", cam)`` (B, N, D) / ``("cls", cam)`` (B, D), and ``"proprio"`` (B, 10).
+  Each frame is encoded once; its step token enters a left-aligned window of the last T tokens and the
+  transformer advances by one token with a KV cache. Absolute time embeddings count positions from the
+  window's start, so once the window is full every slide changes every step's position: the cache
+  cannot survive a slide exactly, and the window is then recomputed from the cached step tokens (the
+  encoder, extraction and pooling never rerun), only on steps that need a chunk. Chunks are blended
+  by ``ensemble.TemporalEnsembler`` (exec_horizon, ensemble mode and k from the policy config).
+- ``act(obs)`` is ``select_action``. With ``reset(..., naive=True)`` the same calls take the naive path
+  of the public OTTER code: re-encode the instruction every step and rerun extraction, pooling and the
+  whole window; its actions equal the incremental path's within float tolerance.
+
+Checkpoints: ``checkpoint_state()`` -> {"format", "arch" (JSON), "encoder" (JSON: name, weights_id),
+"weights" {name: tensor}} holds trainable weights and the normalisation buffers only, never a frozen
+encoder's weights. It loads with ``torch.load(weights_only=True)``; ``checkpoint.save_state`` also writes
+it as safetensors. ``load_checkpoint_state(state)`` refuses another architecture or encoder with a
+message naming what differs.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from torch import nn
+
+from otter_exp import geometry
+from otter_exp.models.ensemble import TemporalEnsembler
+from otter_exp.models.extraction import CrossAttentionFusion, TextAwareExtraction, sincos_pos_embed
+from otter_exp.models.pooling import AttentionPooling
+from otter_exp.models.transformer import CausalTransformer
+
+CHECKPOINT_FORMAT = "otter-policy/1"
+FUSIONS = ("otter", "dfp", "dfp_cls", "xattn")
+
+
+def lookup(batch: Any, key: str | tuple[str, ...], default: Any = None) -> Any:
+    """batch[key] for dicts (flat tuple keys or nested) and TensorDicts; ``default`` when absent."""
+    try:
+        return batch[key]
+    except (KeyError, TypeError):
+        pass
+    if isinstance(key, tuple):
+        node = batch
+        for part in key:
+            try:
+                node = node[part]
+            except (KeyError, TypeError):
+                return default
+        return node
+    return default
+
+
+def as_strings(x: Any) -> list[str]:
+    """Instructions as a list of str from a str, a list, or a TensorDict non-tensor stack."""
+    if isinstance(x, str):
+        return [x]
+    if hasattr(x, "tolist"):
+        x = x.tolist()
+    if not all(isinstance(s, str) for s in x):
+        raise TypeError("instructions must be strings")
+    return list(x)
+
+
+class _Episode:
+    """Closed-loop state of a batch of environments (see the module docstring)."""
+
+    def __init__(self, batch: int, naive: bool):
+        self.batch, self.naive = batch, naive
+        self.n: torch.Tensor | None = None  # (B,) valid steps in the window
+        self.text: tuple[torch.Tensor, torch.Tensor] | None = None  # (B, K, D), (B, K)
+        self.text_token: torch.Tensor | None = None  # (B, tw) pooled f'_l (incremental path)
+        self.text_stale: torch.Tensor | None = None  # (B,) rows whose text comes from the next obs
+        self.instructions: list[str] | None = None
+        self.tokens: torch.Tensor | None = None  # (B, T, W) step tokens (incremental)
+        self.caches: list | None = None  # per layer (k, v) (B, h, T, hd)
+        self.cache_len: torch.Tensor | None = None  # (B,) cached positions valid for this window
+        self.latest: torch.Tensor | None = None  # (B, W) transformer output of the newest step
+        self.frames: dict[str, torch.Tensor] = {}  # naive: cam -> (B, T, ...) features
+        self.proprio: torch.Tensor | None = None  # naive: (B, T, 10)
+
+
+def push(buf: torch.Tensor, value: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """Append value (B, ...) to the left-aligned window buf (B, T, ...) holding n (B,) entries;
+    a full row drops its oldest entry."""
+    t = buf.shape[1]
+    full = (n >= t).view(-1, *([1] * (buf.dim() - 1)))
+    buf = torch.where(full, torch.roll(buf, -1, dims=1), buf)
+    rows = torch.arange(buf.shape[0], device=buf.device)
+    buf = buf.clone()
+    buf[rows, n.clamp(max=t - 1)] = value.to(buf.dtype)
+    return buf
+
+
+class OtterPolicy(nn.Module):
+    def __init__(
+        self,
+        policy_cfg: Any,
+        ablation_cfg: Any,
+        feature_dim: int,
+        cameras: list[str],
+        grid: tuple[int, int] = (16, 16),
+        encoder: nn.Module | None = None,
+        proprio_dim: int = 10,
+        action_dim: int = 10,
+    ):
+        super().__init__()
+        p, a = policy_cfg, ablation_cfg
+        if a.fusion not in FUSIONS:
+            raise ValueError(f"ablation.fusion={a.fusion!r}: use one of {', '.join(FUSIONS)}")
+        cameras = list(cameras)
+        if not cameras or len(set(cameras)) != len(cameras):
+            raise ValueError(f"cameras must be distinct and at least one, got {cameras}")
+        for cam in cameras:
+            if not cam.isidentifier():
+                raise ValueError(f"camera name {cam!r} must be a Python identifier")
+        needs_trainable = a.vision == "scratch_vit" or a.finetune_encoder
+        if needs_trainable and (encoder is None or not encoder.trainable):
+            raise ValueError(
+                f"ablation {a.name!r} trains the encoder: pass a trainable encoder "
+                "(build_encoder(enc_cfg, ablation_cfg))"
+            )
+        if encoder is not None:
+            if encoder.feature_dim != feature_dim or tuple(encoder.grid) != tuple(grid):
+                raise ValueError(
+                    f"encoder gives {encoder.feature_dim}-d features on a {tuple(encoder.grid)} grid, "
+                    f"the policy was built for {feature_dim}-d on {tuple(grid)}"
+                )
+        self.policy_cfg, self.ablation_cfg = p, a
+        self.fusion, self.use_fl, self.use_fe = a.fusion, bool(a.use_fl), bool(a.use_fe)
+        self.cameras, self.grid, self.feature_dim = cameras, tuple(grid), feature_dim
+        self.horizon, self.context, self.action_dim = p.horizon, p.context, action_dim
+        self.proprio_dim = proprio_dim
+        self.encoder = encoder
+        d = feature_dim
+
+        def pooler(width: int) -> AttentionPooling:
+            return AttentionPooling(d, width, p.pool_readouts, p.pool_heads, p.pool_blocks, p.pool_mlp, p.dropout)
+
+        if self.fusion == "otter":
+            self.extract = nn.ModuleDict(
+                {c: TextAwareExtraction(d, self.grid, p.tau_init, p.pos_embed) for c in cameras}
+            )
+        elif self.fusion == "xattn":
+            self.extract = nn.ModuleDict(
+                {c: CrossAttentionFusion(d, self.grid, p.pool_heads, p.pos_embed) for c in cameras}
+            )
+        else:
+            self.extract = None
+        if self.fusion == "dfp":
+            self.register_buffer("patch_pos", sincos_pos_embed(d, self.grid, p.pos_embed), persistent=False)
+        self.vision_pool = nn.ModuleDict({c: pooler(p.vision_pool_width) for c in cameras})
+        self.text_pool = pooler(p.text_pool_width) if self.use_fl else None
+        self.proprio_embed = nn.Linear(proprio_dim, p.proprio_width) if self.use_fe else None
+        width = sum(m.out_dim for m in self.vision_pool.values())
+        width += self.text_pool.out_dim if self.use_fl else 0
+        width += p.proprio_width if self.use_fe else 0
+        self.token_width = width
+        self.transformer = CausalTransformer(width, p.n_layers, p.n_heads, p.mlp_dim, p.context, p.dropout)
+        self.head = nn.Linear(width, p.horizon * action_dim)
+        self.register_buffer("action_mean", torch.zeros(action_dim))
+        self.register_buffer("action_std", torch.ones(action_dim))
+        self.register_buffer("proprio_mean", torch.zeros(proprio_dim))
+        self.register_buffer("proprio_std", torch.ones(proprio_dim))
+        self.ensembler = TemporalEnsembler(p.horizon, p.exec_horizon, p.ensemble, p.ensemble_k)
+        self._episode: _Episode | None = None
+
+    # ----------------------------------------------------------------- bookkeeping
+    @property
+    def needs_text(self) -> bool:
+        return self.use_fl or self.fusion in ("otter", "xattn")
+
+    @property
+    def frame_key(self) -> str:
+        return "cls" if self.fusion == "dfp_cls" else "patches"
+
+    def set_stats(self, stats: Mapping[str, Mapping[str, Any]]) -> None:
+        for name in ("action", "proprio"):
+            if name not in stats or "mean" not in stats[name] or "std" not in stats[name]:
+                raise KeyError(f"stats must hold {name!r} with 'mean' and 'std' (LeRobot layout)")
+            mean = torch.as_tensor(stats[name]["mean"], dtype=torch.float32).flatten()
+            std = torch.as_tensor(stats[name]["std"], dtype=torch.float32).flatten()
+            buf_mean, buf_std = getattr(self, f"{name}_mean"), getattr(self, f"{name}_std")
+            if mean.shape != buf_mean.shape or std.shape != buf_std.shape:
+                raise ValueError(f"{name} stats must be {tuple(buf_mean.shape)}, got {tuple(mean.shape)}")
+            buf_mean.copy_(mean)
+            buf_std.copy_(std.clamp_min(1e-3))
+
+    def parameter_breakdown(self) -> dict[str, int]:
+        """Trainable parameters by part (the paper's Table 4 layout plus any trainable encoder)."""
+        parts = {
+            "transformer": self.transformer,
+            "action_head": self.head,
+            "proprio": self.proprio_embed,
+            "vision_pooling": self.vision_pool,
+            "text_pooling": self.text_pool,
+            "temperatures" if self.fusion == "otter" else "xattn_fusion": self.extract,
+            "encoder": self.encoder,
+        }
+        out = {}
+        for name, mod in parts.items():
+            if mod is not None:
+                out[name] = sum(q.numel() for q in mod.parameters() if q.requires_grad)
+        return out
+
+    # ----------------------------------------------------------------- features
+    def _grad_ctx(self, part: str):
+        trainable = self.encoder is not None and getattr(self.encoder, f"{part}_trainable")
+        return torch.enable_grad() if trainable and torch.is_grad_enabled() else torch.no_grad()
+
+    def _encode_text(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.encoder is None:
+            raise ValueError("instruction strings need an encoder; pass text features as 'text' instead")
+        with self._grad_ctx("text"):
+            f_l, mask = self.encoder.encode_text(instructions)
+        return f_l, mask
+
+    def _text(self, batch: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """-> (f_l (B, K, D), mask (B, K)) from "text" features or "instruction" strings; None if absent."""
+        text = lookup(batch, "text")
+        if text is not None:
+            mask = lookup(batch, "text_mask")
+            if mask is None:
+                mask = torch.ones(text.shape[:2], dtype=torch.bool, device=text.device)
+            return text.float(), mask.bool()
+        instr = lookup(batch, "instruction")
+        if instr is not None:
+            return self._encode_text(as_strings(instr))
+        return None
+
+    def _frames(self, batch: Any, lead: int) -> dict[str, torch.Tensor]:
+        """cam -> features (*lead, N, D) or (*lead, D) for dfp_cls; ``lead`` leading axes (1 or 2)."""
+        out = {}
+        trainable = self.encoder is not None and self.encoder.vision_trainable
+        for cam in self.cameras:
+            feat = None if trainable else lookup(batch, (self.frame_key, cam))
+            if feat is None:
+                pix = lookup(batch, ("pixels", cam))
+                if pix is None:
+                    need = "raw ('pixels', cam) (the encoder is trainable)" if trainable else (
+                        f"('{self.frame_key}', cam) features or ('pixels', cam) images"
+                    )
+                    raise KeyError(f"camera {cam!r}: the batch must carry {need}")
+                if self.encoder is None:
+                    raise ValueError(f"camera {cam!r}: raw pixels need an encoder")
+                shape = pix.shape[:lead]
+                with self._grad_ctx("vision"):
+                    enc = self.encoder.encode_image(pix.flatten(0, lead - 1))
+                feat = enc[self.frame_key]
+                feat = feat.view(*shape, *feat.shape[1:])
+            out[cam] = feat.float()
+        return out
+
+    def _text_token(self, text: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor | None:
+        if not self.use_fl:
+            return None
+        return self.text_pool(*text)  # (B, tw)
+
+    def _tokens(
+        self,
+        frames: dict[str, torch.Tensor],
+        text: tuple[torch.Tensor, torch.Tensor] | None,
+        text_token: torch.Tensor | None,
+        proprio: torch.Tensor,
+    ) -> torch.Tensor:
+        """frames: cam -> (B, T, N, D) or (B, T, D); text: (B, K, D), (B, K); text_token: (B, tw);
+        proprio: (B, T, 10) raw -> step tokens (B, T, W)."""
+        b, t = proprio.shape[:2]
+        parts = []
+        if self.extract is not None:
+            f_l, mask = text
+            k = f_l.shape[1]
+            f_l = f_l[:, None].expand(b, t, *f_l.shape[1:]).reshape(b * t, k, -1)  # (B*T, K, D)
+            mask = mask[:, None].expand(b, t, k).reshape(b * t, k)  # (B*T, K)
+        for cam in self.cameras:
+            feat = frames[cam].flatten(0, 1)  # (B*T, N, D) or (B*T, D)
+            if self.fusion == "dfp_cls":
+                tok = self.vision_pool[cam](feat[:, None])  # one-token set
+            elif self.fusion == "dfp":
+                tok = self.vision_pool[cam](feat + self.patch_pos)
+            else:
+                f_vl = self.extract[cam](f_l, feat)  # (B*T, K, D)
+                tok = self.vision_pool[cam](f_vl, mask)
+            parts.append(tok.view(b, t, -1))
+        if self.use_fl:
+            parts.append(text_token[:, None].expand(b, t, -1))
+        if self.use_fe:
+            parts.append(self.proprio_embed((proprio - self.proprio_mean) / self.proprio_std))
+        return torch.cat(parts, dim=-1)  # (B, T, W)
+
+    def _window(self, batch: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """Batch with a time axis -> (normalised predictions (B, T, H, A), step_mask (B, T))."""
+        proprio = lookup(batch, "proprio")
+        if proprio is None or proprio.dim() != 3 or proprio.shape[-1] != self.proprio_dim:
+            raise ValueError(f"'proprio' must be (B, T, {self.proprio_dim})")
+        b, t = proprio.shape[:2]
+        step_mask = lookup(batch, "step_mask")
+        step_mask = torch.ones(b, t, dtype=torch.bool, device=proprio.device) if step_mask is None else step_mask
+        text = self._text(batch) if self.needs_text else None
+        if self.needs_text and text is None:
+            raise KeyError("the batch must carry 'text' features or 'instruction' strings")
+        tokens = self._tokens(self._frames(batch, 2), text, self._text_token(text), proprio.float())
+        h, _ = self.transformer(tokens, step_mask.bool())
+        return self.head(h).view(b, t, self.horizon, self.action_dim), step_mask.bool()
+
+    # ----------------------------------------------------------------- training
+    def forward(self, batch: Any) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        pred, step_mask = self._window(batch)  # (B, T, H, A)
+        target = lookup(batch, "action_chunk")
+        if target is None or target.shape != pred.shape:
+            got = None if target is None else tuple(target.shape)
+            raise ValueError(f"'action_chunk' must be {tuple(pred.shape)}, got {got}")
+        target = (target.float() - self.action_mean) / self.action_std
+        mask = step_mask[..., None].expand(pred.shape[:3])  # (B, T, H)
+        chunk_mask = lookup(batch, "chunk_mask")
+        if chunk_mask is not None:
+            mask = mask & chunk_mask.bool()
+        err = (pred - target).abs() * mask[..., None]  # (B, T, H, A)
+        count = mask.sum().clamp(min=1)
+        loss = err.sum() / (count * self.action_dim)
+        info = {
+            "loss": loss.detach(),
+            "l1_pos": err[..., :3].sum().detach() / (count * 3),
+            "l1_rot": err[..., 3:9].sum().detach() / (count * 6),
+            "l1_grip": err[..., 9:].sum().detach() / count,
+        }
+        if self.fusion == "otter":
+            for cam, ext in self.extract.items():
+                info[f"tau/{cam}"] = ext.tau.detach()
+        return loss, info
+
+    # ----------------------------------------------------------------- open-loop inference
+    def unnormalize_action(self, a: torch.Tensor) -> torch.Tensor:
+        return a * self.action_std + self.action_mean
+
+    @torch.no_grad()
+    def predict_action_chunk(self, obs: Any) -> torch.Tensor:
+        proprio = lookup(obs, "proprio")
+        if proprio is not None and proprio.dim() == 2:
+            obs = _add_time_axis(obs, self)
+        pred, step_mask = self._window(obs)  # (B, T, H, A)
+        b, t = step_mask.shape
+        last = (step_mask.long() * torch.arange(1, t + 1, device=pred.device)).argmax(1)  # (B,)
+        return self.unnormalize_action(pred[torch.arange(b, device=pred.device), last])
+
+    # ----------------------------------------------------------------- closed loop
+    def reset(
+        self,
+        instructions: list[str] | None = None,
+        done: torch.Tensor | None = None,
+        text: torch.Tensor | None = None,
+        text_mask: torch.Tensor | None = None,
+        naive: bool = False,
+    ) -> None:
+        ep = self._episode
+        if done is not None and ep is not None and ep.naive == naive:
+            done = done.bool().to(self.action_mean.device)
+            if done.shape != (ep.batch,):
+                raise ValueError(f"done must be ({ep.batch},), got {tuple(done.shape)}")
+        else:
+            batch = len(instructions) if instructions is not None else (None if text is None else text.shape[0])
+            if batch is None and done is not None:
+                batch = done.shape[0]
+            self._episode = ep = _Episode(batch or 0, naive)
+            done = None
+        if ep.n is not None and done is not None:
+            ep.n = torch.where(done, 0, ep.n)
+            if ep.cache_len is not None:
+                ep.cache_len = torch.where(done, 0, ep.cache_len)
+            ep.latest = None
+            self.ensembler.reset(ep.batch, self.action_mean, done)
+        if not self.needs_text:
+            return
+        if instructions is not None:
+            instructions = as_strings(instructions)
+            if ep.naive:
+                ep.instructions = instructions
+                return
+            rows = done if done is not None else None
+            if rows is not None:
+                instructions = [s for s, r in zip(instructions, rows.tolist()) if r]
+            self._set_text(self._encode_text(instructions), rows)
+        elif text is not None:
+            mask = torch.ones(text.shape[:2], dtype=torch.bool, device=text.device) if text_mask is None else text_mask
+            self._set_text((text.float(), mask.bool()), done)
+        elif ep.text is not None and done is not None:
+            ep.text_stale = done if ep.text_stale is None else ep.text_stale | done
+
+    def _set_text(self, text: tuple[torch.Tensor, torch.Tensor], rows: torch.Tensor | None) -> None:
+        """Cache f_l and f'_l for all rows (rows=None) or scatter a subset's (text has rows.sum() rows)."""
+        ep = self._episode
+        token = self._text_token(text)
+        if rows is None or ep.text is None:
+            ep.text, ep.text_token = text, token
+            ep.batch = ep.batch or text[0].shape[0]
+        else:
+            if text[0].shape[1:] != ep.text[0].shape[1:]:
+                raise ValueError("text features changed shape between episodes")
+            f_l, mask = ep.text[0].clone(), ep.text[1].clone()
+            f_l[rows], mask[rows] = text[0], text[1]
+            ep.text = (f_l, mask)
+            if token is not None:
+                t = ep.text_token.clone()
+                t[rows] = token
+                ep.text_token = t
+        ep.text_stale = None if rows is None or ep.text_stale is None else ep.text_stale & ~rows
+
+    def _episode_text(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Incremental path: cached text, filled from obs when reset() had none (or rows went stale)."""
+        ep = self._episode
+        if not self.needs_text:
+            return None
+        stale = ep.text is None or (ep.text_stale is not None and bool(ep.text_stale.any()))
+        if stale:
+            new = self._text(obs)
+            if new is None:
+                raise KeyError("no instruction: pass it to reset() or put 'text'/'instruction' in obs")
+            if ep.text is None:
+                self._set_text(new, None)
+            else:
+                rows = ep.text_stale
+                self._set_text((new[0][rows], new[1][rows]), rows)
+        return ep.text
+
+    def _start_state(self, b: int, device: torch.device) -> None:
+        ep = self._episode
+        if ep is None:
+            self._episode = ep = _Episode(b, naive=False)
+        if ep.n is None:
+            ep.batch = b
+            ep.n = torch.zeros(b, dtype=torch.long, device=device)
+            self.ensembler.reset(b, self.action_mean)
+        if ep.batch != b:
+            raise ValueError(f"the episode has {ep.batch} environments, obs has {b}")
+
+    @torch.no_grad()
+    def select_action(self, obs: Any) -> torch.Tensor:
+        ee = lookup(obs, "proprio")
+        if ee is None or ee.dim() != 2:
+            raise ValueError(f"obs['proprio'] must be (B, {self.proprio_dim}) for one step")
+        ee = ee.float()
+        b = ee.shape[0]
+        self._start_state(b, ee.device)
+        need = self.ensembler.needs_chunk()  # (B,)
+        if self._episode.naive:
+            self._naive_observe(obs, ee)
+            if bool(need.any()):
+                self._add_chunk(self._naive_latest(obs), ee, need)
+        else:
+            self._incremental_observe(obs, ee)
+            if bool(need.any()):
+                self._add_chunk(self._incremental_latest(), ee, need)
+        return self.ensembler.act(ee)
+
+    act = select_action
+
+    def _add_chunk(self, h: torch.Tensor, ee: torch.Tensor, rows: torch.Tensor) -> None:
+        """h: (B, W) transformer output of the newest step -> absolute targets into the ensembler."""
+        chunk = self.unnormalize_action(self.head(h).view(-1, self.horizon, self.action_dim))  # (B, H, A)
+        targets = geometry.absolute_target(ee[:, None, :9].expand(-1, self.horizon, -1), chunk)
+        self.ensembler.add(targets, rows)
+
+    def _incremental_observe(self, obs: Any, ee: torch.Tensor) -> None:
+        ep = self._episode
+        text = self._episode_text(obs)
+        frames = {c: f[:, None] for c, f in self._frames(obs, 1).items()}  # (B, 1, ...)
+        token = self._tokens(frames, text, ep.text_token, ee[:, None])[:, 0]  # (B, W)
+        t = self.context
+        if ep.tokens is None:
+            ep.tokens = token.new_zeros(ep.batch, t, token.shape[-1])
+            ep.caches = self.transformer.empty_cache(ep.batch, token)
+            ep.cache_len = torch.zeros_like(ep.n)
+        pos = ep.n.clamp(max=t - 1)  # (B,) slot of the new token
+        slid = ep.n >= t
+        ep.tokens = push(ep.tokens, token, ep.n)
+        ep.n = (ep.n + 1).clamp(max=t)
+        ep.cache_len = torch.where(slid, -1, ep.cache_len)
+        if bool((ep.cache_len == pos).all()):
+            ep.latest = self.transformer.step(token, pos, ep.caches)
+            ep.cache_len = pos + 1
+        else:
+            ep.latest = None
+
+    def _incremental_latest(self) -> torch.Tensor:
+        ep = self._episode
+        if ep.latest is None:
+            valid = torch.arange(self.context, device=ep.n.device)[None] < ep.n[:, None]  # (B, T)
+            h, kv = self.transformer(ep.tokens, valid)
+            ep.latest = h[torch.arange(ep.batch, device=h.device), ep.n - 1]
+            ep.caches = [(k.contiguous(), v.contiguous()) for k, v in kv]
+            ep.cache_len = ep.n.clone()
+        return ep.latest
+
+    def _naive_observe(self, obs: Any, ee: torch.Tensor) -> None:
+        """Naive path: keep each frame's features (encoded once) and proprio in the window."""
+        ep = self._episode
+        frames = self._frames(obs, 1)
+        t = self.context
+        for cam, f in frames.items():
+            if cam not in ep.frames:
+                ep.frames[cam] = f.new_zeros(ep.batch, t, *f.shape[1:])
+            ep.frames[cam] = push(ep.frames[cam], f, ep.n)
+        if ep.proprio is None:
+            ep.proprio = ee.new_zeros(ep.batch, t, ee.shape[-1])
+        ep.proprio = push(ep.proprio, ee, ep.n)
+        ep.n = (ep.n + 1).clamp(max=t)
+
+    def _naive_latest(self, obs: Any) -> torch.Tensor:
+        """Re-encode the instruction, rerun extraction, pooling and the whole window."""
+        ep = self._episode
+        text = None
+        if self.needs_text:
+            text = self._text(obs)
+            if text is None and ep.instructions is not None:
+                text = self._encode_text(ep.instructions)
+            if text is None:
+                raise KeyError("no instruction: pass it to reset() or put 'text'/'instruction' in obs")
+        tokens = self._tokens(ep.frames, text, self._text_token(text), ep.proprio)  # (B, T, W)
+        valid = torch.arange(self.context, device=ep.n.device)[None] < ep.n[:, None]
+        h, _ = self.transformer(tokens, valid)
+        return h[torch.arange(ep.batch, device=h.device), ep.n - 1]
+
+    # ----------------------------------------------------------------- checkpoints
+    def architecture(self) -> dict[str, Any]:
+        p, a = self.policy_cfg, self.ablation_cfg
+        keys = ("n_layers", "n_heads", "mlp_dim", "context", "horizon", "pool_readouts", "pool_heads",
+                "pool_blocks", "pool_mlp", "vision_pool_width", "text_pool_width", "proprio_width", "pos_embed")
+        arch = {k: getattr(p, k) for k in keys}
+        arch.update(fusion=a.fusion, use_fe=bool(a.use_fe), use_fl=bool(a.use_fl), vision=a.vision,
+                    finetune_encoder=bool(a.finetune_encoder), feature_dim=self.feature_dim,
+                    cameras=list(self.cameras), grid=list(self.grid), proprio_dim=self.proprio_dim,
+                    action_dim=self.action_dim, token_width=self.token_width)
+        return arch
+
+    def _saved_names(self) -> list[str]:
+        """State-dict entries a checkpoint holds: everything but the encoder's frozen weights and buffers."""
+        trainable_enc = {n for n, q in self.named_parameters() if n.startswith("encoder.") and q.requires_grad}
+        return [n for n in self.state_dict() if not n.startswith("encoder.") or n in trainable_enc]
+
+    def checkpoint_state(self) -> dict[str, Any]:
+        sd = self.state_dict()
+        weights = {n: sd[n].detach().cpu().contiguous() for n in self._saved_names()}
+        enc = {"name": None, "weights_id": None, "trainable": False}
+        if self.encoder is not None:
+            enc = {"name": self.encoder.name, "weights_id": self.encoder.weights_id,
+                   "trainable": bool(self.encoder.trainable)}
+        return {"format": CHECKPOINT_FORMAT, "arch": json.dumps(self.architecture(), sort_keys=True),
+                "encoder": json.dumps(enc, sort_keys=True), "weights": weights}
+
+    def load_checkpoint_state(self, state: Mapping[str, Any]) -> None:
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"not an OTTER policy checkpoint (format {state.get('format')!r})")
+        theirs, ours = json.loads(state["arch"]), json.loads(json.dumps(self.architecture(), sort_keys=True))
+        diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+        if diff:
+            lines = ", ".join(f"{k}: checkpoint={theirs.get(k)!r} policy={ours.get(k)!r}" for k in diff)
+            raise ValueError(f"checkpoint is for another architecture ({lines})")
+        enc = json.loads(state["encoder"])
+        frozen = self.encoder is not None and not self.encoder.trainable and not enc.get("trainable")
+        if frozen and enc.get("weights_id") and enc["weights_id"] != self.encoder.weights_id:
+            raise ValueError(
+                f"checkpoint was trained on encoder {enc['name']!r} (weights {enc['weights_id']}), "
+                f"this policy has {self.encoder.name!r} (weights {self.encoder.weights_id})"
+            )
+        weights = state["weights"]
+        expected = set(self._saved_names())
+        missing, extra = expected - set(weights), set(weights) - expected
+        if missing or extra:
+            raise ValueError(f"checkpoint weights do not match: missing {sorted(missing)[:5]}, "
+                             f"unexpected {sorted(extra)[:5]}")
+        self.load_state_dict(dict(weights), strict=False)
+
+
+def _add_time_axis(obs: Any, policy: OtterPolicy) -> dict:
+    """A one-step obs (B, ...) as a context of one step (B, 1, ...)."""
+    out: dict[Any, Any] = {"proprio": lookup(obs, "proprio")[:, None]}
+    for key in ("text", "text_mask", "instruction"):
+        val = lookup(obs, key)
+        if val is not None:
+            out[key] = val
+    for cam in policy.cameras:
+        for kind in ("patches", "cls", "pixels"):
+            val = lookup(obs, (kind, cam))
+            if val is not None:
+                out[(kind, cam)] = val[:, None]
+    return out
+
+
+__all__ = ["OtterPolicy", "lookup", "push"]

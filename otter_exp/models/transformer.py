@@ -1,0 +1,138 @@
+"""The causal policy transformer over per-step tokens, with a KV cache for step-by-step inference.
+
+Pre-LN GPT-style blocks (fused q/k/v, output projection, two layer norms, GELU MLP) and a final layer
+norm; time enters once, as a fixed sinusoidal embedding of each step's position in the context window,
+so the module has no parameters beyond the paper's count.
+
+Positions are counted over *valid* steps: with a (B, L) validity mask, the first valid step is
+position 0 whatever padding precedes it, and padded steps are never attended to. This makes a window
+padded on either side compute exactly what the same steps compute unpadded, which is what lets the
+incremental path (``step``) reproduce ``forward`` bit for bit up to float rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+KV = tuple[torch.Tensor, torch.Tensor]  # (B, heads, S, head_dim) keys and values
+
+
+def sinusoidal_embedding(length: int, width: int) -> torch.Tensor:
+    """(length, width) fixed sin-cos table of Vaswani et al.; even channels sin, odd channels cos."""
+    if width % 2:
+        raise ValueError(f"sinusoidal embedding needs an even width, got {width}")
+    pos = torch.arange(length, dtype=torch.float64)[:, None]  # (L, 1)
+    freq = torch.exp(-math.log(10000.0) * torch.arange(0, width, 2, dtype=torch.float64) / width)  # (W/2,)
+    table = torch.zeros(length, width, dtype=torch.float64)
+    table[:, 0::2] = torch.sin(pos * freq)
+    table[:, 1::2] = torch.cos(pos * freq)
+    return table.float()
+
+
+class CausalSelfAttention(nn.Module):
+    def __init__(self, width: int, heads: int, dropout: float):
+        super().__init__()
+        if width % heads:
+            raise ValueError(f"transformer width {width} is not divisible by {heads} heads")
+        self.heads = heads
+        self.qkv = nn.Linear(width, 3 * width)
+        self.o = nn.Linear(width, width)
+        self.dropout = dropout
+
+    def project(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, L, W) -> q, k, v each (B, heads, L, W / heads)."""
+        b, n, w = x.shape
+        qkv = self.qkv(x).view(b, n, 3, self.heads, w // self.heads)  # (B, L, 3, h, hd)
+        q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, h, L, hd)
+        return q, k, v
+
+    def attend(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        # q: (B, h, L, hd); k, v: (B, h, S, hd); mask: (B, 1, L, S) bool, True = attend
+        drop = self.dropout if self.training else 0.0
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=drop)  # (B, h, L, hd)
+        b, h, n, hd = y.shape
+        return self.o(y.transpose(1, 2).reshape(b, n, h * hd))  # (B, L, W)
+
+
+class Block(nn.Module):
+    def __init__(self, width: int, heads: int, mlp_dim: int, dropout: float):
+        super().__init__()
+        self.ln_1 = nn.LayerNorm(width)
+        self.attn = CausalSelfAttention(width, heads, dropout)
+        self.ln_2 = nn.LayerNorm(width)
+        self.mlp = nn.Sequential(nn.Linear(width, mlp_dim), nn.GELU(), nn.Linear(mlp_dim, width))
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, KV]:
+        # x: (B, L, W); mask: (B, 1, L, L)
+        q, k, v = self.attn.project(self.ln_1(x))
+        x = x + self.drop(self.attn.attend(q, k, v, mask))
+        x = x + self.drop(self.mlp(self.ln_2(x)))
+        return x, (k, v)
+
+    def step(self, x: torch.Tensor, pos: torch.Tensor, cache: KV) -> torch.Tensor:
+        """One new token per row. x: (B, 1, W); pos: (B,) slot to write; cache k, v: (B, h, S, hd),
+        updated in place. Slots after ``pos`` are masked, so stale entries there are harmless."""
+        q, k, v = self.attn.project(self.ln_1(x))  # (B, h, 1, hd)
+        ck, cv = cache
+        rows = torch.arange(x.shape[0], device=x.device)
+        ck[rows, :, pos] = k[:, :, 0]
+        cv[rows, :, pos] = v[:, :, 0]
+        slots = torch.arange(ck.shape[2], device=x.device)  # (S,)
+        mask = (slots[None, :] <= pos[:, None])[:, None, None, :]  # (B, 1, 1, S)
+        x = x + self.drop(self.attn.attend(q, ck, cv, mask))
+        return x + self.drop(self.mlp(self.ln_2(x)))
+
+
+class CausalTransformer(nn.Module):
+    """Causal transformer over at most ``context`` steps of width ``width``."""
+
+    def __init__(self, width: int, layers: int, heads: int, mlp_dim: int, context: int, dropout: float = 0.0):
+        super().__init__()
+        self.context = context
+        self.heads = heads
+        self.blocks = nn.ModuleList(Block(width, heads, mlp_dim, dropout) for _ in range(layers))
+        self.ln_f = nn.LayerNorm(width)
+        self.register_buffer("time_embed", sinusoidal_embedding(context, width), persistent=False)
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor | None = None) -> tuple[torch.Tensor, list[KV]]:
+        """x: (B, L, W) step tokens, L <= context; valid: (B, L) bool (None: all valid).
+
+        Returns the outputs (B, L, W) and each layer's keys/values (B, h, L, hd) for a KV cache."""
+        b, n, _ = x.shape
+        if n > self.context:
+            raise ValueError(f"{n} steps exceed the transformer's context of {self.context}")
+        if valid is None:
+            valid = torch.ones(b, n, dtype=torch.bool, device=x.device)
+        pos = (valid.long().cumsum(1) - 1).clamp(min=0)  # (B, L) position among valid steps
+        x = x + self.time_embed[pos].to(x.dtype)
+        causal = torch.ones(n, n, dtype=torch.bool, device=x.device).tril()  # (L, L)
+        eye = torch.eye(n, dtype=torch.bool, device=x.device)
+        # a padded query attends to itself only, so that no softmax row is empty
+        mask = (causal[None] & valid[:, None, :]) | eye[None]  # (B, L, L)
+        mask = mask[:, None]  # (B, 1, L, L)
+        caches = []
+        for blk in self.blocks:
+            x, kv = blk(x, mask)
+            caches.append(kv)
+        return self.ln_f(x), caches
+
+    def empty_cache(self, batch: int, like: torch.Tensor) -> list[KV]:
+        """Zeroed per-layer caches of ``context`` slots, dtype and device of ``like``."""
+        width = self.ln_f.normalized_shape[0]
+        shape = (batch, self.heads, self.context, width // self.heads)
+        return [(like.new_zeros(shape), like.new_zeros(shape)) for _ in self.blocks]
+
+    def step(self, x: torch.Tensor, pos: torch.Tensor, caches: list[KV]) -> torch.Tensor:
+        """Incremental forward of one token per row. x: (B, W); pos: (B,) its position (< context);
+        caches: per-layer (k, v) holding positions 0..pos-1, updated in place. Returns (B, W)."""
+        if int(pos.max()) >= self.context:
+            raise ValueError(f"position {int(pos.max())} is outside the context of {self.context}")
+        h = (x + self.time_embed[pos].to(x.dtype))[:, None]  # (B, 1, W)
+        for blk, cache in zip(self.blocks, caches):
+            h = blk.step(h, pos, cache)
+        return self.ln_f(h[:, 0])  # (B, W)
