@@ -53,7 +53,8 @@ class UnseenLeakError(ValueError):
         )
 
 
-def _get(cfg: Any, key: str, default: Any = None) -> Any:
+def cfg_get(cfg: Any, key: str, default: Any = None) -> Any:
+    """A field of a dataclass, DictConfig or plain dict config alike."""
     if isinstance(cfg, Mapping):
         return cfg.get(key, default)
     return getattr(cfg, key, default)
@@ -64,13 +65,13 @@ def resolve(data_cfg: Any) -> list[SuiteCount]:
 
     Checks structure only (names listed once, positive counts); ``check_suites`` checks the names.
     """
-    name = _get(data_cfg, "name", "?")
-    mixture = _get(data_cfg, "mixture") or []
+    name = cfg_get(data_cfg, "name", "?")
+    mixture = cfg_get(data_cfg, "mixture") or []
     if len(mixture) == 0:
         raise ValueError(f"data mixture {name!r} is empty: list at least one {{suite, episodes}}")
     out: list[SuiteCount] = []
     for item in mixture:
-        suite, episodes = _get(item, "suite"), _get(item, "episodes")
+        suite, episodes = cfg_get(item, "suite"), cfg_get(item, "episodes")
         if not isinstance(suite, str) or not suite:
             raise ValueError(f"data mixture {name!r}: entry {item!r} has no suite name")
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -124,8 +125,8 @@ def check_unseen(data_cfg: Any, suite_objects: Mapping[str, Iterable[ObjectRow]]
     Returns the leaks found (empty, or allowed by ``include_unseen``) so callers can log them.
     """
     leaks = find_leaks(suite_objects, split)
-    if leaks and not bool(_get(data_cfg, "include_unseen", False)):
-        raise UnseenLeakError(str(_get(data_cfg, "name", "?")), leaks)
+    if leaks and not bool(cfg_get(data_cfg, "include_unseen", False)):
+        raise UnseenLeakError(str(cfg_get(data_cfg, "name", "?")), leaks)
     return leaks
 
 

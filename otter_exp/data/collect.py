@@ -1,0 +1,400 @@
+"""Collect expert demonstrations for a data mixture, and reuse a dataset whose manifest matches.
+
+Rollouts go through the world's episode loop (``envs.episode.TabletopTaskEnv``, the numpy core the
+TorchRL env wraps): the same reset, clipping, physics and scoring, without the TensorDict
+overhead per step, and with explicit control of the task and layout seed of every episode.
+
+Episode ``i`` of a suite runs task ``i mod len(suite)`` (balanced tasks) with a layout seed derived
+from (data seed, suite name, i, attempt); only episodes the expert solved are kept, a failure is
+retried with the next attempt's seed and counted. Datasets live under
+``<root>/demos-<name>-<key>`` where ``key = dataset_key(...)`` hashes everything that decides
+their content; ``load_or_collect`` reuses a complete one whose manifest matches the key's fields
+and rebuilds anything else, under a file lock so that two runs of a sweep do not collect twice.
+
+CLI::
+
+    python -m otter_exp.data.collect --suite pnp_train --episodes 20 --image-size 96 --out DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import fcntl
+import hashlib
+import json
+import logging
+import shutil
+import signal
+import sys
+import time
+import zlib
+from collections import Counter
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from otter_exp.data.dataset import (
+    FORMAT_VERSION,
+    STAGING_PREFIX,
+    DatasetError,
+    DatasetWriter,
+    DemoDataset,
+)
+from otter_exp.data.mixtures import SuiteCount, as_records, cfg_get, check_mixture, mixture_tasks
+from otter_exp.envs import catalog
+from otter_exp.envs.catalog import DEFAULT_SPLIT
+from otter_exp.envs.tasks import get_suite
+
+log = logging.getLogger(__name__)
+
+ENVS_DIR = Path(__file__).resolve().parents[1] / "envs"
+MAX_ATTEMPTS = 5  # per kept episode; more failures than this means the expert or the task is broken
+
+
+# ----------------------------------------------------------------------------------------------
+# Keys
+
+
+def _hash(obj: Any, n: int = 12) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:n]
+
+
+def env_version() -> str:
+    """The world's declared version if it has one, else a hash of its source files.
+
+    Without a declared version any edit of ``otter_exp/envs`` invalidates datasets: conservative,
+    since physics, layouts and experts all decide what a demo contains.
+    """
+    from otter_exp import envs
+
+    declared = getattr(envs, "VERSION", None)
+    if declared is not None:
+        return f"v{declared}"
+    h = hashlib.sha256()
+    for f in sorted(ENVS_DIR.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return "src-" + h.hexdigest()[:12]
+
+
+def tasks_version(mixture: list[SuiteCount]) -> str:
+    """Hash of the task data (targets, places, distractor pools, phrasings) of every suite in the mixture,
+    plus the catalog tables they refer to."""
+    suites = {sc.suite: [asdict(t) for t in get_suite(sc.suite, DEFAULT_SPLIT).tasks] for sc in mixture}
+    tables = {"colors": catalog.COLORS, "container_colors": catalog.CONTAINER_COLORS,
+              "shapes": catalog.SHAPES, "sizes": catalog.SIZES, "containers": catalog.CONTAINERS}
+    return _hash({"suites": suites, "catalog": tables})
+
+
+def _embodiment_override(embodiment: str) -> str | None:
+    """DataConfig.embodiment -> TabletopTaskEnv's override: "mixed" lets every task use its own."""
+    from otter_exp.envs import scene_model
+
+    if embodiment == "mixed":
+        return None
+    known = sorted(scene_model.PRIMARY_PLACEMENTS) + ["mixed"]
+    if embodiment not in scene_model.PRIMARY_PLACEMENTS:
+        raise KeyError(f"unknown embodiment {embodiment!r}; known: {', '.join(known)}")
+    return embodiment
+
+
+def key_fields(data_cfg: Any, image_size: int, cameras: list[str], max_steps: int) -> dict[str, Any]:
+    """Everything that decides a dataset's content; stored in its manifest and compared on reuse."""
+    mixture = check_mixture(data_cfg)
+    embodiment = str(cfg_get(data_cfg, "embodiment", "default"))
+    _embodiment_override(embodiment)
+    if int(image_size) < 8:
+        raise ValueError(f"image_size must be >= 8, got {image_size}")
+    if int(max_steps) < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    cams = sorted(str(c) for c in cameras)
+    if not cams:
+        raise ValueError("cameras must name at least one camera")
+    fields = {
+        "format_version": FORMAT_VERSION,
+        "mixture": as_records(mixture),
+        "seed": int(cfg_get(data_cfg, "seed", 0)),
+        "image_size": int(image_size),
+        "cameras": cams,
+        "max_steps": int(max_steps),
+        "include_unseen": bool(cfg_get(data_cfg, "include_unseen", False)),
+        "embodiment": embodiment,
+        "env_version": env_version(),
+        "tasks_version": tasks_version(mixture),
+    }
+    fields["key"] = _hash(fields)
+    return fields
+
+
+def dataset_key(data_cfg: Any, image_size: int, cameras: list[str], max_steps: int) -> str:
+    """Stable 12-hex-digit hash of everything that decides the dataset's content."""
+    return key_fields(data_cfg, image_size, cameras, max_steps)["key"]
+
+
+def dataset_dir(root: str | Path, data_cfg: Any, key: str) -> Path:
+    return Path(root) / f"demos-{cfg_get(data_cfg, 'name', 'custom')}-{key}"
+
+
+# ----------------------------------------------------------------------------------------------
+# Rollouts
+
+
+def episode_seed(seed: int, suite: str, episode: int, attempt: int) -> int:
+    """Layout seed of one attempt; independent of the suite's position in the mixture."""
+    ss = np.random.SeedSequence([seed, zlib.crc32(suite.encode()), episode, attempt])
+    return int(ss.generate_state(1)[0] % (2**31 - 1))
+
+
+@dataclass
+class Attempt:
+    """One expert rollout: the episode dict (as DatasetWriter takes it) and how it ended."""
+
+    episode: dict[str, Any]
+    success: bool
+    reason: str
+
+
+def rollout_expert(env, task_index: int, seed: int) -> Attempt:
+    """Run the privileged expert for one episode of ``env`` (a TabletopTaskEnv) until it ends.
+
+    Step t stores the observation before action t, the action and its absolute target; the final
+    observation (after the last action) is not stored.
+    """
+    obs = env.reset(task_index, seed)
+    cams = list(env.cameras)
+    pixels: dict[str, list[np.ndarray]] = {c: [] for c in cams}
+    proprio, actions, targets = [], [], []
+    res = None
+    for _ in range(env.max_steps):
+        action, target = env.expert_action()
+        for c in cams:
+            pixels[c].append(obs["pixels"][c])
+        proprio.append(obs["proprio"])
+        actions.append(action)
+        targets.append(target)
+        res = env.step(action)
+        obs = res.obs
+        if res.terminated or res.truncated:
+            break
+    success = bool(res is not None and res.success)
+    if success:
+        reason = ""
+    elif res is None:
+        reason = "no steps"
+    elif res.reason:
+        reason = res.reason
+    elif res.terminated:
+        reason = f"task failed (score {res.score:g})"
+    else:
+        reason = "time limit"
+    ep = {
+        "pixels": {c: np.stack(v) for c, v in pixels.items()},  # (T, H, W, 3) uint8
+        "proprio": np.stack(proprio).astype(np.float32),  # (T, 10)
+        "action": np.stack(actions).astype(np.float32),  # (T, 10)
+        "target": np.stack(targets).astype(np.float32),  # (T, 10)
+        "task": env.task.name,
+        "suite": env.suite.name,
+        "instruction": env.instruction,
+        "score": float(res.score) if res is not None else 0.0,
+        "success": success,
+        "seed": int(seed),
+    }
+    return Attempt(ep, success, reason)
+
+
+def _make_env(suite: str, *, seed: int, image_size: int, cameras: list[str], max_steps: int,
+              embodiment: str | None):
+    from otter_exp.envs.episode import TabletopTaskEnv
+
+    return TabletopTaskEnv(suite, seed=seed, image_size=image_size, cameras=tuple(cameras),
+                           max_steps=max_steps, embodiment=embodiment)
+
+
+EnvFactory = Callable[..., Any]
+
+
+@dataclass
+class CollectReport:
+    episodes: int = 0
+    steps: int = 0
+    attempts: int = 0
+    failures: Counter = field(default_factory=Counter)  # reason -> count
+    seconds: float = 0.0
+
+    @property
+    def retries(self) -> int:
+        return self.attempts - self.episodes
+
+    def as_dict(self) -> dict[str, Any]:
+        s = max(self.seconds, 1e-9)
+        return {
+            "episodes": self.episodes, "steps": self.steps, "attempts": self.attempts,
+            "retries": self.retries, "failures": dict(self.failures), "seconds": round(self.seconds, 2),
+            "episodes_per_s": round(self.episodes / s, 3), "steps_per_s": round(self.steps / s, 1),
+        }
+
+
+def _progress_enabled(progress: bool, force: bool) -> bool:
+    return bool(force or (progress and sys.stderr.isatty()))
+
+
+def iter_episodes(fields: Mapping[str, Any], report: CollectReport, *, env_factory: EnvFactory = _make_env,
+                  max_attempts: int = MAX_ATTEMPTS, bar: tqdm | None = None) -> Iterator[dict[str, Any]]:
+    """Kept (successful) expert episodes of the whole mixture, suite by suite, in a fixed order."""
+    override = _embodiment_override(fields["embodiment"])
+    for item in fields["mixture"]:
+        suite, n = item["suite"], item["episodes"]
+        env = env_factory(suite, seed=fields["seed"], image_size=fields["image_size"],
+                          cameras=fields["cameras"], max_steps=fields["max_steps"], embodiment=override)
+        try:
+            n_tasks = len(env.suite)
+            for i in range(n):
+                for attempt in range(max_attempts):
+                    seed = episode_seed(fields["seed"], suite, i, attempt)
+                    out = rollout_expert(env, i % n_tasks, seed)
+                    report.attempts += 1
+                    if out.success:
+                        break
+                    report.failures[out.reason] += 1
+                    log.info("%s episode %d attempt %d failed (%s), retrying", suite, i, attempt, out.reason)
+                else:
+                    raise RuntimeError(
+                        f"expert failed {max_attempts} times on {suite} episode {i} "
+                        f"(task {out.episode['task']!r}; last reason: {out.reason}); failures so far: "
+                        f"{dict(report.failures)}"
+                    )
+                out.episode["attempts"] = attempt + 1
+                report.episodes += 1
+                report.steps += len(out.episode["proprio"])
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(suite=suite, retries=report.retries, refresh=False)
+                yield out.episode
+        finally:
+            env.close()
+
+
+def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, out: str | Path,
+            progress: bool = True, force_progress: bool = False, env_factory: EnvFactory = _make_env,
+            max_attempts: int = MAX_ATTEMPTS) -> DemoDataset:
+    """Collect the mixture into ``out`` (replacing whatever is there only once the new one is complete)."""
+    fields = key_fields(data_cfg, image_size, cameras, max_steps)
+    mixture = [SuiteCount(m["suite"], m["episodes"]) for m in fields["mixture"]]
+    total = sum(sc.episodes for sc in mixture)
+    meta = {k: v for k, v in fields.items() if k not in ("format_version", "image_size", "cameras")}
+    meta["name"] = str(cfg_get(data_cfg, "name", "custom"))
+    report = CollectReport()
+    t0 = time.perf_counter()
+    bar = tqdm(total=total, desc=f"collect {meta['name']}", unit="ep",
+               disable=not _progress_enabled(progress, force_progress), dynamic_ncols=True)
+    try:
+        with DatasetWriter(out, cameras=fields["cameras"], image_size=fields["image_size"], meta=meta,
+                           tasks=mixture_tasks(mixture)) as writer:
+            for ep in iter_episodes(fields, report, env_factory=env_factory, max_attempts=max_attempts,
+                                    bar=bar):
+                writer.add_episode(ep)
+            report.seconds = time.perf_counter() - t0
+            ds = writer.finalize(extra={"collection": report.as_dict()})
+    finally:
+        bar.close()
+    r = report.as_dict()
+    log.info("collected %s: %d episodes, %d steps in %.1fs (%.2f ep/s, %.0f steps/s), %d retries %s",
+             ds.path, r["episodes"], r["steps"], r["seconds"], r["episodes_per_s"], r["steps_per_s"],
+             r["retries"], r["failures"] or "")
+    return ds
+
+
+@contextlib.contextmanager
+def _file_lock(path: Path) -> Iterator[None]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def load_or_collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, root: str | Path,
+                    progress: bool = True, force_progress: bool = False,
+                    env_factory: EnvFactory = _make_env) -> DemoDataset:
+    """The dataset for this config: reused if a complete one with a matching manifest exists, else
+    (re)collected. A stale or mismatching directory under the same key is rebuilt, never used."""
+    fields = key_fields(data_cfg, image_size, cameras, max_steps)
+    path = dataset_dir(root, data_cfg, fields["key"])
+    with _file_lock(path.parent / f".{path.name}.lock"):
+        # Staging dirs of this key are dead: whoever wrote them held this lock and lost it.
+        for stale in path.parent.glob(f"{STAGING_PREFIX}{path.name}-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        if path.exists():
+            try:
+                ds = DemoDataset.open(path, expect=fields)
+                log.info("reusing dataset %s (%d episodes)", path, ds.n_episodes)
+                return ds
+            except DatasetError as e:
+                log.warning("rebuilding %s: %s", path, e)
+        return collect(data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps, out=path,
+                       progress=progress, force_progress=force_progress, env_factory=env_factory)
+
+
+# ----------------------------------------------------------------------------------------------
+# CLI
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m otter_exp.data.collect", description=__doc__.split("\n")[0])
+    p.add_argument("--suite", action="append", required=True,
+                   help="task suite; repeat for a mixture (with one --episodes each, or one for all)")
+    p.add_argument("--episodes", type=int, action="append", required=True, help="kept episodes per suite")
+    p.add_argument("--image-size", type=int, default=96)
+    p.add_argument("--cameras", default="primary,wrist", help="comma-separated camera names")
+    p.add_argument("--max-steps", type=int, default=120, help="time limit per episode")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--embodiment", default="default", help="default | alt | mixed (each task its own)")
+    p.add_argument("--include-unseen", action="store_true", help="allow robot-unseen attributes (on purpose)")
+    p.add_argument("--name", default=None, help="dataset name (default: the suite names)")
+    p.add_argument("--out", required=True, help="dataset directory (with --exact) or root of keyed datasets")
+    p.add_argument("--exact", action="store_true",
+                   help="write exactly to --out (replacing it) instead of reusing <out>/demos-<name>-<key>")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--force-progress", action="store_true", help="show the bar even without a TTY")
+    a = p.parse_args(argv)
+    if len(a.episodes) == 1:
+        a.episodes = a.episodes * len(a.suite)
+    if len(a.episodes) != len(a.suite):
+        p.error(f"{len(a.suite)} --suite but {len(a.episodes)} --episodes")
+    return a
+
+
+def _sigterm_as_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parse(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)  # a killed job cleans its staging dir up
+    cfg = {
+        "name": a.name or "+".join(a.suite),
+        "mixture": [{"suite": s, "episodes": n} for s, n in zip(a.suite, a.episodes)],
+        "seed": a.seed, "include_unseen": a.include_unseen, "embodiment": a.embodiment,
+    }
+    cams = [c for c in a.cameras.split(",") if c]
+    kw = dict(image_size=a.image_size, cameras=cams, max_steps=a.max_steps)
+    bar = dict(progress=not a.no_progress, force_progress=a.force_progress)
+    if a.exact:
+        ds = collect(cfg, out=a.out, **bar, **kw)
+    else:
+        ds = load_or_collect(cfg, root=a.out, **bar, **kw)
+    info = ds.manifest.get("collection", {})
+    print(json.dumps({"path": str(ds.path), "episodes": ds.n_episodes, "steps": len(ds), **info}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

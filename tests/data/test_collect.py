@@ -1,0 +1,241 @@
+"""Collection: keys, reuse without recollection, rebuilds, interrupted collections, retries, the CLI.
+
+Most tests drive the collector with a small kinematic stand-in for the world's episode loop (same
+interface as envs.episode.TabletopTaskEnv) so they run in milliseconds; ``test_real_env_*`` roll
+the real scripted experts through the real scene.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from otter_exp import geometry
+from otter_exp.config import DataConfig, SuiteMix
+from otter_exp.data import collect as C
+from otter_exp.data.dataset import MANIFEST, DemoDataset, IncompleteDatasetError
+from otter_exp.data.mixtures import UnseenLeakError
+
+KW = dict(image_size=8, cameras=["primary", "wrist"], max_steps=12)
+
+
+class FakeSuite:
+    def __init__(self, name, n_tasks=3):
+        self.name, self.n_tasks = name, n_tasks
+
+    def __len__(self):
+        return self.n_tasks
+
+
+class FakeEnv:
+    """Kinematic stand-in: the ee moves straight to each target; the 'expert' fails on seeds % 4 == 0."""
+
+    instances: list = []
+
+    def __init__(self, suite, *, seed, image_size, cameras, max_steps, embodiment, fail_every=4,
+                 boom_at=None):
+        self.suite = FakeSuite(suite)
+        self.cameras = tuple(sorted(cameras))
+        self.max_steps = max_steps
+        self.size = image_size
+        self.fail_every = fail_every
+        self.boom_at = boom_at
+        self.resets = 0
+        self.closed = False
+        FakeEnv.instances.append(self)
+
+    def reset(self, task_index, seed):
+        self.resets += 1
+        if self.boom_at is not None and self.resets >= self.boom_at:
+            raise RuntimeError("simulated crash mid-collection")
+        self.rng = np.random.default_rng(seed)
+        self.task = SimpleNamespace(name=f"task{task_index}")
+        self.instruction = f"do task {task_index}, carefully"
+        self.fail = seed % self.fail_every == 0
+        self.t = 0
+        self.ee = np.array([0, 0, 0.2, 1, 0, 0, 0, 1, 0, 1.0])
+        self.length = int(self.rng.integers(3, 7))
+        return self._obs()
+
+    def _obs(self):
+        pix = {c: np.full((self.size, self.size, 3), self.t, np.uint8) for c in self.cameras}
+        return {"pixels": pix, "proprio": self.ee.astype(np.float32)}
+
+    def expert_action(self):
+        target = self.ee.copy()
+        target[:3] += self.rng.normal(0, 0.01, 3)
+        return geometry.delta_action(self.ee, target).astype(np.float32), target.astype(np.float32)
+
+    def step(self, action):
+        self.ee = geometry.absolute_target(self.ee, np.asarray(action, np.float64))
+        self.t += 1
+        done = self.t >= self.length
+        ok = done and not self.fail
+        return SimpleNamespace(obs=self._obs(), terminated=done, truncated=self.t >= self.max_steps,
+                               score=float(ok), success=ok, reason="")
+
+    def close(self):
+        self.closed = True
+
+
+def fake_factory(**extra):
+    return lambda suite, **kw: FakeEnv(suite, **kw, **extra)
+
+
+def _cfg(episodes=4, seed=0, suites=("pnp_train",), **kw):
+    return DataConfig(name="t", mixture=[SuiteMix(s, episodes) for s in suites], seed=seed, **kw)
+
+
+def test_key_is_stable_and_sensitive():
+    k = C.dataset_key(_cfg(), **KW)
+    assert k == C.dataset_key(_cfg(), **KW) and len(k) == 12
+    assert C.dataset_key(_cfg(), **{**KW, "cameras": ["wrist", "primary"]}) == k  # camera order irrelevant
+    others = {
+        C.dataset_key(_cfg(seed=1), **KW),
+        C.dataset_key(_cfg(episodes=5), **KW),
+        C.dataset_key(_cfg(), **{**KW, "image_size": 16}),
+        C.dataset_key(_cfg(), **{**KW, "cameras": ["primary"]}),
+        C.dataset_key(_cfg(), **{**KW, "max_steps": 13}),
+        C.dataset_key(_cfg(suites=("pnp_train", "poke_train")), **KW),
+    }
+    assert k not in others and len(others) == 6
+
+
+def test_key_refuses_unseen_and_bad_input():
+    with pytest.raises(UnseenLeakError):
+        C.dataset_key(_cfg(suites=("pnp_unseen",)), **KW)
+    with pytest.raises(KeyError, match="known: alt"):
+        C.dataset_key(_cfg(embodiment="robot2"), **KW)
+    with pytest.raises(ValueError, match="max_steps"):
+        C.dataset_key(_cfg(), **{**KW, "max_steps": 0})
+
+
+def test_collect_keeps_successes_and_counts_retries(tmp_path):
+    ds = C.collect(_cfg(episodes=6), out=tmp_path / "d", env_factory=fake_factory(), progress=False, **KW)
+    assert ds.n_episodes == 6 and bool(ds.episodes["success"].all())
+    rep = ds.manifest["collection"]
+    assert rep["attempts"] == int(ds.episodes["attempts"].sum()) == 6 + rep["retries"]
+    assert rep["retries"] == sum(rep["failures"].values())
+    # seeds are those of the kept attempts, failing ones (seed % 4 == 0) were dropped
+    assert all(s % 4 != 0 for s in ds.episodes["seed"])
+    expected_retries = 0
+    for i in range(6):
+        a = 0
+        while C.episode_seed(0, "pnp_train", i, a) % 4 == 0:
+            a += 1
+        expected_retries += a
+    assert rep["retries"] == expected_retries
+    assert ds.episodes["task"].tolist() == [f"task{i % 3}" for i in range(6)]  # round robin over tasks
+    torch.testing.assert_close(geometry.delta_action(ds.td["proprio"].double(), ds.td["target"].double()),
+                               ds.td["action"].double(), atol=1e-5, rtol=0)
+    assert all(e.closed for e in FakeEnv.instances)
+
+
+def test_hopeless_expert_fails_with_reason_and_leaves_nothing(tmp_path):
+    with pytest.raises(RuntimeError, match="expert failed 3 times"):
+        C.collect(_cfg(), out=tmp_path / "d", env_factory=fake_factory(fail_every=1), progress=False,
+                  max_attempts=3, **KW)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reuse_does_not_recollect(tmp_path):
+    calls = []
+
+    def counting(suite, **kw):
+        calls.append(suite)
+        return fake_factory()(suite, **kw)
+
+    first = C.load_or_collect(_cfg(), root=tmp_path, env_factory=counting, progress=False, **KW)
+    n_calls = len(calls)
+    stamp = (first.path / MANIFEST).stat().st_mtime_ns, (first.path / "td").stat().st_ino
+    again = C.load_or_collect(_cfg(), root=tmp_path, env_factory=counting, progress=False, **KW)
+    assert len(calls) == n_calls  # no env built, nothing collected
+    assert again.path == first.path
+    assert ((again.path / MANIFEST).stat().st_mtime_ns, (again.path / "td").stat().st_ino) == stamp
+    assert again.manifest["content_hash"] == first.manifest["content_hash"]
+    # a different config gets its own directory
+    other = C.load_or_collect(_cfg(seed=1), root=tmp_path, env_factory=counting, progress=False, **KW)
+    assert other.path != first.path and len(calls) > n_calls
+
+
+@pytest.mark.parametrize("field,value", [("seed", 99), ("format_version", 0), ("complete", False)])
+def test_stale_dataset_under_same_key_is_rebuilt(tmp_path, field, value):
+    first = C.load_or_collect(_cfg(), root=tmp_path, env_factory=fake_factory(), progress=False, **KW)
+    m = json.loads((first.path / MANIFEST).read_text())
+    m[field] = value
+    (first.path / MANIFEST).write_text(json.dumps(m))
+    rebuilt = C.load_or_collect(_cfg(), root=tmp_path, env_factory=fake_factory(), progress=False, **KW)
+    assert rebuilt.path == first.path
+    assert rebuilt.manifest[field] != value
+    assert rebuilt.manifest["seed"] == 0 and rebuilt.manifest["complete"] is True
+
+
+def test_interrupted_collection_leaves_nothing_that_loads(tmp_path):
+    cfg = _cfg(episodes=6)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        C.load_or_collect(cfg, root=tmp_path, env_factory=fake_factory(boom_at=4), progress=False, **KW)
+    path = C.dataset_dir(tmp_path, cfg, C.dataset_key(cfg, **KW))
+    with pytest.raises(IncompleteDatasetError):
+        DemoDataset.open(path)
+    assert not [p for p in tmp_path.iterdir() if p.is_dir()]  # staging removed
+    # a later run collects it properly
+    ds = C.load_or_collect(cfg, root=tmp_path, env_factory=fake_factory(), progress=False, **KW)
+    assert ds.n_episodes == 6
+
+
+def test_interrupted_rebuild_keeps_nothing_stale_loadable(tmp_path):
+    """A stale dataset being rebuilt, then interrupted: the stale one still never loads as a match."""
+    first = C.load_or_collect(_cfg(), root=tmp_path, env_factory=fake_factory(), progress=False, **KW)
+    m = json.loads((first.path / MANIFEST).read_text())
+    m["tasks_version"] = "old"
+    (first.path / MANIFEST).write_text(json.dumps(m))
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        C.load_or_collect(_cfg(), root=tmp_path, env_factory=fake_factory(boom_at=2), progress=False, **KW)
+    fields = C.key_fields(_cfg(), **KW)
+    with pytest.raises(Exception, match="tasks_version"):
+        DemoDataset.open(first.path, expect=fields)
+
+
+def test_progress_bar_quiet_without_tty(monkeypatch, capsys):
+    monkeypatch.setattr("sys.stderr", io.StringIO())
+    assert not C._progress_enabled(progress=True, force=False)
+    assert C._progress_enabled(progress=True, force=True)
+    tty = io.StringIO()
+    tty.isatty = lambda: True
+    monkeypatch.setattr("sys.stderr", tty)
+    assert C._progress_enabled(progress=True, force=False)
+    assert not C._progress_enabled(progress=False, force=False)
+
+
+def test_real_env_collection(tmp_path):
+    """Two short pick-and-place demos at 16 px through the real scene and scripted expert."""
+    ds = C.collect(_cfg(episodes=2), out=tmp_path / "d", progress=False, image_size=16,
+                   cameras=["primary", "wrist"], max_steps=120)
+    assert ds.n_episodes == 2 and bool(ds.episodes["success"].all())
+    assert ds.td["pixels", "wrist"].shape[1:] == (16, 16, 3)
+    assert ds.td["pixels", "primary"].float().std() > 0  # rendered, not blank
+    assert ds.episodes["task"].tolist()[0].startswith("pnp-")
+    torch.testing.assert_close(geometry.delta_action(ds.td["proprio"].double(), ds.td["target"].double()),
+                               ds.td["action"].double(), atol=1e-4, rtol=0)
+    grip = ds.td["target"][:, 9]
+    assert grip.min() < 0.5 < grip.max()  # the expert opened and closed the gripper
+
+
+@pytest.mark.slow
+def test_real_env_cli_all_primitives(tmp_path, capsys):
+    argv = ["--suite", "pnp_train", "--suite", "poke_train", "--suite", "pour_train", "--suite",
+            "drawer_train", "--episodes", "2", "--image-size", "16", "--max-steps", "150", "--out",
+            str(tmp_path), "--no-progress"]
+    assert C.main(argv) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    ds = DemoDataset.open(out["path"])
+    assert ds.n_episodes == 8 and set(ds.episodes["suite"]) == {"pnp_train", "poke_train", "pour_train",
+                                                                 "drawer_train"}
+    assert C.main(argv) == 0  # reused
+    again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert again["path"] == out["path"]
