@@ -84,7 +84,7 @@ class FeatureCache:
 
     @property
     def views(self) -> int:
-        return int(self.meta["views"])
+        return int(self.meta["key"]["views"])
 
     @property
     def nbytes(self) -> int:

@@ -30,8 +30,8 @@ class WindowSampler:
     """Draws windows from episodes given by their first dataset row and length."""
 
     def __init__(self, starts, lengths, context: int, horizon: int):
-        self.starts = torch.as_tensor(starts, dtype=torch.long)  # (E,)
-        self.lengths = torch.as_tensor(lengths, dtype=torch.long)  # (E,)
+        self.starts = torch.tensor(list(starts), dtype=torch.long)  # (E,)
+        self.lengths = torch.tensor(list(lengths), dtype=torch.long)  # (E,)
         if self.starts.shape != self.lengths.shape or self.starts.dim() != 1 or len(self.starts) == 0:
             raise ValueError("WindowSampler needs equal-length, non-empty 1-D starts and lengths")
         if (self.lengths < 1).any():

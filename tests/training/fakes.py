@@ -118,7 +118,8 @@ class FakePolicy(nn.Module):
 
     # -- checkpoints -------------------------------------------------------------------------------
     def checkpoint_state(self) -> dict:
-        weights = {k: v for k, v in self.state_dict().items() if not k.startswith("encoder.")}
+        weights = {k: v for k, v in self.state_dict().items()
+                   if self.encoder.trainable or not k.startswith("encoder.")}
         return {"signature": self.signature(), "weights": weights}
 
     def load_checkpoint_state(self, state: dict) -> None:

@@ -1,0 +1,1 @@
+"""Training: one trainer for every variant, with its optimizer, checkpoints, logging and DDP helpers."""

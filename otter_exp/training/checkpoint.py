@@ -1,0 +1,233 @@
+"""Periodic, atomic checkpoints: weights (safetensors), optimizer state (torch, weights_only-loadable)
+and a JSON of step, RNG states, scheduler state and trainer counters.
+
+A checkpoint is written into a hidden temporary directory, fsynced, then renamed to
+``checkpoints/step_<N>``; ``checkpoints/latest.json`` is replaced atomically afterwards. A crash at
+any point leaves either the previous checkpoint or the new one, never a half-written one. Weights hold
+only what the policy's ``checkpoint_state()`` returns (its trainable tensors and whatever
+architecture description it adds): the frozen encoder is reloaded from its own source.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import random
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from otter_exp.rundir import atomic_write_text
+
+LATEST = "latest.json"
+WEIGHTS = "weights.safetensors"
+OPTIM = "optim.pt"
+STATE = "state.json"
+SEP = "/"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be loaded into this model (another architecture, corrupt, missing)."""
+
+
+# -- nested policy state <-> flat tensors + JSON -----------------------------------------------------
+
+
+def _flatten(state: dict, prefix: str = "") -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    tensors, other = {}, {}
+    for k, v in state.items():
+        key = f"{prefix}{k}"
+        if SEP in str(k):
+            raise CheckpointError(f"checkpoint key {key!r} contains {SEP!r}")
+        if isinstance(v, torch.Tensor):
+            tensors[key] = v.detach().cpu().contiguous().clone()
+        elif isinstance(v, dict) and v:
+            t, o = _flatten(v, key + SEP)
+            tensors.update(t)
+            other.update(o)
+        else:
+            other[key] = v
+    return tensors, other
+
+
+def _unflatten(tensors: dict[str, torch.Tensor], other: dict[str, Any]) -> dict:
+    out: dict = {}
+    for flat, v in [*tensors.items(), *other.items()]:
+        node = out
+        *parents, leaf = flat.split(SEP)
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = v
+    return out
+
+
+def policy_state_to_files(state: dict, directory: Path) -> dict[str, Any]:
+    """Write tensors to safetensors; return the non-tensor part (architecture description) for JSON."""
+    tensors, other = _flatten(state)
+    save_file(tensors, str(directory / WEIGHTS))
+    return other
+
+
+def load_policy_state(directory: str | Path) -> dict:
+    directory = Path(directory)
+    meta = json.loads((directory / STATE).read_text())
+    return _unflatten(load_file(str(directory / WEIGHTS)), meta["policy_meta"])
+
+
+def check_compatible(policy, state: dict, where: Path) -> None:
+    """Refuse a checkpoint whose architecture description or tensor shapes differ from ``policy``'s."""
+    mine_t, mine_o = _flatten(policy.checkpoint_state())
+    theirs_t, theirs_o = _flatten(state)
+    diffs = [k for k in sorted(set(mine_o) | set(theirs_o)) if mine_o.get(k) != theirs_o.get(k)]
+    diffs += [k for k in sorted(set(mine_t) | set(theirs_t))
+              if k not in mine_t or k not in theirs_t or mine_t[k].shape != theirs_t[k].shape]
+    if diffs:
+        show = ", ".join(diffs[:6]) + (" ..." if len(diffs) > 6 else "")
+        raise CheckpointError(f"checkpoint {where} is of another architecture (differs in: {show})")
+
+
+# -- RNG state -----------------------------------------------------------------------------------
+
+
+def b64encode_tensor(t: torch.Tensor) -> str:
+    return base64.b64encode(t.numpy().tobytes()).decode()
+
+
+def b64decode_tensor(s: str) -> torch.Tensor:
+    return torch.frombuffer(bytearray(base64.b64decode(s)), dtype=torch.uint8)
+
+
+def rng_state(generators: dict[str, torch.Generator]) -> dict[str, Any]:
+    np_state = np.random.get_state()
+    return {
+        "torch": b64encode_tensor(torch.get_rng_state()),
+        "cuda": [b64encode_tensor(s) for s in torch.cuda.get_rng_state_all()] if torch.cuda.is_available()
+        else [],
+        "numpy": [np_state[0], np_state[1].tolist(), *np_state[2:]],
+        "python": [random.getstate()[0], list(random.getstate()[1]), random.getstate()[2]],
+        "generators": {k: b64encode_tensor(g.get_state()) for k, g in generators.items()},
+    }
+
+
+def set_rng_state(state: dict[str, Any], generators: dict[str, torch.Generator]) -> None:
+    torch.set_rng_state(b64decode_tensor(state["torch"]))
+    if state["cuda"] and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all([b64decode_tensor(s) for s in state["cuda"]])
+    n = state["numpy"]
+    np.random.set_state((n[0], np.asarray(n[1], dtype=np.uint32), *n[2:]))
+    p = state["python"]
+    random.setstate((p[0], tuple(p[1]), p[2]))
+    missing = set(generators) - set(state["generators"])
+    if missing:
+        raise CheckpointError(f"checkpoint lacks RNG state for {sorted(missing)}")
+    for k, g in generators.items():
+        g.set_state(b64decode_tensor(state["generators"][k]))
+
+
+# -- save / load -----------------------------------------------------------------------------------
+
+
+def _fsync_dir(path: Path) -> None:
+    for f in path.iterdir():
+        with open(f, "rb") as fh:
+            os.fsync(fh.fileno())
+
+
+def save_checkpoint(
+    ckpt_root: str | Path,
+    *,
+    step: int,
+    policy,
+    optimizer: torch.optim.Optimizer,
+    scheduler,
+    generators: dict[str, torch.Generator],
+    extra: dict[str, Any] | None = None,
+    keep: int = 2,
+    final: bool = False,
+) -> Path:
+    """Write checkpoint ``step`` atomically; keep the newest ``keep`` periodic ones (and any final one)."""
+    root = Path(ckpt_root)
+    root.mkdir(parents=True, exist_ok=True)
+    name = f"step_{step:07d}"
+    tmp = root / f".tmp-{name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    policy_meta = policy_state_to_files(policy.checkpoint_state(), tmp)
+    torch.save(optimizer.state_dict(), tmp / OPTIM)
+    state = {
+        "step": step,
+        "final": final,
+        "policy_meta": policy_meta,
+        "scheduler": scheduler.state_dict(),
+        "rng": rng_state(generators),
+        "extra": extra or {},
+    }
+    (tmp / STATE).write_text(json.dumps(state, default=_json_default))
+    _fsync_dir(tmp)
+    dst = root / name
+    if dst.exists():  # the same step written again (e.g. SIGTERM right after a periodic save)
+        shutil.rmtree(dst)
+    os.replace(tmp, dst)
+    atomic_write_text(root / LATEST, json.dumps({"step": step, "dir": name, "final": final}))
+    _prune(root, keep)
+    return dst
+
+
+def _json_default(o):
+    if isinstance(o, torch.Tensor):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"cannot store {type(o).__name__} in a checkpoint's JSON")
+
+
+def _prune(root: Path, keep: int) -> None:
+    latest = json.loads((root / LATEST).read_text())["dir"]
+    ckpts = sorted(p for p in root.glob("step_*") if p.is_dir())
+    periodic = [p for p in ckpts if not json.loads((p / STATE).read_text()).get("final")]
+    for p in periodic[:-keep] if keep > 0 else periodic:
+        if p.name != latest:
+            shutil.rmtree(p, ignore_errors=True)
+    for p in root.glob(".tmp-*"):  # leftovers of a crash mid-save
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def latest_checkpoint(ckpt_root: str | Path) -> Path | None:
+    f = Path(ckpt_root) / LATEST
+    if not f.is_file():
+        return None
+    d = Path(ckpt_root) / json.loads(f.read_text())["dir"]
+    if not (d / STATE).is_file():
+        raise CheckpointError(f"{f} names {d}, which is missing; remove {f} to start over")
+    return d
+
+
+def load_checkpoint(
+    directory: str | Path,
+    *,
+    policy,
+    optimizer: torch.optim.Optimizer | None = None,
+    scheduler=None,
+    generators: dict[str, torch.Generator] | None = None,
+) -> dict[str, Any]:
+    """Restore what was saved into the given objects; returns the JSON state (step, extra ...)."""
+    directory = Path(directory)
+    try:
+        state = json.loads((directory / STATE).read_text())
+        policy_state = load_policy_state(directory)
+    except (OSError, json.JSONDecodeError, ValueError) as e:
+        raise CheckpointError(f"cannot read checkpoint {directory}: {e}") from e
+    check_compatible(policy, policy_state, directory)
+    policy.load_checkpoint_state(policy_state)
+    if optimizer is not None:
+        optimizer.load_state_dict(torch.load(directory / OPTIM, weights_only=True))
+    if scheduler is not None:
+        scheduler.load_state_dict(state["scheduler"])
+    if generators is not None:
+        set_rng_state(state["rng"], generators)
+    return state
