@@ -1,0 +1,156 @@
+"""Encoders: shapes, features recomputed by hand from open_clip's own modules, weights handling."""
+
+import time
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from otter_exp.config import AblationConfig, EncoderConfig
+from otter_exp.models.encoders import build_encoder, load_open_clip
+from tests.models.helpers import tiny_encoder, tokenize
+
+
+def _hand_attention(blk, x):
+    """X_attn of a ResidualAttentionBlock recomputed from its nn.MultiheadAttention weights."""
+    attn = blk.attn
+    h = blk.ln_1(x)  # (B, L, C)
+    c, heads = attn.embed_dim, attn.num_heads
+    q, k, v = F.linear(h, attn.in_proj_weight, attn.in_proj_bias).split(c, dim=-1)
+    b, n, _ = q.shape
+    split = lambda t: t.view(b, n, heads, c // heads).transpose(1, 2)  # (B, h, L, hd)
+    w = (split(q) @ split(k).transpose(-1, -2) / (c // heads) ** 0.5).softmax(-1)
+    y = (w @ split(v)).transpose(1, 2).reshape(b, n, c)
+    return attn.out_proj(y), attn.out_proj(F.linear(h, attn.in_proj_weight[2 * c :], attn.in_proj_bias[2 * c :]))
+
+
+def _hand_tokens(visual, images):
+    x = visual.conv1(images).flatten(2).transpose(1, 2)
+    x = torch.cat([visual.class_embedding.expand(x.shape[0], 1, -1), x], 1) + visual.positional_embedding
+    x = visual.ln_pre(x)
+    for blk in visual.transformer.resblocks[:-1]:
+        x = blk(x)
+    return x
+
+
+def test_readouts_match_a_recomputation_from_open_clip_modules():
+    enc = tiny_encoder()
+    images = torch.randn(3, 3, 32, 32)
+    with torch.no_grad():
+        x = _hand_tokens(enc.clip.visual, images)
+        last = enc.clip.visual.transformer.resblocks[-1]
+        x_attn, x_value = _hand_attention(last, x)
+        x_out = last(x)
+        project = lambda t: F.normalize(enc.clip.visual.ln_post(t[:, 1:]) @ enc.clip.visual.proj, dim=-1)
+        for readout, ref in (("attn", x_attn), ("value", x_value), ("out", x_out)):
+            enc.readout = readout
+            out = enc.encode_image(images)
+            assert out["patches"].shape == (3, 16, 32)
+            torch.testing.assert_close(out["patches"], project(ref), atol=1e-5, rtol=1e-4)
+        # CLS: exactly CLIP's own normalised image embedding
+        torch.testing.assert_close(out["cls"], enc.clip.encode_image(images, normalize=True), atol=1e-5, rtol=1e-4)
+    assert torch.allclose(out["patches"].norm(dim=-1), torch.ones(3, 16), atol=1e-5)
+
+
+def test_text_features_are_per_token_projections_of_the_full_context():
+    enc = tiny_encoder()
+    texts = ["pick up the red cube", "open drawer"]
+    tokens = tokenize(texts)
+    clip = enc.clip
+    with torch.no_grad():
+        f_l, mask = enc.encode_text(texts)
+        x = clip.token_embedding(tokens) + clip.positional_embedding
+        x = clip.ln_final(clip.transformer(x, attn_mask=clip.attn_mask))  # all 16 tokens
+        ref = F.normalize(x @ clip.text_projection, dim=-1)[:, :6]
+    assert f_l.shape == (2, 6, 32) and mask.dtype == torch.bool
+    torch.testing.assert_close(f_l, ref, atol=1e-5, rtol=1e-4)
+    # SOT + 5 words + EOT overflows K=6: all real; SOT + 2 words + EOT: 4 real tokens
+    assert mask.tolist() == [[True] * 6, [True] * 4 + [False] * 2]
+
+
+def test_preprocess_accepts_uint8_and_float_layouts():
+    enc = tiny_encoder()
+    frames = torch.randint(0, 256, (2, 48, 64, 3), dtype=torch.uint8)
+    a = enc.preprocess(frames)
+    b = enc.preprocess(frames.float() / 255)
+    c = enc.preprocess(frames.permute(0, 3, 1, 2).float() / 255)
+    assert a.shape == (2, 3, 32, 32)
+    torch.testing.assert_close(a, b)
+    torch.testing.assert_close(a, c)
+    with pytest.raises(ValueError, match="channels-last"):
+        enc.preprocess(frames.permute(0, 3, 1, 2).contiguous())
+    with torch.no_grad():
+        assert enc.encode_image(frames)["patches"].shape == (2, 16, 32)
+
+
+def test_vitb32_random_init_shapes_and_interface():
+    enc = build_encoder(EncoderConfig(name="vitb32", model="ViT-B-32", pretrained="none", feature_dim=512))
+    assert enc.grid == (7, 7) and enc.feature_dim == 512 and not enc.trainable
+    assert all(not p.requires_grad for p in enc.parameters())
+    with torch.no_grad():
+        out = enc.encode_image(torch.randint(0, 256, (1, 224, 224, 3), dtype=torch.uint8))
+        f_l, mask = enc.encode_text(["put the apple in the bowl"])
+    assert out["patches"].shape == (1, 49, 512) and out["cls"].shape == (1, 512)
+    assert f_l.shape == (1, 15, 512) and mask.sum() == 8  # SOT, 6 words, EOT
+    assert abs(enc.flops_per_image() / 1e9 - 8.82) < 0.01
+    assert enc.weights_id == enc.weights_id and len(enc.weights_id) == 16
+
+
+def test_embedded_encoder_plugs_in():
+    cfg = {"name": "emb_tiny", "kind": "embedded", "model": "otter-emb-tiny", "pretrained": "none",
+           "readout": "value", "image_size": 96}
+    enc = build_encoder(cfg)
+    d = enc.feature_dim
+    with torch.no_grad():
+        out = enc.encode_image(torch.randint(0, 256, (2, 96, 96, 3), dtype=torch.uint8))
+        f_l, mask = enc.encode_text(["pick up the red block", "push the cube"])
+    n = enc.grid[0] * enc.grid[1]
+    assert out["patches"].shape == (2, n, d) and f_l.shape == (2, 15, d)
+    assert mask[:, 0].all() and not mask.all()
+
+
+def test_scratch_vit_is_trainable_and_text_stays_frozen():
+    cfg = EncoderConfig(name="vitb32", model="ViT-B-32", pretrained="none", image_size=224, feature_dim=512)
+    # build on the tiny CLIP to stay fast: same code path as build_encoder's scratch branch
+    from otter_exp.models.encoders import Encoder, scratch_vision_tower
+    from tests.models.helpers import tiny_clip
+
+    tower = scratch_vision_tower(96, 32)
+    assert tower.transformer.width == 192 and len(tower.transformer.resblocks) == 6
+    assert tower.conv1.kernel_size == (6, 6)  # 16 * 96 / 224 = 6.9 -> nearest divisor of 96 is 6
+    assert scratch_vision_tower(224, 32).conv1.kernel_size == (16, 16)
+    enc = Encoder(tiny_clip(), tokenize, name="tiny", scratch_visual=scratch_vision_tower(32, 32))
+    assert enc.vision_trainable and not enc.text_trainable and enc.readout == "out"
+    assert all(p.requires_grad for p in enc.scratch_visual.parameters())
+    assert not any(p.requires_grad for p in enc.clip.parameters())
+    assert cfg.kind == "open_clip"
+
+
+def test_missing_weights_fail_at_once_with_the_ways_to_provide_them(tmp_path):
+    start = time.monotonic()
+    with pytest.raises(RuntimeError, match="encoder.pretrained=/path") as err:
+        load_open_clip("ViT-B-32", "openai", cache_dir=str(tmp_path))
+    assert time.monotonic() - start < 20
+    assert "encoder.cache_dir" in str(err.value) and "pretrained=none" in str(err.value)
+    with pytest.raises(ValueError, match="neither a file nor a tag"):
+        load_open_clip("ViT-B-32", "no-such-tag")
+
+
+def test_local_checkpoint_file_loads(tmp_path):
+    from otter_exp.models.embedded import register_model_configs
+
+    register_model_configs()  # a small architecture known to open_clip by name
+    clip = load_open_clip("otter-emb-tiny", "none")
+    path = tmp_path / "tiny.pt"
+    torch.save(clip.state_dict(), path)
+    again = load_open_clip("otter-emb-tiny", str(path))
+    torch.testing.assert_close(again.visual.proj, clip.visual.proj)
+
+
+def test_finetune_encoder_is_trainable():
+    enc = build_encoder(
+        EncoderConfig(name="vitb32", model="ViT-B-32", pretrained="none", feature_dim=512),
+        AblationConfig(name="finetune_clip", finetune_encoder=True),
+    )
+    assert enc.trainable and enc.clip.visual.conv1.weight.requires_grad
+    assert not enc.clip.logit_scale.requires_grad
