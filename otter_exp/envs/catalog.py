@@ -139,13 +139,15 @@ def size_value(size: str | float) -> float:
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    """One graspable object: a catalog color and shape, a size name (or scale), table xy, yaw (rad)."""
+    """One graspable object: a catalog color and shape, a size name (or scale), table xy, yaw (rad),
+    and the height ``z`` of the surface it rests on (0 = the table; a drawer floor, a cabinet top)."""
 
     color: str
     shape: str
     size: str | float = "medium"
     xy: tuple[float, float] = (0.0, 0.0)
     yaw: float = 0.0
+    z: float = 0.0
 
     def __post_init__(self):
         check_name(self.color, COLORS, "color")

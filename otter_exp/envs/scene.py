@@ -57,11 +57,7 @@ class TabletopScene:
     """Owns one compiled model, its data and renderers; every placement reuses them."""
 
     def __init__(self, image_size: int = 96, embodiment: str = "default"):
-        if embodiment not in sm.PRIMARY_PLACEMENTS:
-            known = ", ".join(sorted(sm.PRIMARY_PLACEMENTS))
-            raise KeyError(f"unknown embodiment {embodiment!r}; known embodiments: {known}")
         self.image_size = int(image_size)
-        self.embodiment = embodiment
         self.model = sm.compile_model()
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -70,9 +66,7 @@ class TabletopScene:
         self._vopt.geomgroup[sm.HIDDEN_GROUP] = 0
         self._bid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
         self._gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
-        self._cam_primary = mujoco.mj_name2id(
-            m, mujoco.mjtObj.mjOBJ_CAMERA, "primary" if embodiment == "default" else f"primary_{embodiment}"
-        )
+        self.set_embodiment(embodiment)
         self._cam_wrist = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "wrist")
         # Slot tables: body id, free-joint qpos/qvel address, geom ids, per pool.
         self._obj_slots = {
@@ -105,6 +99,15 @@ class TabletopScene:
         self.ball_slots: list[dict] = []
         self._geom_to_object = np.full(m.ngeom, -1, dtype=np.int32)
         self.place([])
+
+    def set_embodiment(self, embodiment: str) -> None:
+        """Switch the primary camera placement ("default", or "alt": the second embodiment)."""
+        if embodiment not in sm.PRIMARY_PLACEMENTS:
+            known = ", ".join(sorted(sm.PRIMARY_PLACEMENTS))
+            raise KeyError(f"unknown embodiment {embodiment!r}; known embodiments: {known}")
+        name = "primary" if embodiment == "default" else f"primary_{embodiment}"
+        self._cam_primary = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+        self.embodiment = embodiment
 
     # ------------------------------------------------------------------ slots
     def _slot(self, body_name: str) -> dict:
@@ -157,7 +160,7 @@ class TabletopScene:
     ) -> None:
         """Dress the model for one scene and reset the physics state (velocities zero, fingers open).
 
-        ``balls_in_cup`` balls are dropped into the first cup of ``containers``. Raises ValueError when
+        ``balls_in_cup`` balls are dropped into every cup of ``containers``. Raises ValueError when
         a pool is too small; overlap checking is the layout sampler's job.
         """
         m, d = self.model, self.data
@@ -174,8 +177,8 @@ class TabletopScene:
                 raise ValueError(f"a scene holds at most {sm.SLOTS_PER_CONTAINER} of container {c.kind!r}")
         if balls_in_cup and not any(c.kind == "cup" for c in containers):
             raise ValueError("balls_in_cup needs a cup among the containers")
-        if not 0 <= balls_in_cup <= sm.NUM_BALLS:
-            raise ValueError(f"balls_in_cup must be in [0, {sm.NUM_BALLS}]")
+        if not 0 <= balls_in_cup <= sm.BALLS_PER_CUP:
+            raise ValueError(f"balls_in_cup must be in [0, {sm.BALLS_PER_CUP}]")
         for pool in (*self._obj_slots.values(), *self._cont_slots.values(), self._ball_slots):
             for slot in pool:
                 self._park(slot)
@@ -203,18 +206,19 @@ class TabletopScene:
             self._set_body_pose(slot, (c.xy[0], c.xy[1], 0.0), (1.0, 0.0, 0.0, 0.0))
             self.container_slots.append(slot)
 
-        self.ball_slots = []
-        if balls_in_cup:
-            cup = next(i for i, c in enumerate(containers) if c.kind == "cup")
+        self.ball_slots, self.ball_cup = [], []  # ball_cup: index into containers of each ball's cup
+        cups = [i for i, c in enumerate(containers) if c.kind == "cup"]
+        for j, cup in enumerate(cups if balls_in_cup else []):
             cx, cy = containers[cup].xy
             for i in range(balls_in_cup):
-                slot = self._ball_slots[i]
+                slot = self._ball_slots[j * sm.BALLS_PER_CUP + i]
                 self._set_visible(slot, True)
                 a = 2 * math.pi * i / max(balls_in_cup - 1, 1)
                 r = 0.0 if i == 0 else 0.011
-                z = 0.012 + (0.0 if i == 0 else 0.016)
+                z = 0.012 + (0.0 if i == 0 else 0.004)
                 self._set_body_pose(slot, (cx + r * math.cos(a), cy + r * math.sin(a), z), (1, 0, 0, 0))
                 self.ball_slots.append(slot)
+                self.ball_cup.append(cup)
 
         self.drawer = drawer
         if drawer is not None:
@@ -251,7 +255,7 @@ class TabletopScene:
         m.geom_rbound[g] = float(np.linalg.norm(half))
         m.geom_aabb[g] = np.concatenate([np.zeros(3), half])
         m.geom_rgba[g] = catalog.COLORS[o.color]
-        self._set_body_pose(slot, (o.xy[0], o.xy[1], half[2] + 1e-4), yaw_quat(o.yaw))
+        self._set_body_pose(slot, (o.xy[0], o.xy[1], o.z + half[2] + 1e-4), yaw_quat(o.yaw))
 
     # ------------------------------------------------------------------ control and physics
     def set_gripper_target(self, pos, rot, grip: float) -> None:
@@ -375,13 +379,14 @@ class TabletopScene:
 
 def gripper_rotation(yaw: float = 0.0, tilt: float = 0.0) -> np.ndarray:
     """World rotation of the gripper pointing down, turned by yaw about world z, then tilted by
-    ``tilt`` about its own x axis (pouring). (3, 3)."""
+    ``tilt`` about its own y axis, the finger axis (pouring: a held cup's mouth swings towards
+    world direction Rz(yaw) (-1, 0, 0)). (3, 3)."""
     down = np.diag([1.0, -1.0, -1.0])
     cz, sz = math.cos(yaw), math.sin(yaw)
     rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
     ct, st = math.cos(tilt), math.sin(tilt)
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, ct, -st], [0.0, st, ct]])
-    return rz @ down @ rx
+    ry = np.array([[ct, 0.0, st], [0.0, 1.0, 0.0], [-st, 0.0, ct]])
+    return rz @ down @ ry
 
 
 __all__ = ["TabletopScene", "CameraPose", "CAMERAS", "gripper_rotation", "quat_to_matrix", "yaw_quat"]

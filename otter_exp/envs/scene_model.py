@@ -23,13 +23,14 @@ from otter_exp.envs import catalog
 # Pool sizes: the most objects of one shape / containers of one kind a scene may hold.
 SLOTS_PER_SHAPE = 5
 SLOTS_PER_CONTAINER = 2
-NUM_BALLS = 5
+NUM_BALLS = 10
+BALLS_PER_CUP = 5
 BALL_RADIUS = 0.0075
 
 TABLE_HALF = (0.45, 0.45, 0.02)
 FINGER_TRAVEL = 0.045  # max opening per finger (m): full jaw opening 9 cm
 FINGER_HALF = (0.009, 0.005, 0.028)  # finger pad box half sizes (x, y thickness, z length)
-PALM_Z = -0.062  # palm centre along the approach axis (negative = behind the tool centre point)
+PALM_Z = -0.040  # palm centre along the approach axis (negative = behind the tool centre point)
 HOME_POS = (0.0, 0.0, 0.25)
 HOME_QUAT = (0.0, 1.0, 0.0, 0.0)  # pi about x: approach axis points down
 
@@ -41,6 +42,8 @@ CABINET_HALF = (0.09, 0.11, 0.07)
 DRAWER_HALF = (0.08, 0.095, 0.045)
 DRAWER_TRAVEL = 0.12
 HANDLE_HALF = (0.008, 0.04, 0.008)
+HANDLE_STAND = 0.045  # gap between the drawer front and its handle bar (closed fingers hook into it)
+HANDLE_Z = 0.02  # bar height above the drawer body's centre
 
 TIMESTEP = 0.004
 
@@ -106,7 +109,7 @@ def _add_gripper(root: mjcf.RootElement) -> None:
     dark = [0.2, 0.2, 0.22, 1]
     g.add("geom", name="palm", type="box", size=[0.02, 0.058, 0.012], pos=[0, 0, PALM_Z], rgba=dark)
     g.add("geom", name="wrist", type="cylinder", size=[0.018, 0.03], pos=[0, 0, PALM_Z - 0.04], rgba=dark)
-    finger_z = PALM_Z + 0.012 + FINGER_HALF[2]  # pads hang from the palm's underside
+    finger_z = PALM_Z + 0.012 + FINGER_HALF[2]  # pads hang from the palm; the tool centre is mid-pad
     for side, sign in (("left", 1.0), ("right", -1.0)):
         f = g.add("body", name=f"finger_{side}", pos=[0, 0, 0], gravcomp=1)
         f.add(
@@ -115,7 +118,7 @@ def _add_gripper(root: mjcf.RootElement) -> None:
             type="slide",
             axis=[0, sign, 0],
             range=[0, FINGER_TRAVEL],
-            damping=2.0,
+            damping=25.0,  # damped: fingers must not tunnel through thin walls
             armature=0.01,
         )
         f.add(
@@ -186,7 +189,15 @@ def _add_containers(root: mjcf.RootElement) -> None:
                 b.add("freejoint", name=f"{name}_free")
                 b.add("inertial", pos=[0, 0, h * 0.35], mass=0.08, diaginertia=[1e-4, 1e-4, 6e-5])
             base_h = 0.004 if kind != "plate" else h
-            b.add("geom", name=f"{name}_base", type="cylinder", size=[r, base_h / 2], pos=[0, 0, base_h / 2])
+            # Static containers' bases reach into the table: a falling ball cannot slip beneath them.
+            below = 0.0 if kind == "cup" else 0.012
+            b.add(
+                "geom",
+                name=f"{name}_base",
+                type="cylinder",
+                size=[r, (base_h + below) / 2],
+                pos=[0, 0, (base_h - below) / 2],
+            )
             if kind != "plate":
                 thick = 0.004 if kind == "cup" else 0.006
                 _ring(
@@ -265,7 +276,7 @@ def _add_cabinet(root: mjcf.RootElement) -> None:
             rgba=wood,
         )
     hx, hy, hz = HANDLE_HALF
-    stand = 0.022  # handle bar stands off the front so fingers fit around it
+    stand = HANDLE_STAND  # handle bar stands off the front so fingers fit around it
     for side, sign in (("l", 1), ("r", -1)):
         d.add(
             "geom",
@@ -280,7 +291,7 @@ def _add_cabinet(root: mjcf.RootElement) -> None:
         name="handle",
         type="box",
         size=[hx, hy, hz],
-        pos=[dx + stand + hx, 0, 0],
+        pos=[dx + stand + hx, 0, HANDLE_Z],
         rgba=[0.2, 0.2, 0.2, 1],
         friction=[1.5, 0.02, 0.002],
     )
