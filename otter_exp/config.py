@@ -78,6 +78,7 @@ class DataConfig:
     cameras: list[str] = field(default_factory=lambda: ["primary", "wrist"])
     include_unseen: bool = False  # robot-unseen attributes stay out unless this says otherwise
     embodiment: str = "default"
+    max_steps: Optional[int] = None  # demo time limit; None: tasks.max_steps (data.collect.demo_max_steps)
 
 
 @dataclass

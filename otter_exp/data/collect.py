@@ -342,6 +342,20 @@ def load_or_collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_s
                        progress=progress, force_progress=force_progress, env_factory=env_factory)
 
 
+def demo_max_steps(cfg: Any) -> int:
+    """The demos' time limit for a full run config: ``data.max_steps``, else ``tasks.max_steps``."""
+    own = cfg_get(cfg_get(cfg, "data"), "max_steps")
+    return int(own if own is not None else cfg_get(cfg_get(cfg, "tasks"), "max_steps"))
+
+
+def load_for_run(cfg: Any, *, image_size: int, progress: bool = True) -> DemoDataset:
+    """``load_or_collect`` with a full run config: its data mixture and cameras, the demo time limit,
+    and ``cfg.data_root`` as the shared root. ``image_size`` is the encoder's input size."""
+    data = cfg_get(cfg, "data")
+    return load_or_collect(data, image_size=image_size, cameras=list(cfg_get(data, "cameras")),
+                           max_steps=demo_max_steps(cfg), root=cfg_get(cfg, "data_root"), progress=progress)
+
+
 # ----------------------------------------------------------------------------------------------
 # CLI
 

@@ -239,3 +239,18 @@ def test_real_env_cli_all_primitives(tmp_path, capsys):
     assert C.main(argv) == 0  # reused
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert again["path"] == out["path"]
+
+
+def test_demo_time_limit_from_run_config(compose):
+    assert C.demo_max_steps(compose(["data=tiny", "tasks=tiny"])) == 80  # data's own, above the expert's need
+    assert C.demo_max_steps(compose(["data=pnp", "tasks=pnp"])) == 120  # falls back to tasks.max_steps
+
+
+@pytest.mark.slow
+def test_real_env_collection_is_reproducible(tmp_path):
+    kw = dict(progress=False, image_size=16, cameras=["primary", "wrist"], max_steps=120)
+    a = C.collect(_cfg(episodes=2, seed=5), out=tmp_path / "a", **kw)
+    b = C.collect(_cfg(episodes=2, seed=5), out=tmp_path / "b", **kw)
+    assert a.manifest["content_hash"] == b.manifest["content_hash"]
+    c = C.collect(_cfg(episodes=2, seed=6), out=tmp_path / "c", **kw)
+    assert c.manifest["key_digests"]["proprio"] != a.manifest["key_digests"]["proprio"]
