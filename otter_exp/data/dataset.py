@@ -352,7 +352,7 @@ def _replace_dir(src: Path, dst: Path) -> None:
     """Move ``src`` to ``dst``; an existing ``dst`` is first renamed aside, then removed."""
     old = None
     if dst.exists():
-        old = dst.parent / f"{STAGING_PREFIX}old-{dst.name}-{uuid.uuid4().hex[:8]}"
+        old = dst.parent / f"{STAGING_PREFIX}{dst.name}-old-{uuid.uuid4().hex[:8]}"
         os.replace(dst, old)
     os.replace(src, dst)
     if old is not None:

@@ -254,3 +254,16 @@ def test_real_env_collection_is_reproducible(tmp_path):
     assert a.manifest["content_hash"] == b.manifest["content_hash"]
     c = C.collect(_cfg(episodes=2, seed=6), out=tmp_path / "c", **kw)
     assert c.manifest["key_digests"]["proprio"] != a.manifest["key_digests"]["proprio"]
+
+
+def test_leftovers_of_a_killed_collection_are_cleared(tmp_path):
+    """A SIGKILLed writer leaves a staging dir (no manifest): never loaded, removed by the next run."""
+    cfg = _cfg()
+    path = C.dataset_dir(tmp_path, cfg, C.dataset_key(cfg, **KW))
+    dead = tmp_path / f".staging-{path.name}-deadbeef"
+    (dead / "td").mkdir(parents=True)
+    (dead / "td" / "proprio.memmap").write_bytes(b"\0" * 40)
+    with pytest.raises(IncompleteDatasetError):
+        DemoDataset.open(dead)
+    ds = C.load_or_collect(cfg, root=tmp_path, env_factory=fake_factory(), progress=False, **KW)
+    assert not dead.exists() and ds.path == path
