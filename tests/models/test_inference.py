@@ -1,0 +1,169 @@
+"""Closed-loop inference: the incremental path equals the naive one; ensembling and receding horizon."""
+
+import pytest
+import torch
+
+from otter_exp import geometry
+from otter_exp.models.ensemble import TemporalEnsembler
+from otter_exp.models.policy import OtterPolicy
+from otter_exp.models.transformer import CausalTransformer
+from tests.models.helpers import ABLATIONS, small_policy_cfg, tiny_encoder
+
+CAMS = ["primary", "wrist"]
+INSTR = ["pick up the red cube", "push the blue block", "open the drawer"]
+
+
+def random_pose(n, g):
+    rot = torch.linalg.qr(torch.randn(n, 3, 3, generator=g))[0]
+    return torch.cat([torch.randn(n, 3, generator=g) * 0.1, geometry.matrix_to_rot6d(rot), torch.rand(n, 1, generator=g)], -1)
+
+
+def episode_obs(steps, batch=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return [
+        {("pixels", c): torch.randint(0, 256, (batch, 32, 32, 3), dtype=torch.uint8, generator=g) for c in CAMS}
+        | {"proprio": random_pose(batch, g)}
+        for _ in range(steps)
+    ]
+
+
+def make(ablation="none", **cfg):
+    torch.manual_seed(0)
+    enc = tiny_encoder()
+    policy = OtterPolicy(small_policy_cfg(**cfg), ABLATIONS[ablation], 32, CAMS, enc.grid, encoder=enc)
+    policy.set_stats({"action": {"mean": torch.randn(10) * 0.1, "std": torch.rand(10) + 0.5},
+                      "proprio": {"mean": torch.randn(10), "std": torch.rand(10) + 0.5}})
+    return policy.eval()
+
+
+def rollout(policy, obs, naive, reset_at=None):
+    policy.reset(INSTR, naive=naive)
+    out = []
+    for s, o in enumerate(obs):
+        if s == reset_at:
+            policy.reset(["close the drawer", INSTR[1], INSTR[2]], done=torch.tensor([True, False, False]), naive=naive)
+        out.append(policy.select_action(o))
+    return torch.stack(out)
+
+
+@pytest.mark.parametrize("ablation, ensemble", [("none", "exp"), ("none", "none"), ("dfp", "uniform"), ("no_fl", "exp")])
+def test_incremental_actions_equal_the_naive_path(ablation, ensemble):
+    policy = make(ablation, ensemble=ensemble, exec_horizon=2)
+    obs = episode_obs(11)  # context 4: the window slides seven times
+    inc = rollout(policy, obs, naive=False, reset_at=6)
+    naive = rollout(policy, obs, naive=True, reset_at=6)
+    assert inc.shape == (11, 3, 10)
+    torch.testing.assert_close(inc, naive, atol=1e-4, rtol=1e-4)  # float32 rounding only
+
+
+def test_incremental_chunks_equal_a_stateless_window():
+    """exec_horizon 1 without ensembling executes a_0 of a fresh chunk at every step."""
+    policy = make(ensemble="none", exec_horizon=1)
+    obs = episode_obs(7)
+    policy.reset(INSTR)
+    for s, o in enumerate(obs):
+        action = policy.select_action(o)
+        window = obs[max(0, s - 3) : s + 1]
+        ctx = {k: torch.stack([w[k] for w in window], 1) for k in window[0]} | {"instruction": INSTR}
+        a0 = policy.predict_action_chunk(ctx)[:, 0]
+        a0 = geometry.delta_action(o["proprio"], geometry.absolute_target(o["proprio"], a0))  # orthonormalised
+        torch.testing.assert_close(action, a0, atol=1e-4, rtol=1e-4)
+
+
+def test_text_once_per_episode_and_each_frame_once():
+    policy = make()
+    calls = {"text": 0, "image": 0}
+    enc = policy.encoder
+    text_fn, image_fn = enc.encode_text, enc.encode_image
+    enc.encode_text = lambda t: (calls.__setitem__("text", calls["text"] + 1), text_fn(t))[1]
+    enc.encode_image = lambda x: (calls.__setitem__("image", calls["image"] + 1), image_fn(x))[1]
+    obs = episode_obs(6)
+    rollout(policy, obs, naive=False)
+    assert calls == {"text": 1, "image": 6 * len(CAMS)}
+    calls.update(text=0, image=0)
+    rollout(policy, obs, naive=True)
+    assert calls == {"text": 6, "image": 6 * len(CAMS)}
+
+
+def test_kv_cache_step_equals_full_forward():
+    torch.manual_seed(0)
+    tf = CausalTransformer(16, layers=2, heads=2, mlp_dim=32, context=5).eval()
+    x = torch.randn(3, 5, 16)
+    with torch.no_grad():
+        full, _ = tf(x)
+        caches = tf.empty_cache(3, x)
+        steps = [tf.step(x[:, i], torch.full((3,), i), caches) for i in range(5)]
+    torch.testing.assert_close(torch.stack(steps, 1), full, atol=1e-5, rtol=1e-4)
+    with pytest.raises(ValueError, match="context"):
+        tf.step(x[:, 0], torch.full((3,), 5), caches)
+
+
+# ----------------------------------------------------------------------------- ensembling
+
+
+def pure_translation_chunk(offsets):
+    """(B, H, 3) translations with identity rotation and gripper = x offset."""
+    b, h, _ = offsets.shape
+    eye = geometry.matrix_to_rot6d(torch.eye(3)).expand(b, h, 6)
+    return torch.cat([offsets, eye, offsets[..., :1]], -1)
+
+
+def test_receding_horizon_executes_a_chunk_for_exec_horizon_steps():
+    ens = TemporalEnsembler(horizon=4, exec_horizon=3, mode="none")
+    ens.reset(1, torch.zeros(1))
+    ee = torch.cat([torch.zeros(1, 3), geometry.matrix_to_rot6d(torch.eye(3))[None], torch.zeros(1, 1)], -1)
+    requested, executed = [], []
+    for s in range(7):
+        need = ens.needs_chunk()
+        requested.append(bool(need[0]))
+        if need.any():
+            chunk = pure_translation_chunk(torch.tensor([[[10.0 * s + i, 0, 0] for i in range(4)]]))
+            ens.add(geometry.absolute_target(ee[:, None].expand(-1, 4, -1), chunk), need)
+        executed.append(ens.act(ee)[0, 0].item())
+    assert requested == [True, False, False, True, False, False, True]
+    assert executed == [0, 1, 2, 30, 31, 32, 60]
+
+
+def test_chunks_are_executed_relative_to_the_current_pose():
+    g = torch.Generator().manual_seed(3)
+    ens = TemporalEnsembler(horizon=3, exec_horizon=3, mode="none")
+    ens.reset(2, torch.zeros(1))
+    ee0, ee1 = random_pose(2, g), random_pose(2, g)
+    chunk = torch.cat([torch.randn(2, 3, 3, generator=g) * 0.05, random_pose(6, g)[:, 3:].view(2, 3, 7)], -1)
+    ens.add(geometry.absolute_target(ee0[:, None].expand(-1, 3, -1), chunk), torch.ones(2, dtype=torch.bool))
+    ens.act(ee0)
+    a1 = ens.act(ee1)  # step 1 from a moved pose
+    target = geometry.absolute_target(ee0, chunk[:, 1])
+    torch.testing.assert_close(geometry.absolute_target(ee1, a1), target, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("mode", ["exp", "uniform"])
+def test_temporal_ensembling_weights(mode):
+    k = 0.5
+    ens = TemporalEnsembler(horizon=4, exec_horizon=3, mode=mode, k=k)
+    ens.reset(1, torch.zeros(1))
+    ee = torch.cat([torch.zeros(1, 3), geometry.matrix_to_rot6d(torch.eye(3))[None], torch.zeros(1, 1)], -1)
+    outs = []
+    for s in range(4):
+        assert bool(ens.needs_chunk()[0])  # a new chunk at every step
+        chunk = pure_translation_chunk(torch.tensor([[[100.0 * s + i, 0, 0] for i in range(4)]]))
+        ens.add(geometry.absolute_target(ee[:, None].expand(-1, 4, -1), chunk), torch.ones(1, dtype=torch.bool))
+        outs.append(ens.act(ee)[0, 0].item())
+    # step 3 blends chunk 1's action 2 (oldest), chunk 2's action 1 and chunk 3's action 0
+    vals = torch.tensor([102.0, 201.0, 300.0])
+    w = torch.exp(-k * torch.arange(3.0)) if mode == "exp" else torch.ones(3)
+    assert outs[0] == pytest.approx(0.0)
+    assert outs[3] == pytest.approx(float((vals * w).sum() / w.sum()), rel=1e-5)
+
+
+def test_blended_rotation_is_orthonormal():
+    g = torch.Generator().manual_seed(0)
+    ens = TemporalEnsembler(horizon=2, exec_horizon=2, mode="uniform")
+    ens.reset(4, torch.zeros(1))
+    ee = random_pose(4, g)
+    for _ in range(3):
+        chunk = torch.cat([torch.zeros(4, 2, 3), random_pose(8, g)[:, 3:].view(4, 2, 7)], -1)
+        ens.add(geometry.absolute_target(ee[:, None].expand(-1, 2, -1), chunk), torch.ones(4, dtype=torch.bool))
+        a = ens.act(ee)
+    rows = a[:, 3:9].view(4, 2, 3)
+    torch.testing.assert_close(rows @ rows.transpose(1, 2), torch.eye(2).expand(4, 2, 2), atol=1e-5, rtol=0)
