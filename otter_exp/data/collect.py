@@ -243,10 +243,11 @@ def _progress_enabled(progress: bool, force: bool) -> bool:
     return bool(force or (progress and sys.stderr.isatty()))
 
 
-def iter_episodes(fields: Mapping[str, Any], report: CollectReport, *, env_factory: EnvFactory = _make_env,
+def iter_episodes(fields: Mapping[str, Any], report: CollectReport, *, env_factory: EnvFactory | None = None,
                   max_attempts: int = MAX_ATTEMPTS, bar: tqdm | None = None) -> Iterator[dict[str, Any]]:
     """Kept (successful) expert episodes of the whole mixture, suite by suite, in a fixed order."""
     override = _embodiment_override(fields["embodiment"])
+    env_factory = env_factory or _make_env
     for item in fields["mixture"]:
         suite, n = item["suite"], item["episodes"]
         env = env_factory(suite, seed=fields["seed"], image_size=fields["image_size"],
@@ -280,7 +281,7 @@ def iter_episodes(fields: Mapping[str, Any], report: CollectReport, *, env_facto
 
 
 def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, out: str | Path,
-            progress: bool = True, force_progress: bool = False, env_factory: EnvFactory = _make_env,
+            progress: bool = True, force_progress: bool = False, env_factory: EnvFactory | None = None,
             max_attempts: int = MAX_ATTEMPTS) -> DemoDataset:
     """Collect the mixture into ``out`` (replacing whatever is there only once the new one is complete)."""
     fields = key_fields(data_cfg, image_size, cameras, max_steps)
@@ -288,6 +289,7 @@ def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: in
     total = sum(sc.episodes for sc in mixture)
     meta = {k: v for k, v in fields.items() if k not in ("format_version", "image_size", "cameras")}
     meta["name"] = str(cfg_get(data_cfg, "name", "custom"))
+    meta["split"] = asdict(DEFAULT_SPLIT)  # readable record; tasks_version already covers it
     report = CollectReport()
     t0 = time.perf_counter()
     bar = tqdm(total=total, desc=f"collect {meta['name']}", unit="ep",
@@ -320,18 +322,18 @@ def _file_lock(path: Path) -> Iterator[None]:
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def load_or_collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, root: str | Path,
-                    progress: bool = True, force_progress: bool = False,
-                    env_factory: EnvFactory = _make_env) -> DemoDataset:
-    """The dataset for this config: reused if a complete one with a matching manifest exists, else
-    (re)collected. A stale or mismatching directory under the same key is rebuilt, never used."""
+def ensure_at(path: str | Path, data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int,
+              progress: bool = True, force_progress: bool = False, force: bool = False,
+              env_factory: EnvFactory | None = None) -> DemoDataset:
+    """The dataset at ``path`` for this config: reused if complete with a matching manifest, else
+    (re)collected there. A stale or mismatching directory is rebuilt, never used."""
     fields = key_fields(data_cfg, image_size, cameras, max_steps)
-    path = dataset_dir(root, data_cfg, fields["key"])
+    path = Path(path)
     with _file_lock(path.parent / f".{path.name}.lock"):
-        # Staging dirs of this key are dead: whoever wrote them held this lock and lost it.
+        # Staging dirs of this path are dead: whoever wrote them held this lock and lost it.
         for stale in path.parent.glob(f"{STAGING_PREFIX}{path.name}-*"):
             shutil.rmtree(stale, ignore_errors=True)
-        if path.exists():
+        if path.exists() and not force:
             try:
                 ds = DemoDataset.open(path, expect=fields)
                 log.info("reusing dataset %s (%d episodes)", path, ds.n_episodes)
@@ -340,6 +342,16 @@ def load_or_collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_s
                 log.warning("rebuilding %s: %s", path, e)
         return collect(data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps, out=path,
                        progress=progress, force_progress=force_progress, env_factory=env_factory)
+
+
+def load_or_collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, root: str | Path,
+                    progress: bool = True, force_progress: bool = False,
+                    env_factory: EnvFactory | None = None) -> DemoDataset:
+    """The dataset for this config under ``root`` (at ``dataset_dir(root, data_cfg, key)``), reused when
+    its manifest matches and collected otherwise; see ``ensure_at``."""
+    path = dataset_dir(root, data_cfg, dataset_key(data_cfg, image_size, cameras, max_steps))
+    return ensure_at(path, data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps,
+                     progress=progress, force_progress=force_progress, env_factory=env_factory)
 
 
 def demo_max_steps(cfg: Any) -> int:
@@ -362,27 +374,54 @@ def load_for_run(cfg: Any, *, image_size: int, progress: bool = True) -> DemoDat
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m otter_exp.data.collect", description=__doc__.split("\n")[0])
-    p.add_argument("--suite", action="append", required=True,
-                   help="task suite; repeat for a mixture (with one --episodes each, or one for all)")
-    p.add_argument("--episodes", type=int, action="append", required=True, help="kept episodes per suite")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--suite", action="append",
+                     help="task suite; repeat for a mixture (with one --episodes each, or one for all)")
+    src.add_argument("--data", help="a mixture from conf/data/<DATA>.yaml, e.g. pnp, all, pretrain, tiny")
+    p.add_argument("--episodes", type=int, action="append", help="kept episodes per suite (with --suite)")
     p.add_argument("--image-size", type=int, default=96)
     p.add_argument("--cameras", default="primary,wrist", help="comma-separated camera names")
-    p.add_argument("--max-steps", type=int, default=120, help="time limit per episode")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--embodiment", default="default", help="default | alt | mixed (each task its own)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="time limit per episode (default: the --data file's max_steps, else 120)")
+    p.add_argument("--seed", type=int, default=None, help="collection seed (default 0, or the --data file's)")
+    p.add_argument("--embodiment", default=None,
+                   help="default | alt | mixed (each task its own); default: the --data file's, else default")
     p.add_argument("--include-unseen", action="store_true", help="allow robot-unseen attributes (on purpose)")
     p.add_argument("--name", default=None, help="dataset name (default: the suite names)")
-    p.add_argument("--out", required=True, help="dataset directory (with --exact) or root of keyed datasets")
-    p.add_argument("--exact", action="store_true",
-                   help="write exactly to --out (replacing it) instead of reusing <out>/demos-<name>-<key>")
+    p.add_argument("--out", required=True,
+                   help="dataset directory: reused if its manifest matches, else (re)collected there")
+    p.add_argument("--keyed", action="store_true",
+                   help="treat --out as a root and use <out>/demos-<name>-<key> (as the pipeline does)")
+    p.add_argument("--force", action="store_true", help="recollect even if a matching dataset exists")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--force-progress", action="store_true", help="show the bar even without a TTY")
     a = p.parse_args(argv)
-    if len(a.episodes) == 1:
-        a.episodes = a.episodes * len(a.suite)
-    if len(a.episodes) != len(a.suite):
-        p.error(f"{len(a.suite)} --suite but {len(a.episodes)} --episodes")
+    if a.suite:
+        if not a.episodes:
+            p.error("--suite needs --episodes")
+        if len(a.episodes) == 1:
+            a.episodes = a.episodes * len(a.suite)
+        if len(a.episodes) != len(a.suite):
+            p.error(f"{len(a.suite)} --suite but {len(a.episodes)} --episodes")
+    elif a.episodes:
+        p.error("--episodes goes with --suite; a --data file lists its own counts")
     return a
+
+
+def _data_from_conf(name: str) -> dict[str, Any]:
+    """A conf/data option as a plain dict, checked against DataConfig (the Hydra defaults list dropped)."""
+    from omegaconf import OmegaConf
+
+    from otter_exp.config import DataConfig
+
+    f = Path(__file__).resolve().parents[2] / "conf" / "data" / f"{name}.yaml"
+    if not f.is_file():
+        known = sorted(p.stem for p in f.parent.glob("*.yaml"))
+        raise KeyError(f"unknown data option {name!r}; known: {', '.join(known)}")
+    raw = OmegaConf.load(f)
+    raw.pop("defaults", None)
+    merged = OmegaConf.merge(OmegaConf.structured(DataConfig), raw)
+    return OmegaConf.to_container(merged)
 
 
 def _sigterm_as_interrupt(signum, frame):
@@ -393,18 +432,26 @@ def main(argv: list[str] | None = None) -> int:
     a = _parse(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     signal.signal(signal.SIGTERM, _sigterm_as_interrupt)  # a killed job cleans its staging dir up
-    cfg = {
-        "name": a.name or "+".join(a.suite),
-        "mixture": [{"suite": s, "episodes": n} for s, n in zip(a.suite, a.episodes)],
-        "seed": a.seed, "include_unseen": a.include_unseen, "embodiment": a.embodiment,
-    }
-    cams = [c for c in a.cameras.split(",") if c]
-    kw = dict(image_size=a.image_size, cameras=cams, max_steps=a.max_steps)
-    bar = dict(progress=not a.no_progress, force_progress=a.force_progress)
-    if a.exact:
-        ds = collect(cfg, out=a.out, **bar, **kw)
+    if a.data:
+        cfg = _data_from_conf(a.data)
+        if a.name:
+            cfg["name"] = a.name
     else:
-        ds = load_or_collect(cfg, root=a.out, **bar, **kw)
+        cfg = {
+            "name": a.name or "+".join(a.suite),
+            "mixture": [{"suite": s, "episodes": n} for s, n in zip(a.suite, a.episodes)],
+        }
+    if a.seed is not None or not a.data:
+        cfg["seed"] = a.seed or 0
+    if a.embodiment is not None or "embodiment" not in cfg:
+        cfg["embodiment"] = a.embodiment or "default"
+    cfg["include_unseen"] = bool(a.include_unseen or cfg.get("include_unseen", False))
+    max_steps = a.max_steps or cfg.get("max_steps") or 120
+    cams = [c for c in a.cameras.split(",") if c]
+    kw = dict(image_size=a.image_size, cameras=cams, max_steps=max_steps,
+              progress=not a.no_progress, force_progress=a.force_progress)
+    out = dataset_dir(a.out, cfg, dataset_key(cfg, a.image_size, cams, max_steps)) if a.keyed else a.out
+    ds = ensure_at(out, cfg, force=a.force, **kw)
     info = ds.manifest.get("collection", {})
     print(json.dumps({"path": str(ds.path), "episodes": ds.n_episodes, "steps": len(ds), **info}))
     return 0

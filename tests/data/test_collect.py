@@ -226,19 +226,42 @@ def test_real_env_collection(tmp_path):
     assert grip.min() < 0.5 < grip.max()  # the expert opened and closed the gripper
 
 
+def test_cli_reuses_and_forces(tmp_path, monkeypatch, capsys):
+    built = []
+    monkeypatch.setattr(C, "_make_env", lambda suite, **kw: built.append(suite) or FakeEnv(suite, **kw))
+    out = tmp_path / "demos"
+    argv = ["--data", "tiny", "--image-size", "8", "--out", str(out), "--no-progress"]
+    assert C.main(argv) == 0
+    first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    ds = DemoDataset.open(out)
+    assert first["path"] == str(out) and ds.n_episodes == 4 and ds.manifest["max_steps"] == 80  # tiny's
+    assert ds.manifest["name"] == "tiny" and len(built) == 1
+    assert C.main(argv) == 0 and len(built) == 1  # reused: no env built
+    assert C.main(argv + ["--force"]) == 0 and len(built) == 2
+    assert C.main(argv + ["--seed", "3"]) == 0 and len(built) == 3  # mismatch: rebuilt in place
+    assert DemoDataset.open(out).manifest["seed"] == 3
+    with pytest.raises(SystemExit):
+        C._parse(["--suite", "pnp_train", "--out", str(out)])  # no --episodes
+    with pytest.raises(SystemExit):
+        C._parse(["--suite", "a", "--suite", "b", "--episodes", "1", "--episodes", "2", "--episodes", "3",
+                  "--out", "x"])
+    with pytest.raises(KeyError, match="known: all"):
+        C.main(["--data", "nope", "--out", str(out)])
+
+
 @pytest.mark.slow
 def test_real_env_cli_all_primitives(tmp_path, capsys):
     argv = ["--suite", "pnp_train", "--suite", "poke_train", "--suite", "pour_train", "--suite",
             "drawer_train", "--episodes", "2", "--image-size", "16", "--max-steps", "150", "--out",
-            str(tmp_path), "--no-progress"]
+            str(tmp_path / "d"), "--no-progress"]
     assert C.main(argv) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     ds = DemoDataset.open(out["path"])
-    assert ds.n_episodes == 8 and set(ds.episodes["suite"]) == {"pnp_train", "poke_train", "pour_train",
-                                                                 "drawer_train"}
+    suites = {"pnp_train", "poke_train", "pour_train", "drawer_train"}
+    assert ds.n_episodes == 8 and set(ds.episodes["suite"]) == suites
+    stamp = (ds.path / MANIFEST).stat().st_mtime_ns
     assert C.main(argv) == 0  # reused
-    again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert again["path"] == out["path"]
+    assert (ds.path / MANIFEST).stat().st_mtime_ns == stamp
 
 
 def test_demo_time_limit_from_run_config(compose):
