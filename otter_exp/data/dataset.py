@@ -4,7 +4,8 @@ Layout of one dataset directory::
 
     <dir>/td/            TensorDict memmap (tensordict's own meta.json + one .memmap file per key)
     <dir>/episodes.csv   one row per episode: task, suite, instruction, start, length, expert score ...
-    <dir>/stats.json     per-dimension mean / std / min / max of proprio, action and target
+    <dir>/stats.json     per-dimension mean / std / min / max / count of proprio, action and target
+                     (population std over all steps; 0 for a constant dimension: add an epsilon)
     <dir>/manifest.json  what was collected and how, a content hash, and ``complete: true``
 
 Per-step keys of ``td`` (N steps over all episodes, episodes stored back to back):
@@ -137,7 +138,7 @@ def _combine_digests(digests: Mapping[str, str], episodes_csv: bytes) -> str:
 # Writer
 
 
-def _as_numpy(x: Any, name: str) -> np.ndarray:
+def _as_numpy(x: Any) -> np.ndarray:
     if isinstance(x, torch.Tensor):
         x = x.detach().cpu().numpy()
     if not isinstance(x, np.ndarray):
@@ -193,10 +194,14 @@ class DatasetWriter:
         self.staging.mkdir()
         self._files: dict[str, Any] = {}
         self._hash = {_key_name(k): hashlib.blake2b(digest_size=16) for k in self.keys}
-        for k in self.keys:
-            f = _key_file(self.staging / TD_DIR, k)
-            f.parent.mkdir(parents=True, exist_ok=True)
-            self._files[_key_name(k)] = open(f, "wb")  # closed in finalize() or abort()
+        try:
+            for k in self.keys:
+                f = _key_file(self.staging / TD_DIR, k)
+                f.parent.mkdir(parents=True, exist_ok=True)
+                self._files[_key_name(k)] = open(f, "wb")  # closed in finalize() or abort()
+        except BaseException:
+            self.abort()
+            raise
         self._stats = {k: _RunningStats(VEC_DIM) for k in STAT_KEYS}
         self._rows: list[dict[str, Any]] = []
         self.n_steps = 0
@@ -225,8 +230,8 @@ class DatasetWriter:
         for field in ("pixels", "proprio", "action", "task", "suite", "instruction", "score", "success"):
             if field not in ep:
                 raise KeyError(f"episode dict lacks {field!r}; it has {sorted(ep)}")
-        proprio = _as_numpy(ep["proprio"], "proprio").astype(np.float32)
-        action = _as_numpy(ep["action"], "action").astype(np.float32)
+        proprio = _as_numpy(ep["proprio"]).astype(np.float32)
+        action = _as_numpy(ep["action"]).astype(np.float32)
         t = proprio.shape[0] if proprio.ndim == 2 else -1
         if t < 1:
             raise ValueError(f"an episode needs at least one step; proprio has shape {proprio.shape}")
@@ -234,7 +239,7 @@ class DatasetWriter:
             if arr.shape != (t, VEC_DIM):
                 raise ValueError(f"{name} must be ({t}, {VEC_DIM}), got {arr.shape}")
         if "target" in ep and ep["target"] is not None:
-            target = _as_numpy(ep["target"], "target").astype(np.float32)
+            target = _as_numpy(ep["target"]).astype(np.float32)
             if target.shape != (t, VEC_DIM):
                 raise ValueError(f"target must be ({t}, {VEC_DIM}), got {target.shape}")
         else:
@@ -249,7 +254,7 @@ class DatasetWriter:
             raise ValueError(f"episode cameras {sorted(pix)} differ from the dataset's {self.cameras}")
         hw = (self.image_size, self.image_size, 3)
         for cam in self.cameras:
-            img = _as_numpy(pix[cam], cam)
+            img = _as_numpy(pix[cam])
             if img.dtype != np.uint8 or img.shape != (t, *hw):
                 raise ValueError(f"pixels/{cam} must be uint8 ({t}, {hw[0]}, {hw[1]}, 3), "
                                  f"got {img.dtype} {img.shape}")
