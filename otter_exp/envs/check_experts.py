@@ -20,7 +20,7 @@ from otter_exp.envs.tasks import list_suites
 
 def run_suite(suite: str, episodes: int, max_steps: int, seed0: int = 0) -> dict:
     env = TabletopTaskEnv(suite, max_steps=max_steps, render=False)
-    scores, successes, lengths, reasons = [], [], [], Counter()
+    scores, successes, lengths, reasons, failed = [], [], [], Counter(), []
     for i in range(episodes):
         env.reset(task_index=i % len(env.suite), episode_seed=seed0 + i)
         while True:
@@ -33,6 +33,7 @@ def run_suite(suite: str, episodes: int, max_steps: int, seed0: int = 0) -> dict
         lengths.append(env.steps)
         if not r.success:
             reasons[f"{env.task.name}: {r.reason or 'time limit'}"] += 1
+            failed.append(seed0 + i)
     env.close()
     return {
         "suite": suite,
@@ -42,6 +43,7 @@ def run_suite(suite: str, episodes: int, max_steps: int, seed0: int = 0) -> dict
         "mean_len": float(np.mean(lengths)),
         "max_len": int(np.max(lengths)),
         "failures": reasons,
+        "failed_seeds": failed,
     }
 
 
@@ -66,6 +68,8 @@ def main(argv=None) -> int:
         )
         for reason, n in r["failures"].most_common(5):
             print(f"    {n:>3} x {reason}")
+        if r["failed_seeds"]:
+            print(f"    failed episode seeds: {r['failed_seeds'][:20]}")
         ok &= r["success"] >= a.min_success
     return 0 if ok else 1
 

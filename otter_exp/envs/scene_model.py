@@ -29,6 +29,7 @@ BALL_RADIUS = 0.0075
 
 TABLE_HALF = (0.45, 0.45, 0.02)
 FINGER_TRAVEL = 0.045  # max opening per finger (m): full jaw opening 9 cm
+GRIP_KP, GRIP_FORCE = 500.0, 10.0  # finger position servo gain (N/m) and force limit (N)
 FINGER_HALF = (0.009, 0.005, 0.028)  # finger pad box half sizes (x, y thickness, z length)
 PALM_Z = -0.040  # palm centre along the approach axis (negative = behind the tool centre point)
 HOME_POS = (0.0, 0.0, 0.25)
@@ -130,15 +131,16 @@ def _add_gripper(root: mjcf.RootElement) -> None:
             rgba=[0.75, 0.75, 0.78, 1],
             friction=[1.5, 0.02, 0.002],
             condim=4,
-            mass=0.05,
+            mass=0.15,
+            solref=[0.008, 1],  # stiff pads: a squeezed wall must not be pushed through
         )
         root.actuator.add(
             "position",
             name=f"finger_{side}_act",
             joint=f"finger_{side}_slide",
-            kp=300,
+            kp=GRIP_KP,
             ctrlrange=[0, FINGER_TRAVEL],
-            forcerange=[-12, 12],
+            forcerange=[-GRIP_FORCE, GRIP_FORCE],
             forcelimited="true",
         )
     # Wrist camera: behind the palm, looking along the approach axis and a little forward.
