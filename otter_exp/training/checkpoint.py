@@ -80,15 +80,16 @@ def load_policy_state(directory: str | Path) -> dict:
 
 
 def check_compatible(policy, state: dict, where: Path) -> None:
-    """Refuse a checkpoint whose architecture description or tensor shapes differ from ``policy``'s."""
-    mine_t, mine_o = _flatten(policy.checkpoint_state())
-    theirs_t, theirs_o = _flatten(state)
-    diffs = [k for k in sorted(set(mine_o) | set(theirs_o)) if mine_o.get(k) != theirs_o.get(k)]
-    diffs += [k for k in sorted(set(mine_t) | set(theirs_t))
-              if k not in mine_t or k not in theirs_t or mine_t[k].shape != theirs_t[k].shape]
+    """Refuse a checkpoint whose tensors do not fit ``policy`` (names or shapes), before loading any.
+
+    The policy's own ``load_checkpoint_state`` then checks its architecture description and encoder."""
+    mine, _ = _flatten(policy.checkpoint_state())
+    theirs, _ = _flatten(state)
+    diffs = [k for k in sorted(set(mine) | set(theirs))
+             if k not in mine or k not in theirs or mine[k].shape != theirs[k].shape]
     if diffs:
         show = ", ".join(diffs[:6]) + (" ..." if len(diffs) > 6 else "")
-        raise CheckpointError(f"checkpoint {where} is of another architecture (differs in: {show})")
+        raise CheckpointError(f"checkpoint {where} is of another architecture (tensors differ: {show})")
 
 
 # -- RNG state -----------------------------------------------------------------------------------
@@ -207,6 +208,13 @@ def latest_checkpoint(ckpt_root: str | Path) -> Path | None:
     return d
 
 
+def _policy_load(policy, state: dict, directory: Path) -> None:
+    try:
+        policy.load_checkpoint_state(state)
+    except (ValueError, KeyError) as e:
+        raise CheckpointError(f"checkpoint {directory} is of another architecture: {e}") from e
+
+
 def load_checkpoint(
     directory: str | Path,
     *,
@@ -222,8 +230,12 @@ def load_checkpoint(
         policy_state = load_policy_state(directory)
     except (OSError, json.JSONDecodeError, ValueError) as e:
         raise CheckpointError(f"cannot read checkpoint {directory}: {e}") from e
-    check_compatible(policy, policy_state, directory)
-    policy.load_checkpoint_state(policy_state)
+    try:
+        check_compatible(policy, policy_state, directory)
+    except CheckpointError:
+        _policy_load(policy, policy_state, directory)  # its architecture check names what differs
+        raise
+    _policy_load(policy, policy_state, directory)
     if optimizer is not None:
         optimizer.load_state_dict(torch.load(directory / OPTIM, weights_only=True))
     if scheduler is not None:

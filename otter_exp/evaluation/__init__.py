@@ -1,0 +1,1 @@
+"""Evaluation: batched closed-loop rollouts through TorchRL, per-episode CSVs, aggregates, videos."""

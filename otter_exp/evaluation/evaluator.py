@@ -1,0 +1,136 @@
+"""The one evaluator: every task of the train and unseen suites, ``episodes_per_task`` episodes each.
+
+Layout seeds are derived from (run seed, suite, task, episode) with a tag that keeps them apart from
+the demo seeds, so evaluation scenes are never training scenes. Finished waves are appended to
+``eval/episodes.partial.csv`` (tagged with the evaluation key: checkpoint and eval config), so a
+crashed evaluation resumes with the episodes it still lacks; ``eval/episodes.csv`` and
+``eval/summary.csv`` are written atomically once every episode is in.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from otter_exp.evaluation.metrics import EPISODE_COLUMNS, summarize
+from otter_exp.evaluation.rollout import EpisodeSpec, run_wave
+from otter_exp.evaluation.video import side_by_side, write_video
+from otter_exp.rundir import atomic_write_text
+from otter_exp.training.csvlog import progress
+
+EVAL_DIR = "eval"
+EPISODES = "episodes.csv"
+SUMMARY = "summary.csv"
+PARTIAL = "episodes.partial.csv"
+KEY_FILE = "eval_key.json"
+_EVAL_TAG = zlib.crc32(b"otter-exp-eval")
+
+
+def eval_seed(seed: int, suite: str, task_index: int, episode: int) -> int:
+    ss = np.random.SeedSequence([_EVAL_TAG, seed, zlib.crc32(suite.encode()), task_index, episode])
+    return int(ss.generate_state(1)[0] % (2**31 - 1))
+
+
+def plan_episodes(splits: dict[str, list[tuple[str, int]]], *, episodes_per_task: int, seed: int,
+                  videos_per_task: int) -> list[EpisodeSpec]:
+    """splits: split -> [(suite, number of tasks)] -> every episode to run, in a fixed order."""
+    if episodes_per_task < 1:
+        raise ValueError(f"eval.episodes_per_task={episodes_per_task} must be >= 1")
+    out = []
+    for split, suites in splits.items():
+        for suite, n_tasks in suites:
+            for t in range(n_tasks):
+                for k in range(episodes_per_task):
+                    out.append(EpisodeSpec(split, suite, t, k, eval_seed(seed, suite, t, k),
+                                           video=k < videos_per_task))
+    return out
+
+
+def _spec_key(r) -> tuple:
+    return (str(r["split"]), str(r["suite"]), int(r["task_index"]), int(r["episode"]), int(r["seed"]))
+
+
+def evaluate(
+    policy,
+    plan: list[EpisodeSpec],
+    *,
+    make_env: Callable[[str, int], object],
+    out_dir: str | Path,
+    eval_key: dict,
+    num_envs: int,
+    cameras: list[str],
+    max_steps: int,
+    device: torch.device,
+    video_format: str = "gif",
+    fps: float = 10.0,
+    show_progress: bool = True,
+    log=print,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Run ``plan``; ``make_env(suite, n)`` builds a batched env of n sub-envs -> (episodes, summary)."""
+    out = Path(out_dir) / EVAL_DIR
+    out.mkdir(parents=True, exist_ok=True)
+    partial = out / PARTIAL
+    key_file = out / KEY_FILE
+    done: set[tuple] = set()
+    if partial.exists() and key_file.exists() and json.loads(key_file.read_text()) == eval_key:
+        prev = pd.read_csv(partial, keep_default_na=False)
+        done = {_spec_key(r) for _, r in prev.iterrows()}
+        log(f"eval: resuming, {len(done)} of {len(plan)} episodes already done")
+    else:
+        partial.unlink(missing_ok=True)
+        atomic_write_text(key_file, json.dumps(eval_key, sort_keys=True))
+    todo = [s for s in plan if _spec_key(s.__dict__) not in done]
+
+    policy.eval()
+    bar = progress(total=len(plan), initial=len(plan) - len(todo), desc="eval", unit="ep",
+                   enabled=show_progress)
+    by_suite: dict[str, list[EpisodeSpec]] = {}
+    for s in todo:
+        by_suite.setdefault(s.suite, []).append(s)
+    for suite, specs in by_suite.items():
+        n = min(num_envs, len(specs))
+        env = make_env(suite, n)
+        try:
+            for i in range(0, len(specs), n):
+                wave = specs[i:i + n]
+                real = len(wave)
+                wave = wave + [wave[-1]] * (n - real)  # pad the last wave; the extra rows are dropped
+                rows, videos = run_wave(env, policy, wave, cameras=cameras, max_steps=max_steps,
+                                        device=device)
+                rows = rows[:real]
+                for j, frames in videos.items():
+                    if j < real:
+                        s = wave[j]
+                        name = f"{s.split}-{rows[j]['task']}-ep{s.episode}".replace(" ", "_")
+                        write_video(out / "videos" / name, side_by_side(frames), fps=fps, fmt=video_format)
+                df = pd.DataFrame(rows, columns=list(EPISODE_COLUMNS))
+                header = not partial.exists() or partial.stat().st_size == 0
+                with open(partial, "a") as f:
+                    df.to_csv(f, header=header, index=False)
+                    f.flush()
+                bar.update(real)
+                if bar.disable:
+                    log(f"eval: {suite} {min(i + n, len(specs))}/{len(specs)} episodes, "
+                        f"success so far {df['success'].mean():.2f} in this wave")
+        finally:
+            env.close()
+    bar.close()
+
+    episodes = pd.read_csv(partial, keep_default_na=False)
+    order = {_spec_key(s.__dict__): i for i, s in enumerate(plan)}
+    episodes = episodes[[(_spec_key(r) in order) for _, r in episodes.iterrows()]]
+    episodes = episodes.assign(_o=[order[_spec_key(r)] for _, r in episodes.iterrows()]).sort_values("_o")
+    episodes = episodes.drop(columns="_o").drop_duplicates(["split", "suite", "task_index", "episode"])
+    if len(episodes) != len(plan):
+        raise RuntimeError(f"evaluation finished with {len(episodes)} of {len(plan)} episodes")
+    summary = summarize(episodes)
+    atomic_write_text(out / EPISODES, episodes.to_csv(index=False))
+    atomic_write_text(out / SUMMARY, summary.to_csv(index=False))
+    partial.unlink(missing_ok=True)
+    return episodes, summary

@@ -1,0 +1,100 @@
+"""Batched closed-loop rollouts of a policy through a TorchRL batched env.
+
+Episodes run in waves of ``num_envs``: each wave resets every sub-env to a chosen (task, layout seed),
+then ``env.rollout(..., break_when_all_done=True)`` steps them together, and TorchRL's partial steps
+stop stepping (and rendering) the sub-envs whose episode ended. The policy acts through
+``select_action`` on the whole batch, so its temporal ensembling and receding horizon are the ones
+used in deployment; it is reset with the wave's instructions (text encoded once per episode).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+# Reset keys the world reads to choose each sub-env's episode (see otter_exp.envs).
+TASK_KEY, SEED_KEY = "task_index", "episode_seed"
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    split: str
+    suite: str
+    task_index: int
+    episode: int  # k-th evaluation episode of this task
+    seed: int  # layout seed
+    video: bool = False
+
+
+class PolicyActor:
+    """The policy as the callable ``env.rollout`` expects: reads the step's observation, writes "action"."""
+
+    def __init__(self, policy, cameras: list[str], device: torch.device):
+        self.policy, self.cameras, self.device = policy, sorted(cameras), device
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        obs = TensorDict({"proprio": td["proprio"].to(self.device)}, batch_size=td.batch_size)
+        for cam in self.cameras:
+            obs["pixels", cam] = td["pixels", cam].to(self.device)  # (B, H, W, 3) uint8
+        action = self.policy.select_action(obs)  # (B, 10)
+        td["action"] = action.to(td.device if td.device is not None else "cpu", torch.float32)
+        return td
+
+
+def _strings(x) -> list[str]:
+    """A NonTensorStack (or list) of strings -> list[str]."""
+    x = x.tolist() if hasattr(x, "tolist") else x
+    return [str(s) for s in x]
+
+
+def _first_done(done: torch.Tensor) -> torch.Tensor:
+    """done (B, T) bool -> index of the first True per row, T - 1 where there is none."""
+    t = done.shape[1]
+    steps = torch.arange(t)[None, :].expand_as(done)
+    idx = torch.where(done, steps, torch.full_like(steps, t))
+    return idx.min(1).values.clamp(max=t - 1)
+
+
+def run_wave(env, policy, specs: list[EpisodeSpec], *, cameras: list[str], max_steps: int,
+             device: torch.device) -> tuple[list[dict], dict[int, dict[str, np.ndarray]]]:
+    """One wave: len(specs) == env.batch_size[0]. Returns episode rows and videos {row: {cam: frames}}."""
+    b = env.batch_size[0]
+    if len(specs) != b:
+        raise ValueError(f"a wave needs {b} episode specs, got {len(specs)}")
+    reset = TensorDict({TASK_KEY: torch.tensor([s.task_index for s in specs]),
+                        SEED_KEY: torch.tensor([s.seed for s in specs])}, batch_size=[b])
+    td = env.reset(reset)
+    instructions = _strings(td.get("instruction")) if "instruction" in td.keys() else None
+    tasks = _strings(td.get("task")) if "task" in td.keys() else [str(s.task_index) for s in specs]
+    policy.reset(instructions)
+    stamps: list[float] = []
+    t0 = time.perf_counter()
+    actor = PolicyActor(policy, cameras, device)
+    traj = env.rollout(max_steps, actor, auto_reset=False, tensordict=td, break_when_all_done=True,
+                       break_when_any_done=False,
+                       callback=lambda *_: stamps.append(time.perf_counter()))  # (B, T)
+    t_end = time.perf_counter()
+    done = traj["next", "done"].reshape(b, -1)  # (B, T)
+    last = _first_done(done)  # (B,)
+    score = traj["next", "score"].reshape(b, -1).float() if ("next", "score") in traj.keys(True) else None
+    success = traj["next", "success"].reshape(b, -1).bool()
+    rows, videos = [], {}
+    for i, s in enumerate(specs):
+        n = int(last[i]) + 1
+        wall = (stamps[n - 1] if n - 1 < len(stamps) else t_end) - t0
+        row = {
+            "split": s.split, "suite": s.suite, "task": tasks[i], "task_index": s.task_index,
+            "episode": s.episode, "seed": s.seed,
+            "instruction": instructions[i] if instructions is not None else "",
+            "score": float(score[i, n - 1]) if score is not None else float(success[i, n - 1]),
+            "success": bool(success[i, n - 1]),
+            "length": n, "wall_s": round(wall, 4),
+        }
+        rows.append(row)
+        if s.video:
+            videos[i] = {cam: traj["pixels", cam][i, :n].cpu().numpy() for cam in cameras}
+    return rows, videos

@@ -1,0 +1,101 @@
+import pandas as pd
+import pytest
+import torch
+from PIL import Image
+
+from otter_exp.evaluation.evaluator import evaluate, plan_episodes
+from otter_exp.evaluation.metrics import EPISODE_COLUMNS, format_table, summarize
+from tests.evaluation.fake_env import FakeTaskEnv, make_fake_batched
+from tests.training.fakes import FakeEncoder, FakePolicy
+
+SUMMARY_COLUMNS = {"split", "task", "level", "n", "success_mean", "success_stderr", "success_ci95_low",
+                   "success_ci95_high", "score_mean", "score_stderr", "length_mean"}
+
+
+def _run(tmp_path, plan, make_env=None, key=None, num_envs=3):
+    torch.manual_seed(0)
+    pol = FakePolicy(FakeEncoder(), ["primary", "wrist"], exec_horizon=2)
+    built = []
+
+    def make(suite, n):
+        env = (make_env or make_fake_batched)(n)
+        built.append(env)
+        return env
+
+    eps, summ = evaluate(pol, plan, make_env=make, out_dir=tmp_path, eval_key=key or {"k": 1},
+                         num_envs=num_envs, cameras=["primary", "wrist"], max_steps=8,
+                         device=torch.device("cpu"), show_progress=False, log=lambda *_: None)
+    return eps, summ, built
+
+
+def test_batched_rollouts_write_episode_and_summary_csvs(tmp_path):
+    plan = plan_episodes({"train": [("suiteA", 2)], "unseen": [("suiteB", 3)]}, episodes_per_task=2, seed=0,
+                         videos_per_task=1)
+    assert len(plan) == 10 and len({s.seed for s in plan}) == 10
+    before = FakeTaskEnv.total_steps
+    eps, summ, _ = _run(tmp_path, plan)
+    # Partial steps: sub-envs whose episode ended are not stepped (nor rendered) any more. suiteA's
+    # 4 episodes run as a wave of 3 and a wave padded to 3 with two copies of its last episode.
+    pad = 2 * eps["length"].iloc[3]
+    assert FakeTaskEnv.total_steps - before == eps["length"].sum() + pad
+    on_disk = pd.read_csv(tmp_path / "eval" / "episodes.csv")
+    assert list(on_disk.columns) == list(EPISODE_COLUMNS) and len(on_disk) == 10
+    # The fake world: even tasks succeed at step 2 + seed % 4, odd tasks run to the time limit.
+    for _, r in on_disk.iterrows():
+        if r["task_index"] % 2 == 0:
+            assert r["success"] and r["length"] == 2 + r["seed"] % 4
+        else:
+            assert not r["success"] and r["length"] == 8
+        assert r["instruction"] == f"do task {r['task_index']}" and r["wall_s"] >= 0
+    s = pd.read_csv(tmp_path / "eval" / "summary.csv")
+    assert SUMMARY_COLUMNS <= set(s.columns)
+    split = s[s["level"] == "split"].set_index("split")
+    assert split.loc["train", "success_mean"] == pytest.approx(0.5)
+    assert split.loc["unseen", "success_mean"] == pytest.approx(4 / 6)
+    assert split.loc["unseen", "n"] == 6
+    gifs = sorted(p.name for p in (tmp_path / "eval" / "videos").glob("*.gif"))
+    assert len(gifs) == 5 and all("ep0" in g for g in gifs)
+    with Image.open(tmp_path / "eval" / "videos" / gifs[0]) as im:
+        assert im.size == (16, 8) and im.n_frames >= 2  # two cameras side by side
+    assert "train" in format_table(summ) and "±" in format_table(summ)
+
+
+def test_crashed_evaluation_resumes_with_the_missing_episodes(tmp_path):
+    plan = plan_episodes({"train": [("suiteA", 4)]}, episodes_per_task=2, seed=1, videos_per_task=0)
+    calls = {"n": 0}
+
+    def dying(n):
+        calls["n"] += 1
+        env = make_fake_batched(n)
+        if calls["n"] == 1:
+            real = env.rollout
+
+            def rollout(*a, **k):
+                rollout.waves = getattr(rollout, "waves", 0) + 1
+                if rollout.waves == 2:
+                    raise RuntimeError("renderer died")
+                return real(*a, **k)
+
+            env.rollout = rollout
+        return env
+
+    with pytest.raises(RuntimeError, match="renderer died"):
+        _run(tmp_path, plan, make_env=dying)
+    partial = pd.read_csv(tmp_path / "eval" / "episodes.partial.csv")
+    assert len(partial) == 3 and not (tmp_path / "eval" / "episodes.csv").exists()
+    eps, _, built = _run(tmp_path, plan, make_env=dying)
+    assert len(eps) == 8 and eps[["task_index", "episode"]].drop_duplicates().shape[0] == 8
+    # Another key (e.g. a new checkpoint) throws the partial results away.
+    eps2, _, _ = _run(tmp_path, plan, key={"k": 2})
+    assert len(eps2) == 8
+
+
+def test_summary_statistics():
+    df = pd.DataFrame({"split": ["train"] * 4, "task": ["a", "a", "b", "b"], "score": [1, 0.5, 0, 1],
+                       "success": [True, False, False, True], "length": [3, 4, 5, 6]})
+    s = summarize(df)
+    whole = s[s["level"] == "split"].iloc[0]
+    assert whole["success_mean"] == 0.5 and whole["success_stderr"] == pytest.approx(0.5 / 2 * (4 / 3) ** 0.5)
+    assert whole["success_ci95_low"] >= 0 and whole["success_ci95_high"] <= 1
+    with pytest.raises(ValueError, match="lacks columns"):
+        summarize(df.drop(columns="success"))
