@@ -404,6 +404,19 @@ def _private_map(leaf: MemoryMappedTensor) -> MemoryMappedTensor:
     return out
 
 
+def _check_files(path: Path, manifest: Mapping[str, Any]) -> None:
+    """Every key's file exists with exactly the bytes the manifest's step count implies."""
+    n, s = int(manifest["n_steps"]), int(manifest["image_size"])
+    for k in step_keys(manifest["cameras"]):
+        name = _key_name(k)
+        per_step = s * s * 3 if name.startswith("pixels/") else (VEC_DIM * 4 if name in VEC_KEYS else 8)
+        f = _key_file(path / TD_DIR, k)
+        size = f.stat().st_size if f.is_file() else -1
+        if size != n * per_step:
+            raise DatasetError(f"{path}: {name} has {size} bytes, {n} steps need {n * per_step}; "
+                               "delete it and recollect")
+
+
 @dataclass
 class DemoDataset:
     """A complete dataset opened read-only; ``td`` stays on disk, pages load on access."""
@@ -425,7 +438,15 @@ class DemoDataset:
         diffs = manifest_diffs(manifest, expect or {})
         if diffs:
             raise DatasetMismatchError(path, diffs)
-        loaded = TensorDict.load_memmap(path / TD_DIR)
+        try:
+            _check_files(path, manifest)  # before mapping: a shared mapping would pad a short file
+            loaded = TensorDict.load_memmap(path / TD_DIR)
+            episodes = pd.read_csv(path / EPISODES, keep_default_na=False)
+            stats = json.loads((path / STATS).read_text())
+        except DatasetError:
+            raise
+        except (OSError, ValueError, KeyError, RuntimeError) as e:
+            raise DatasetError(f"{path} is damaged ({type(e).__name__}: {e}); delete it and recollect") from e
         n = manifest["n_steps"]
         if tuple(loaded.batch_size) != (n,):
             raise DatasetError(f"{path}: td has batch size {tuple(loaded.batch_size)}, manifest says {n}")
@@ -437,11 +458,9 @@ class DemoDataset:
             {k: _private_map(v) for k, v in loaded.items(include_nested=True, leaves_only=True)},
             batch_size=[n],
         ).lock_()
-        episodes = pd.read_csv(path / EPISODES, keep_default_na=False)
         if len(episodes) != manifest["n_episodes"]:
             raise DatasetError(f"{path}: {len(episodes)} rows in {EPISODES}, manifest says "
                                f"{manifest['n_episodes']}")
-        stats = json.loads((path / STATS).read_text())
         return cls(path=path, manifest=manifest, td=td, episodes=episodes, stats=stats)
 
     def __reduce__(self):

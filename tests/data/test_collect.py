@@ -290,3 +290,12 @@ def test_leftovers_of_a_killed_collection_are_cleared(tmp_path):
         DemoDataset.open(dead)
     ds = C.load_or_collect(cfg, root=tmp_path, env_factory=fake_factory(), progress=False, **KW)
     assert not dead.exists() and ds.path == path
+
+
+def test_damaged_dataset_under_same_key_is_rebuilt(tmp_path):
+    first = C.load_or_collect(_cfg(), root=tmp_path, env_factory=fake_factory(), progress=False, **KW)
+    f = first.path / "td" / "proprio.memmap"
+    f.write_bytes(f.read_bytes()[:-4])
+    rebuilt = C.load_or_collect(_cfg(), root=tmp_path, env_factory=fake_factory(), progress=False, **KW)
+    rebuilt.verify()
+    assert rebuilt.manifest["content_hash"] == first.manifest["content_hash"]  # same seeds, same demos

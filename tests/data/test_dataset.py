@@ -13,6 +13,7 @@ from otter_exp import geometry
 from otter_exp.data.dataset import (
     FORMAT_VERSION,
     MANIFEST,
+    DatasetError,
     DatasetMismatchError,
     DatasetWriter,
     DemoDataset,
@@ -181,3 +182,20 @@ def test_tampered_data_fails_verify(tmp_path):
     raw.write_bytes(bytes(b))
     with pytest.raises(Exception, match="action"):
         DemoDataset.open(ds.path).verify()
+
+
+@pytest.mark.parametrize("damage", ["truncate", "drop_meta", "drop_table"])
+def test_damaged_dataset_raises_dataset_error(tmp_path, damage):
+    ds = _write(tmp_path / "ds", _episodes())
+    if damage == "truncate":
+        f = ds.path / "td" / "pixels" / "wrist.memmap"
+        f.write_bytes(f.read_bytes()[:-5])
+        size_before = f.stat().st_size
+    elif damage == "drop_meta":
+        (ds.path / "td" / "meta.json").unlink()
+    else:
+        (ds.path / "episodes.csv").unlink()
+    with pytest.raises(DatasetError, match="pixels/wrist|damaged"):
+        DemoDataset.open(ds.path)
+    if damage == "truncate":
+        assert f.stat().st_size == size_before  # opening did not pad the file
