@@ -1,0 +1,1 @@
+"""Speed and memory benchmarks: each prints its figures and ratios measured side by side in one run."""

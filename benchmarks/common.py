@@ -1,0 +1,59 @@
+"""Helpers shared by the benchmarks: compose the app's config, time a callable, read peak memory."""
+
+from __future__ import annotations
+
+import platform
+import resource
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def compose(overrides: list[str]):
+    """The app's config for these overrides, composed exactly as ``python -m otter_exp`` does."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from otter_exp.config import register_configs, validate
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = hydra_compose("config", overrides=overrides)
+    validate(cfg)
+    return cfg
+
+
+def time_call(fn: Callable[[], object], repeats: int, warmup: int = 3) -> dict:
+    """Median and mean wall time of fn() in milliseconds."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"median_ms": statistics.median(times), "mean_ms": statistics.fmean(times), "n": repeats}
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process (ru_maxrss is in KiB on Linux)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{cpu}, {torch.get_num_threads()} torch threads, {gpu}, torch {torch.__version__}"
+
+
+def table(rows: list[dict], columns: list[str]) -> str:
+    """A plain fixed-width table."""
+    cells = [[str(r.get(c, "")) for c in columns] for r in rows]
+    widths = [max(len(c), *(len(x[i]) for x in cells)) for i, c in enumerate(columns)]
+    line = lambda xs: "  ".join(x.rjust(w) for x, w in zip(xs, widths))
+    return "\n".join([line(columns), line(["-" * w for w in widths]), *map(line, cells)])
