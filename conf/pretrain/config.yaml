@@ -1,0 +1,34 @@
+# Encoder pretraining: python -m otter_exp.pretrain_encoder [size=tiny|small|base] [key=value ...]
+# A separate config tree from conf/config.yaml: it builds the encoder the main pipeline loads.
+defaults:
+  - size: small
+  - _self_
+  - override hydra/job_logging: none  # no pretrain_encoder.log in the working directory
+
+corpus:
+  path: data_cache/pretrain/train  # rendered here first if missing
+  n: 100000
+  seed: 0
+  workers: 2
+  image_size: 96
+
+train:
+  p_single: 0.55  # share of single-object captions (multi-positive)
+  threads: 2
+  seed: 0
+  log_every: 20
+  min_lr_ratio: 0.02
+  grad_clip: 1.0
+  warmup_steps: 50
+
+eval_root: data_cache/pretrain/eval  # held-out point / probe renders (fixed seeds 1, 2)
+run_dir: data_cache/pretrain/runs/${size.name}
+ship: true  # copy the weights into otter_exp/assets and record their sha256
+evaluate: true  # write otter_exp/assets/metrics/<model>.json|md
+
+hydra:
+  output_subdir: null
+  run:
+    dir: .
+  job:
+    chdir: false

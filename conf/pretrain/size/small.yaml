@@ -1,0 +1,8 @@
+# The project's default embedded encoder (conf/encoder/emb_small.yaml).
+name: small
+model: otter-emb-small
+steps: 3000  # upper bound; max_minutes ends the (clock-scheduled) cosine first on 2 shared cores
+batch_size: 128
+lr: 7.0e-4
+weight_decay: 0.1
+max_minutes: 40

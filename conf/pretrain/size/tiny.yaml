@@ -1,0 +1,7 @@
+name: tiny
+model: otter-emb-tiny
+steps: 2000  # upper bound; max_minutes ends the (clock-scheduled) cosine first on 2 shared cores
+batch_size: 128
+lr: 1.0e-3
+weight_decay: 0.1
+max_minutes: 10

@@ -1,0 +1,173 @@
+"""The contrastive pretraining loop of the embedded encoder (CPU-sized, resumable by rerunning).
+
+Why these choices: AdamW with decoupled weight decay on matrices only, linear warmup and a cosine
+decay, a learnable logit scale clipped at 100 (CLIP's recipe); the multi-positive loss of loss.py on
+batches of twin pairs (data.py). A wall-clock cap (``max_minutes``) stops a run early on a busy
+machine; the log records where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from otter_exp.models.embedded import WordTokenizer, create_embedded
+from otter_exp.pretrain.data import BatchSampler, Corpus
+from otter_exp.pretrain.loss import multi_positive_loss
+from otter_exp.pretrain.readout import preprocess
+
+
+@dataclass
+class TrainSettings:
+    model: str = "otter-emb-small"
+    steps: int = 1000
+    batch_size: int = 256
+    lr: float = 5e-4
+    min_lr_ratio: float = 0.02
+    weight_decay: float = 0.1
+    warmup_steps: int = 100
+    grad_clip: float = 1.0
+    p_single: float = 0.55  # share of single-object captions
+    max_minutes: float | None = None
+    threads: int = 2
+    seed: int = 0
+    log_every: int = 20
+
+
+def progress(step: int, minutes: float, s: TrainSettings) -> float:
+    """Fraction of the run done: by steps, or by wall clock when ``max_minutes`` comes first.
+
+    Why the clock: on a shared 2-core machine the step rate varies several-fold; scheduling on the
+    clock lets the cosine decay finish inside the budget instead of stopping at a high rate.
+    """
+    done = step / max(1, s.steps)
+    if s.max_minutes:
+        done = max(done, minutes / s.max_minutes)
+    return min(1.0, done)
+
+
+def lr_at(step: int, s: TrainSettings, minutes: float = 0.0) -> float:
+    """Linear warmup over ``warmup_steps``, then cosine down to ``lr * min_lr_ratio`` at progress 1."""
+    if step < s.warmup_steps:
+        return s.lr * (step + 1) / s.warmup_steps
+    w = s.warmup_steps / max(1, s.steps)
+    t = min(1.0, max(0.0, (progress(step, minutes, s) - w) / max(1e-9, 1 - w)))
+    return s.lr * (s.min_lr_ratio + (1 - s.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
+    """Decay on weight matrices only: not on gains, biases, embeddings or the logit scale."""
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        if not p.requires_grad:
+            continue
+        if p.ndim < 2 or "embedding" in name or "logit_scale" in name:
+            no_decay.append(p)
+        else:
+            decay.append(p)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+def _prefetch(sampler: BatchSampler, tokenizer: WordTokenizer, n: int):
+    """Batches prepared in a thread while the model trains on the previous one."""
+    q: queue.Queue = queue.Queue(maxsize=2)
+
+    def work():
+        for _ in range(n):
+            b = sampler.sample()
+            b["tokens"] = tokenizer(b["captions"])  # (B, L)
+            q.put(b)
+
+    threading.Thread(target=work, daemon=True).start()
+    for _ in range(n):
+        yield q.get()
+
+
+def train(
+    corpus: Corpus,
+    s: TrainSettings,
+    log_path: str | Path | None = None,
+    tokenizer: WordTokenizer | None = None,
+) -> tuple[torch.nn.Module, dict]:
+    """Train ``s.model`` from random init on ``corpus``. Returns (model, summary)."""
+    torch.set_num_threads(s.threads)
+    torch.manual_seed(s.seed)
+    tokenizer = tokenizer or WordTokenizer.load()
+    model = create_embedded(s.model, pretrained="none")
+    size = model.visual.image_size[0]
+    if corpus.image_size != size:
+        raise ValueError(f"corpus images are {corpus.image_size} px but {s.model} takes {size} px")
+    model.train()
+    opt = torch.optim.AdamW(param_groups(model, s.weight_decay), lr=s.lr, betas=(0.9, 0.98), eps=1e-6)
+    sampler = BatchSampler(corpus, s.batch_size, seed=s.seed, p_single=s.p_single)
+    max_scale = math.log(100.0)
+    rows, t0, seen = [], time.time(), 0
+    writer, fh = None, None
+    if log_path is not None:
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        fh = open(log_path, "w", newline="")
+        writer = csv.writer(fh)
+        writer.writerow(["step", "loss", "i2t_acc", "logit_scale", "lr", "images_per_s", "minutes", "epoch"])
+    step, stopped = 0, "steps"
+    ema = None
+    for step, batch in enumerate(_prefetch(sampler, tokenizer, s.steps)):
+        lr = lr_at(step, s, (time.time() - t0) / 60)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        x = preprocess(batch["images"], model)  # (B, 3, H, W)
+        img = model.encode_image(x, normalize=True)  # (B, D)
+        txt = model.encode_text(batch["tokens"], normalize=True)  # (B, D)
+        pos = batch["positive"]
+        loss = multi_positive_loss(img, txt, model.logit_scale, pos)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), s.grad_clip)
+        opt.step()
+        with torch.no_grad():
+            model.logit_scale.clamp_(0, max_scale)
+            pred = (img @ txt.T).argmax(1)
+            acc = pos[torch.arange(len(pred)), pred].float().mean().item()
+        seen += len(x)
+        ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+        minutes = (time.time() - t0) / 60
+        if step % s.log_every == 0 or step == s.steps - 1:
+            row = [
+                step,
+                round(loss.item(), 4),
+                round(acc, 3),
+                round(model.logit_scale.exp().item(), 2),
+                f"{lr:.2e}",
+                round(seen / (minutes * 60 + 1e-9), 1),
+                round(minutes, 2),
+                sampler.epoch,
+            ]
+            rows.append(row)
+            if writer:
+                writer.writerow(row)
+                fh.flush()
+        if s.max_minutes and minutes >= s.max_minutes:
+            stopped = "max_minutes"
+            break
+    if fh:
+        fh.close()
+    model.eval()
+    minutes = (time.time() - t0) / 60
+    summary = {
+        "steps_done": step + 1,
+        "steps_planned": s.steps,
+        "stopped_by": stopped,
+        "images_seen": seen,
+        "epochs": round(seen / len(corpus), 2),
+        "minutes": round(minutes, 2),
+        "train_images_per_s": round(seen / (minutes * 60), 1),
+        "final_loss_ema": round(ema, 4),
+        "logit_scale": round(model.logit_scale.exp().item(), 2),
+    }
+    return model, summary

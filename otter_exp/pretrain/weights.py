@@ -1,0 +1,46 @@
+"""Write trained weights as fp16 safetensors and record them in the shipped manifest.
+
+Why a manifest: the loader (models/embedded.py) refuses a file whose sha256 differs from the one
+recorded here, and the record says how the file was made (settings, corpus seed, training summary).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import shutil
+from pathlib import Path
+
+import torch
+from safetensors.torch import save_file
+
+from otter_exp.models.embedded import ASSETS, MANIFEST, WEIGHTS_DIR, sha256_file
+
+
+def save_fp16(model: torch.nn.Module, path: str | Path) -> Path:
+    """State dict as half precision (float tensors only), contiguous, in one safetensors file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sd = {k: (v.half() if v.is_floating_point() else v).contiguous() for k, v in model.state_dict().items()}
+    save_file(sd, str(path))
+    return path
+
+
+def ship(weights: str | Path, model: str, provenance: dict) -> dict:
+    """Copy ``weights`` into otter_exp/assets/weights and record its checksum (under a file lock)."""
+    WEIGHTS_DIR.mkdir(parents=True, exist_ok=True)
+    dest = WEIGHTS_DIR / f"{model}.safetensors"
+    shutil.copyfile(weights, dest)
+    entry = {
+        "file": str(dest.relative_to(ASSETS)),
+        "sha256": sha256_file(dest),
+        "bytes": dest.stat().st_size,
+        "dtype": "float16",
+        **provenance,
+    }
+    with open(MANIFEST.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        manifest = json.loads(MANIFEST.read_text()) if MANIFEST.exists() else {}
+        manifest[model] = entry
+        MANIFEST.write_text(json.dumps(dict(sorted(manifest.items())), indent=1) + "\n")
+    return entry

@@ -1,0 +1,47 @@
+import json
+
+import numpy as np
+import pytest
+
+from otter_exp.pretrain.corpus import generate, load_records
+
+
+def test_generator_is_deterministic_across_runs_and_workers(tmp_path, train_corpus):
+    again = tmp_path / "again"
+    generate(again, 24, "train", seed=5, size=96, workers=2, chunk=4, progress=False)
+    a, b = np.load(train_corpus / "images.npy"), np.load(again / "images.npy")
+    assert np.array_equal(a, b)
+    assert np.array_equal(np.load(train_corpus / "seg.npy"), np.load(again / "seg.npy"))
+    assert load_records(train_corpus) == load_records(again)
+    other = tmp_path / "other"
+    generate(other, 24, "train", seed=6, size=96, progress=False)
+    assert not np.array_equal(a, np.load(other / "images.npy"))
+
+
+def test_twins_differ_in_the_changed_object_only(train_corpus):
+    recs = load_records(train_corpus)
+    for r in recs:
+        t = recs[r["twin"]]
+        assert t["twin"] == r["i"] and t["changed"] == r["changed"]
+        diff = [
+            k
+            for k, (o, p) in enumerate(zip(r["objects"], t["objects"]))
+            if (o["color"], o["shape"]) != (p["color"], p["shape"])
+        ]
+        assert diff == [r["changed"]]
+
+
+def test_records_match_segmentation(train_corpus):
+    seg = np.load(train_corpus / "seg.npy")
+    for r in load_records(train_corpus):
+        for k, o in enumerate(r["objects"]):
+            assert (seg[r["i"]] == k).sum() == o["px"]
+    meta = json.loads((train_corpus / "meta.json").read_text())
+    assert meta["n"] == 24 and meta["images_per_second"] > 0
+
+
+def test_bad_arguments_fail_clearly(tmp_path):
+    with pytest.raises(ValueError, match="even"):
+        generate(tmp_path / "x", 5, "train", progress=False)
+    with pytest.raises(ValueError, match="split"):
+        generate(tmp_path / "x", 4, "nope", progress=False)

@@ -1,0 +1,82 @@
+"""The shipped weights: they load offline through open_clip, reproduce their recorded zero-shot
+accuracy, and a missing or corrupt file is refused with the command that regenerates it."""
+
+import json
+import shutil
+
+import open_clip
+import pytest
+import torch
+
+from otter_exp.models import embedded
+from otter_exp.pretrain.evaluate import probe_small_accuracy
+
+# Tolerance on the fixed 60-image probe set: 3 images (0.05) for renderer differences across machines.
+TOLERANCE = 0.05
+DEFAULT = {
+    "name": "emb_small",
+    "kind": "embedded",
+    "model": "otter-emb-small",
+    "pretrained": "shipped",
+    "image_size": 96,
+}
+
+
+def test_default_encoder_yaml_matches_the_shipped_model():
+    from omegaconf import OmegaConf
+
+    y = OmegaConf.load("conf/encoder/emb_small.yaml")
+    embedded.register_model_configs()
+    cfg = open_clip.get_model_config("otter-emb-small")
+    assert y.model == "otter-emb-small" and y.image_size == cfg["vision_cfg"]["image_size"]
+    assert y.feature_dim == cfg["embed_dim"] and y.readout in ("attn", "value", "out")
+
+
+def test_shipped_weights_reproduce_recorded_zero_shot(tmp_path):
+    clip, tok = embedded.load_embedded(DEFAULT)
+    assert isinstance(clip, open_clip.CLIP) and not clip.training
+    metrics = json.loads((embedded.ASSETS / "metrics" / "otter-emb-small.json").read_text())
+    got = probe_small_accuracy(clip, tok, tmp_path)
+    for task in ("color", "shape"):
+        assert abs(got[task] - metrics["probe_small"][task]) <= TOLERANCE, (task, got, metrics["probe_small"])
+
+
+@pytest.fixture()
+def fake_assets(tmp_path, monkeypatch):
+    """A copy of the assets folder the loader is pointed at, so a test can damage it."""
+    root = tmp_path / "assets"
+    entry = embedded.read_manifest()["otter-emb-small"]
+    (root / "weights").mkdir(parents=True)
+    shutil.copy(embedded.ASSETS / entry["file"], root / entry["file"])
+    shutil.copy(embedded.MANIFEST, root / "weights.json")
+    monkeypatch.setattr(embedded, "ASSETS", root)
+    monkeypatch.setattr(embedded, "MANIFEST", root / "weights.json")
+    return root / entry["file"]
+
+
+def test_corrupt_file_is_refused_with_the_regeneration_command(fake_assets):
+    data = bytearray(fake_assets.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    fake_assets.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="corrupt.*python -m otter_exp.pretrain_encoder size=small"):
+        embedded.load_embedded(DEFAULT)
+
+
+def test_missing_file_is_refused_with_the_regeneration_command(fake_assets):
+    fake_assets.unlink()
+    with pytest.raises(FileNotFoundError, match="missing.*python -m otter_exp.pretrain_encoder size=small"):
+        embedded.load_embedded(DEFAULT)
+
+
+def test_bad_config_fails_clearly():
+    with pytest.raises(ValueError, match="unknown embedded model"):
+        embedded.load_embedded({**DEFAULT, "model": "ViT-B-32"})
+    with pytest.raises(ValueError, match="image_size"):
+        embedded.load_embedded({**DEFAULT, "pretrained": "none", "image_size": 224})
+
+
+def test_untrained_option_is_random_init():
+    torch.manual_seed(0)
+    a, _ = embedded.load_embedded({**DEFAULT, "pretrained": "none"})
+    b, _ = embedded.load_embedded(DEFAULT)
+    assert not torch.allclose(a.visual.proj, b.visual.proj)

@@ -1,0 +1,38 @@
+import torch
+
+from otter_exp.models.embedded import WordTokenizer, create_embedded
+from otter_exp.pretrain.data import BatchSampler, Corpus
+from otter_exp.pretrain.loss import multi_positive_loss
+from otter_exp.pretrain.readout import preprocess
+from otter_exp.pretrain.train import TrainSettings, lr_at, train
+
+
+def _fixed_batch_loss(model, batch, tok):
+    with torch.no_grad():
+        img = model.encode_image(preprocess(batch["images"], model), normalize=True)
+        txt = model.encode_text(tok(batch["captions"]), normalize=True)
+        return multi_positive_loss(img, txt, model.logit_scale, batch["positive"]).item()
+
+
+def test_a_few_steps_lower_the_loss(train_corpus, tmp_path):
+    corpus, tok = Corpus(train_corpus), WordTokenizer.load()
+    batch = BatchSampler(corpus, 24, seed=9).sample()  # the whole tiny corpus, fixed captions
+    torch.manual_seed(0)
+    before = _fixed_batch_loss(create_embedded("otter-emb-tiny", "none"), batch, tok)
+    s = TrainSettings(
+        model="otter-emb-tiny", steps=25, batch_size=24, lr=2e-3, warmup_steps=3, threads=1, log_every=5
+    )
+    model, summary = train(corpus, s, log_path=tmp_path / "log.csv", tokenizer=tok)
+    after = _fixed_batch_loss(model, batch, tok)
+    assert summary["steps_done"] == 25 and summary["stopped_by"] == "steps"
+    assert after < 0.95 * before, (before, after)  # measured: 2.25 -> 2.06 with these seeds
+    assert (tmp_path / "log.csv").read_text().count("\n") == 6  # header + steps 0, 5, 10, 15, 20, 24 - 1
+
+
+def test_schedule_warms_up_then_decays():
+    s = TrainSettings(steps=100, warmup_steps=10, lr=1.0, min_lr_ratio=0.1)
+    assert lr_at(0, s) == 0.1 and lr_at(9, s) == 1.0
+    timed = TrainSettings(steps=100, warmup_steps=10, lr=1.0, min_lr_ratio=0.1, max_minutes=10)
+    assert abs(lr_at(20, timed, minutes=10.0) - 0.1) < 1e-9  # the clock ends the schedule first
+    assert abs(lr_at(100, s) - 0.1) < 1e-9
+    assert lr_at(50, s) < lr_at(20, s)
