@@ -24,7 +24,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import open_clip
 import torch
@@ -43,7 +44,9 @@ SCRATCH_VIT = {"width": 192, "heads": 3, "layers": 6, "mlp_ratio": 4.0, "patch_a
 def _check_tower(visual: nn.Module) -> None:
     """The explicit forward below supports open_clip's plain ViT towers; say so clearly otherwise."""
     if not isinstance(visual, VisionTransformer):
-        raise TypeError(f"OTTER needs an open_clip VisionTransformer image tower, got {type(visual).__name__}")
+        raise TypeError(
+            f"OTTER needs an open_clip VisionTransformer image tower, got {type(visual).__name__}"
+        )
     if visual.attn_pool is not None or visual.pool_type != "tok" or visual.final_ln_after_pool:
         raise TypeError("OTTER's features need a CLS-token ViT without attentional pooling")
     for blk in visual.transformer.resblocks:
@@ -179,8 +182,12 @@ class Encoder(nn.Module):
             raise ValueError(f"image features are {self.feature_dim}-d but text features {text_dim}-d")
         self.grid = tuple(int(g) for g in visual.grid_size)
         self.image_size = int(visual.image_size[0])
-        self.register_buffer("mean", torch.tensor(pcfg.get("mean", OPENAI_MEAN)).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(pcfg.get("std", OPENAI_STD)).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer(
+            "mean", torch.tensor(pcfg.get("mean", OPENAI_MEAN)).view(1, 3, 1, 1), persistent=False
+        )
+        self.register_buffer(
+            "std", torch.tensor(pcfg.get("std", OPENAI_STD)).view(1, 3, 1, 1), persistent=False
+        )
         self.vision_trainable = finetune or scratch_visual is not None
         self.text_trainable = finetune
         for q in clip.parameters():
@@ -218,7 +225,9 @@ class Encoder(nn.Module):
             raise ValueError(f"images must be 4-D (B, H, W, 3) or (B, 3, H, W), got {tuple(images.shape)}")
         if images.dtype == torch.uint8:
             if images.shape[-1] != 3:
-                raise ValueError(f"uint8 images must be channels-last (B, H, W, 3), got {tuple(images.shape)}")
+                raise ValueError(
+                    f"uint8 images must be channels-last (B, H, W, 3), got {tuple(images.shape)}"
+                )
             x = images.permute(0, 3, 1, 2).float() / 255.0
         elif images.shape[-1] == 3 and images.shape[1] != 3:
             x = images.permute(0, 3, 1, 2).float()
@@ -233,8 +242,13 @@ class Encoder(nn.Module):
             top, left = (h - s) // 2, (w - s) // 2
             x = x[..., top : top + s, left : left + s]
         if x.shape[-1] != self.image_size:
-            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True,
-                              align_corners=False)
+            x = F.interpolate(
+                x,
+                size=(self.image_size, self.image_size),
+                mode="bilinear",
+                antialias=True,
+                align_corners=False,
+            )
         return (x - self.mean) / self.std  # (B, 3, S, S)
 
     def encode_image(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -265,7 +279,9 @@ class Encoder(nn.Module):
         and image size. A feature cache keyed by it is never reused across any of these."""
         if self._weights_id is None:
             h = hashlib.sha256()
-            h.update(f"{type(self.clip).__name__}|{self.readout}|{self.text_tokens}|{self.image_size}".encode())
+            h.update(
+                f"{type(self.clip).__name__}|{self.readout}|{self.text_tokens}|{self.image_size}".encode()
+            )
             for name, t in self.state_dict().items():
                 t = t.detach().cpu().contiguous()
                 h.update(f"{name}:{tuple(t.shape)}:{t.dtype}".encode())
@@ -329,7 +345,10 @@ def load_open_clip(model: str, pretrained: str = "openai", cache_dir: str | None
     try:
         with _hub_offline():
             return open_clip.create_model(
-                model, pretrained=pretrained, cache_dir=cache_dir, force_quick_gelu=bool(tag.get("quick_gelu"))
+                model,
+                pretrained=pretrained,
+                cache_dir=cache_dir,
+                force_quick_gelu=bool(tag.get("quick_gelu")),
             )
     except Exception as err:
         raise RuntimeError(NO_WEIGHTS_HELP.format(model=model, pretrained=pretrained)) from err
@@ -361,8 +380,10 @@ def build_encoder(enc_cfg: Any, ablation_cfg: Any = None) -> Encoder:
     if scratch:
         scratch_visual = scratch_vision_tower(image_size, int(clip.visual.proj.shape[1]))
     elif image_size != clip.visual.image_size[0]:
-        raise ValueError(f"encoder.image_size={image_size} but {_get(enc_cfg, 'model')} takes "
-                         f"{clip.visual.image_size[0]} px")
+        raise ValueError(
+            f"encoder.image_size={image_size} but {_get(enc_cfg, 'model')} takes "
+            f"{clip.visual.image_size[0]} px"
+        )
     enc = Encoder(
         clip,
         tokenizer,
@@ -376,3 +397,26 @@ def build_encoder(enc_cfg: Any, ablation_cfg: Any = None) -> Encoder:
     if want is not None and int(want) != enc.feature_dim:
         raise ValueError(f"encoder.feature_dim={want} but the model gives {enc.feature_dim}-d features")
     return enc
+
+
+def encoder_geometry(enc_cfg: Any, ablation_cfg: Any = None) -> tuple[int, tuple[int, int]]:
+    """(feature_dim D, patch grid (h, w)) of an encoder config, read from open_clip's model config
+    without building the model (the scratch ViT's grid for no_clip_vision)."""
+    kind = _get(enc_cfg, "kind", "open_clip")
+    model = _get(enc_cfg, "model")
+    if kind == "embedded":
+        from otter_exp.models.embedded import register_model_configs
+
+        register_model_configs()
+    cfg = open_clip.get_model_config(model)
+    if cfg is None:
+        raise ValueError(f"open_clip knows no model {model!r}")
+    dim = int(cfg["embed_dim"])
+    size = int(_get(enc_cfg, "image_size", 0) or cfg["vision_cfg"].get("image_size", 224))
+    if kind == "scratch_vit" or _get(ablation_cfg, "vision", "clip") == "scratch_vit":
+        g = size // _scratch_patch(size)
+        return dim, (g, g)
+    patch = cfg["vision_cfg"]["patch_size"]
+    native = cfg["vision_cfg"].get("image_size", 224)
+    native = native if isinstance(native, int) else native[0]
+    return dim, (native // patch, native // patch)

@@ -65,8 +65,8 @@ def _get(cfg: Any, key: str, default: Any = None) -> Any:
 
 def image_gflops(encoder_or_cfg: Any, ablation_cfg: Any = None) -> float:
     """GFLOPs per image for an ``Encoder``, a vision tower module, or an EncoderConfig (+ ablation):
-    open_clip kinds from open_clip's config (no weights), embedded by building it, scratch_vit from
-    the ViT-Ti/16-half dimensions."""
+    open_clip and embedded kinds from open_clip's model config (no weights), scratch_vit from the
+    ViT-Ti/16-half dimensions."""
     if hasattr(encoder_or_cfg, "flops_per_image"):
         return encoder_or_cfg.flops_per_image() / 1e9
     if isinstance(encoder_or_cfg, nn.Module):
@@ -79,10 +79,9 @@ def image_gflops(encoder_or_cfg: Any, ablation_cfg: Any = None) -> float:
         tower = scratch_vision_tower(int(_get(cfg, "image_size", 224)), int(_get(cfg, "feature_dim", 768)))
         return vision_tower_flops(tower) / 1e9
     if kind == "embedded":
-        from otter_exp.models.embedded import load_embedded
+        from otter_exp.models.embedded import register_model_configs
 
-        clip, _ = load_embedded(cfg)
-        return vision_tower_flops(clip.visual) / 1e9
+        register_model_configs()  # the otter-emb-* architectures become open_clip configs
     return _from_open_clip_config(_get(cfg, "model")) / 1e9
 
 

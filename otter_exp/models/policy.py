@@ -175,7 +175,9 @@ class OtterPolicy(nn.Module):
         d = feature_dim
 
         def pooler(width: int) -> AttentionPooling:
-            return AttentionPooling(d, width, p.pool_readouts, p.pool_heads, p.pool_blocks, p.pool_mlp, p.dropout)
+            return AttentionPooling(
+                d, width, p.pool_readouts, p.pool_heads, p.pool_blocks, p.pool_mlp, p.dropout
+            )
 
         if self.fusion == "otter":
             self.extract = nn.ModuleDict(
@@ -277,8 +279,10 @@ class OtterPolicy(nn.Module):
             if feat is None:
                 pix = lookup(batch, ("pixels", cam))
                 if pix is None:
-                    need = "raw ('pixels', cam) (the encoder is trainable)" if trainable else (
-                        f"('{self.frame_key}', cam) features or ('pixels', cam) images"
+                    need = (
+                        "raw ('pixels', cam) (the encoder is trainable)"
+                        if trainable
+                        else (f"('{self.frame_key}', cam) features or ('pixels', cam) images")
                     )
                     raise KeyError(f"camera {cam!r}: the batch must carry {need}")
                 if self.encoder is None:
@@ -335,7 +339,9 @@ class OtterPolicy(nn.Module):
             raise ValueError(f"'proprio' must be (B, T, {self.proprio_dim})")
         b, t = proprio.shape[:2]
         step_mask = lookup(batch, "step_mask")
-        step_mask = torch.ones(b, t, dtype=torch.bool, device=proprio.device) if step_mask is None else step_mask
+        step_mask = (
+            torch.ones(b, t, dtype=torch.bool, device=proprio.device) if step_mask is None else step_mask
+        )
         text = self._text(batch) if self.needs_text else None
         if self.needs_text and text is None:
             raise KeyError("the batch must carry 'text' features or 'instruction' strings")
@@ -398,7 +404,9 @@ class OtterPolicy(nn.Module):
             if done.shape != (ep.batch,):
                 raise ValueError(f"done must be ({ep.batch},), got {tuple(done.shape)}")
         else:
-            batch = len(instructions) if instructions is not None else (None if text is None else text.shape[0])
+            batch = (
+                len(instructions) if instructions is not None else (None if text is None else text.shape[0])
+            )
             if batch is None and done is not None:
                 batch = done.shape[0]
             self._episode = ep = _Episode(batch or 0, naive)
@@ -421,7 +429,11 @@ class OtterPolicy(nn.Module):
                 instructions = [s for s, r in zip(instructions, rows.tolist()) if r]
             self._set_text(self._encode_text(instructions), rows)
         elif text is not None:
-            mask = torch.ones(text.shape[:2], dtype=torch.bool, device=text.device) if text_mask is None else text_mask
+            mask = (
+                torch.ones(text.shape[:2], dtype=torch.bool, device=text.device)
+                if text_mask is None
+                else text_mask
+            )
             self._set_text((text.float(), mask.bool()), done)
         elif ep.text is not None and done is not None:
             ep.text_stale = done if ep.text_stale is None else ep.text_stale | done
@@ -563,18 +575,42 @@ class OtterPolicy(nn.Module):
     # ----------------------------------------------------------------- checkpoints
     def architecture(self) -> dict[str, Any]:
         p, a = self.policy_cfg, self.ablation_cfg
-        keys = ("n_layers", "n_heads", "mlp_dim", "context", "horizon", "pool_readouts", "pool_heads",
-                "pool_blocks", "pool_mlp", "vision_pool_width", "text_pool_width", "proprio_width", "pos_embed")
+        keys = (
+            "n_layers",
+            "n_heads",
+            "mlp_dim",
+            "context",
+            "horizon",
+            "pool_readouts",
+            "pool_heads",
+            "pool_blocks",
+            "pool_mlp",
+            "vision_pool_width",
+            "text_pool_width",
+            "proprio_width",
+            "pos_embed",
+        )
         arch = {k: getattr(p, k) for k in keys}
-        arch.update(fusion=a.fusion, use_fe=bool(a.use_fe), use_fl=bool(a.use_fl), vision=a.vision,
-                    finetune_encoder=bool(a.finetune_encoder), feature_dim=self.feature_dim,
-                    cameras=list(self.cameras), grid=list(self.grid), proprio_dim=self.proprio_dim,
-                    action_dim=self.action_dim, token_width=self.token_width)
+        arch.update(
+            fusion=a.fusion,
+            use_fe=bool(a.use_fe),
+            use_fl=bool(a.use_fl),
+            vision=a.vision,
+            finetune_encoder=bool(a.finetune_encoder),
+            feature_dim=self.feature_dim,
+            cameras=list(self.cameras),
+            grid=list(self.grid),
+            proprio_dim=self.proprio_dim,
+            action_dim=self.action_dim,
+            token_width=self.token_width,
+        )
         return arch
 
     def _saved_names(self) -> list[str]:
         """State-dict entries a checkpoint holds: everything but the encoder's frozen weights and buffers."""
-        trainable_enc = {n for n, q in self.named_parameters() if n.startswith("encoder.") and q.requires_grad}
+        trainable_enc = {
+            n for n, q in self.named_parameters() if n.startswith("encoder.") and q.requires_grad
+        }
         return [n for n in self.state_dict() if not n.startswith("encoder.") or n in trainable_enc]
 
     def checkpoint_state(self) -> dict[str, Any]:
@@ -582,10 +618,17 @@ class OtterPolicy(nn.Module):
         weights = {n: sd[n].detach().cpu().contiguous() for n in self._saved_names()}
         enc = {"name": None, "weights_id": None, "trainable": False}
         if self.encoder is not None:
-            enc = {"name": self.encoder.name, "weights_id": self.encoder.weights_id,
-                   "trainable": bool(self.encoder.trainable)}
-        return {"format": CHECKPOINT_FORMAT, "arch": json.dumps(self.architecture(), sort_keys=True),
-                "encoder": json.dumps(enc, sort_keys=True), "weights": weights}
+            enc = {
+                "name": self.encoder.name,
+                "weights_id": self.encoder.weights_id,
+                "trainable": bool(self.encoder.trainable),
+            }
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "arch": json.dumps(self.architecture(), sort_keys=True),
+            "encoder": json.dumps(enc, sort_keys=True),
+            "weights": weights,
+        }
 
     def load_checkpoint_state(self, state: Mapping[str, Any]) -> None:
         if state.get("format") != CHECKPOINT_FORMAT:
@@ -606,8 +649,10 @@ class OtterPolicy(nn.Module):
         expected = set(self._saved_names())
         missing, extra = expected - set(weights), set(weights) - expected
         if missing or extra:
-            raise ValueError(f"checkpoint weights do not match: missing {sorted(missing)[:5]}, "
-                             f"unexpected {sorted(extra)[:5]}")
+            raise ValueError(
+                f"checkpoint weights do not match: missing {sorted(missing)[:5]}, "
+                f"unexpected {sorted(extra)[:5]}"
+            )
         self.load_state_dict(dict(weights), strict=False)
 
 

@@ -53,11 +53,20 @@ class AttentionPooling(nn.Module):
     are concatenated into one (B, readouts * width) token."""
 
     def __init__(
-        self, kv_dim: int, width: int, readouts: int, heads: int, blocks: int, mlp_dim: int, dropout: float = 0.0
+        self,
+        kv_dim: int,
+        width: int,
+        readouts: int,
+        heads: int,
+        blocks: int,
+        mlp_dim: int,
+        dropout: float = 0.0,
     ):
         super().__init__()
         self.queries = nn.Parameter(torch.randn(readouts, width) * width**-0.5)
-        self.blocks = nn.ModuleList(PoolingBlock(width, kv_dim, heads, mlp_dim, dropout) for _ in range(blocks))
+        self.blocks = nn.ModuleList(
+            PoolingBlock(width, kv_dim, heads, mlp_dim, dropout) for _ in range(blocks)
+        )
         self.ln_out = nn.LayerNorm(width)
         self.out_dim = readouts * width
 
@@ -68,7 +77,9 @@ class AttentionPooling(nn.Module):
         attn_mask = None
         if mask is not None:
             if mask.shape != x.shape[:2]:
-                raise ValueError(f"pooling mask {tuple(mask.shape)} does not match tokens {tuple(x.shape[:2])}")
+                raise ValueError(
+                    f"pooling mask {tuple(mask.shape)} does not match tokens {tuple(x.shape[:2])}"
+                )
             mask = mask | ~mask.any(-1, keepdim=True)  # (B, N)
             attn_mask = mask[:, None, None, :]  # (B, 1, 1, N)
         q = self.queries.to(x.dtype).expand(b, -1, -1)  # (B, R, W)

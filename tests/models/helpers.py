@@ -36,8 +36,20 @@ def tiny_encoder(**kw) -> Encoder:
 
 
 def small_policy_cfg(**kw) -> PolicyConfig:
-    base = dict(name="test", n_layers=2, n_heads=2, mlp_dim=32, context=4, horizon=3, pool_heads=2,
-                pool_mlp=16, vision_pool_width=8, text_pool_width=8, proprio_width=8, exec_horizon=2)
+    base = dict(
+        name="test",
+        n_layers=2,
+        n_heads=2,
+        mlp_dim=32,
+        context=4,
+        horizon=3,
+        pool_heads=2,
+        pool_mlp=16,
+        vision_pool_width=8,
+        text_pool_width=8,
+        proprio_width=8,
+        exec_horizon=2,
+    )
     base.update(kw)
     return PolicyConfig(**base)
 

@@ -21,7 +21,9 @@ def _hand_attention(blk, x):
     split = lambda t: t.view(b, n, heads, c // heads).transpose(1, 2)  # (B, h, L, hd)
     w = (split(q) @ split(k).transpose(-1, -2) / (c // heads) ** 0.5).softmax(-1)
     y = (w @ split(v)).transpose(1, 2).reshape(b, n, c)
-    return attn.out_proj(y), attn.out_proj(F.linear(h, attn.in_proj_weight[2 * c :], attn.in_proj_bias[2 * c :]))
+    return attn.out_proj(y), attn.out_proj(
+        F.linear(h, attn.in_proj_weight[2 * c :], attn.in_proj_bias[2 * c :])
+    )
 
 
 def _hand_tokens(visual, images):
@@ -48,7 +50,9 @@ def test_readouts_match_a_recomputation_from_open_clip_modules():
             assert out["patches"].shape == (3, 16, 32)
             torch.testing.assert_close(out["patches"], project(ref), atol=1e-5, rtol=1e-4)
         # CLS: exactly CLIP's own normalised image embedding
-        torch.testing.assert_close(out["cls"], enc.clip.encode_image(images, normalize=True), atol=1e-5, rtol=1e-4)
+        torch.testing.assert_close(
+            out["cls"], enc.clip.encode_image(images, normalize=True), atol=1e-5, rtol=1e-4
+        )
     assert torch.allclose(out["patches"].norm(dim=-1), torch.ones(3, 16), atol=1e-5)
 
 
@@ -97,8 +101,14 @@ def test_vitb32_random_init_shapes_and_interface():
 
 
 def test_embedded_encoder_plugs_in():
-    cfg = {"name": "emb_tiny", "kind": "embedded", "model": "otter-emb-tiny", "pretrained": "none",
-           "readout": "value", "image_size": 96}
+    cfg = {
+        "name": "emb_tiny",
+        "kind": "embedded",
+        "model": "otter-emb-tiny",
+        "pretrained": "none",
+        "readout": "value",
+        "image_size": 96,
+    }
     enc = build_encoder(cfg)
     d = enc.feature_dim
     with torch.no_grad():

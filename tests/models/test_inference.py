@@ -15,13 +15,19 @@ INSTR = ["pick up the red cube", "push the blue block", "open the drawer"]
 
 def random_pose(n, g):
     rot = torch.linalg.qr(torch.randn(n, 3, 3, generator=g))[0]
-    return torch.cat([torch.randn(n, 3, generator=g) * 0.1, geometry.matrix_to_rot6d(rot), torch.rand(n, 1, generator=g)], -1)
+    return torch.cat(
+        [torch.randn(n, 3, generator=g) * 0.1, geometry.matrix_to_rot6d(rot), torch.rand(n, 1, generator=g)],
+        -1,
+    )
 
 
 def episode_obs(steps, batch=3, seed=0):
     g = torch.Generator().manual_seed(seed)
     return [
-        {("pixels", c): torch.randint(0, 256, (batch, 32, 32, 3), dtype=torch.uint8, generator=g) for c in CAMS}
+        {
+            ("pixels", c): torch.randint(0, 256, (batch, 32, 32, 3), dtype=torch.uint8, generator=g)
+            for c in CAMS
+        }
         | {"proprio": random_pose(batch, g)}
         for _ in range(steps)
     ]
@@ -31,8 +37,12 @@ def make(ablation="none", **cfg):
     torch.manual_seed(0)
     enc = tiny_encoder()
     policy = OtterPolicy(small_policy_cfg(**cfg), ABLATIONS[ablation], 32, CAMS, enc.grid, encoder=enc)
-    policy.set_stats({"action": {"mean": torch.randn(10) * 0.1, "std": torch.rand(10) + 0.5},
-                      "proprio": {"mean": torch.randn(10), "std": torch.rand(10) + 0.5}})
+    policy.set_stats(
+        {
+            "action": {"mean": torch.randn(10) * 0.1, "std": torch.rand(10) + 0.5},
+            "proprio": {"mean": torch.randn(10), "std": torch.rand(10) + 0.5},
+        }
+    )
     return policy.eval()
 
 
@@ -41,12 +51,16 @@ def rollout(policy, obs, naive, reset_at=None):
     out = []
     for s, o in enumerate(obs):
         if s == reset_at:
-            policy.reset(["close the drawer", INSTR[1], INSTR[2]], done=torch.tensor([True, False, False]), naive=naive)
+            policy.reset(
+                ["close the drawer", INSTR[1], INSTR[2]], done=torch.tensor([True, False, False]), naive=naive
+            )
         out.append(policy.select_action(o))
     return torch.stack(out)
 
 
-@pytest.mark.parametrize("ablation, ensemble", [("none", "exp"), ("none", "none"), ("dfp", "uniform"), ("no_fl", "exp")])
+@pytest.mark.parametrize(
+    "ablation, ensemble", [("none", "exp"), ("none", "none"), ("dfp", "uniform"), ("no_fl", "exp")]
+)
 def test_incremental_actions_equal_the_naive_path(ablation, ensemble):
     policy = make(ablation, ensemble=ensemble, exec_horizon=2)
     obs = episode_obs(11)  # context 4: the window slides seven times
@@ -66,7 +80,9 @@ def test_incremental_chunks_equal_a_stateless_window():
         window = obs[max(0, s - 3) : s + 1]
         ctx = {k: torch.stack([w[k] for w in window], 1) for k in window[0]} | {"instruction": INSTR}
         a0 = policy.predict_action_chunk(ctx)[:, 0]
-        a0 = geometry.delta_action(o["proprio"], geometry.absolute_target(o["proprio"], a0))  # orthonormalised
+        a0 = geometry.delta_action(
+            o["proprio"], geometry.absolute_target(o["proprio"], a0)
+        )  # orthonormalised
         torch.testing.assert_close(action, a0, atol=1e-4, rtol=1e-4)
 
 
@@ -147,7 +163,9 @@ def test_temporal_ensembling_weights(mode):
     for s in range(4):
         assert bool(ens.needs_chunk()[0])  # a new chunk at every step
         chunk = pure_translation_chunk(torch.tensor([[[100.0 * s + i, 0, 0] for i in range(4)]]))
-        ens.add(geometry.absolute_target(ee[:, None].expand(-1, 4, -1), chunk), torch.ones(1, dtype=torch.bool))
+        ens.add(
+            geometry.absolute_target(ee[:, None].expand(-1, 4, -1), chunk), torch.ones(1, dtype=torch.bool)
+        )
         outs.append(ens.act(ee)[0, 0].item())
     # step 3 blends chunk 1's action 2 (oldest), chunk 2's action 1 and chunk 3's action 0
     vals = torch.tensor([102.0, 201.0, 300.0])
@@ -163,7 +181,9 @@ def test_blended_rotation_is_orthonormal():
     ee = random_pose(4, g)
     for _ in range(3):
         chunk = torch.cat([torch.zeros(4, 2, 3), random_pose(8, g)[:, 3:].view(4, 2, 7)], -1)
-        ens.add(geometry.absolute_target(ee[:, None].expand(-1, 2, -1), chunk), torch.ones(4, dtype=torch.bool))
+        ens.add(
+            geometry.absolute_target(ee[:, None].expand(-1, 2, -1), chunk), torch.ones(4, dtype=torch.bool)
+        )
         a = ens.act(ee)
     rows = a[:, 3:9].view(4, 2, 3)
     torch.testing.assert_close(rows @ rows.transpose(1, 2), torch.eye(2).expand(4, 2, 2), atol=1e-5, rtol=0)

@@ -14,7 +14,9 @@ PAPER = {
 @pytest.mark.parametrize("size", ["base", "large"])
 def test_paper_parameter_counts(size):
     kw, transformer, total = PAPER[size]
-    policy = OtterPolicy(PolicyConfig(name=size, **kw), AblationConfig(), 768, ["primary", "wrist"], grid=(16, 16))
+    policy = OtterPolicy(
+        PolicyConfig(name=size, **kw), AblationConfig(), 768, ["primary", "wrist"], grid=(16, 16)
+    )
     parts = policy.parameter_breakdown()
     assert parts == {
         "transformer": transformer,

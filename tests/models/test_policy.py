@@ -15,7 +15,9 @@ B, T, H, D, N = 2, 4, 3, 32, 16
 def make_policy(ablation="none", encoder="frozen", **cfg):
     abl = ABLATIONS[ablation]
     if ablation == "no_clip_vision":
-        enc = Encoder(tiny_clip(), tokenize, name="tiny", text_tokens=6, scratch_visual=scratch_vision_tower(32, D))
+        enc = Encoder(
+            tiny_clip(), tokenize, name="tiny", text_tokens=6, scratch_visual=scratch_vision_tower(32, D)
+        )
     elif ablation == "finetune_clip":
         enc = tiny_encoder(finetune=True)
     else:
@@ -36,7 +38,9 @@ def feature_batch(seed=0, pixels=False):
         if pixels:
             batch[("pixels", cam)] = torch.randint(0, 256, (B, T, 32, 32, 3), dtype=torch.uint8, generator=g)
         else:
-            batch[("patches", cam)] = torch.nn.functional.normalize(torch.randn(B, T, N, D, generator=g), dim=-1)
+            batch[("patches", cam)] = torch.nn.functional.normalize(
+                torch.randn(B, T, N, D, generator=g), dim=-1
+            )
             batch[("cls", cam)] = torch.randn(B, T, D, generator=g).half()
     return batch
 
@@ -88,7 +92,9 @@ def test_trainable_encoder_refuses_cached_features():
 def test_loss_is_l1_in_normalised_space_over_valid_entries():
     policy = make_policy("none", encoder=None)
     mean, std = torch.randn(10), torch.rand(10) + 0.5
-    policy.set_stats({"action": {"mean": mean, "std": std}, "proprio": {"mean": torch.zeros(10), "std": torch.ones(10)}})
+    policy.set_stats(
+        {"action": {"mean": mean, "std": std}, "proprio": {"mean": torch.zeros(10), "std": torch.ones(10)}}
+    )
     batch = feature_batch()
     batch["text"] = torch.randn(B, 5, D)
     batch["text_mask"] = torch.tensor([[True] * 5, [True, True, False, False, False]])
@@ -113,9 +119,13 @@ def test_padding_either_side_gives_the_same_predictions():
     short = {k: (v[:, : T - 1] if k != "text" else v) for k, v in batch.items() if k not in ("step_mask",)}
     with torch.no_grad():
         ref = policy._window(short)[0]  # (B, T-1, H, A)
-        left = {k: (torch.cat([torch.zeros_like(v[:, :1]), v], 1) if k != "text" else v) for k, v in short.items()}
+        left = {
+            k: (torch.cat([torch.zeros_like(v[:, :1]), v], 1) if k != "text" else v) for k, v in short.items()
+        }
         left["step_mask"] = torch.tensor([[False] + [True] * (T - 1)] * B)
-        right = {k: (torch.cat([v, torch.zeros_like(v[:, :1])], 1) if k != "text" else v) for k, v in short.items()}
+        right = {
+            k: (torch.cat([v, torch.zeros_like(v[:, :1])], 1) if k != "text" else v) for k, v in short.items()
+        }
         right["step_mask"] = torch.tensor([[True] * (T - 1) + [False]] * B)
         torch.testing.assert_close(policy._window(left)[0][:, 1:], ref, atol=1e-5, rtol=1e-4)
         torch.testing.assert_close(policy._window(right)[0][:, :-1], ref, atol=1e-5, rtol=1e-4)
@@ -128,8 +138,12 @@ def test_checkpoint_round_trip_excludes_frozen_encoder(tmp_path):
     from otter_exp.models.checkpoint import load_state, save_state
 
     policy = make_policy("none")
-    policy.set_stats({"action": {"mean": torch.arange(10.0), "std": torch.ones(10) * 2},
-                      "proprio": {"mean": torch.ones(10), "std": torch.ones(10)}})
+    policy.set_stats(
+        {
+            "action": {"mean": torch.arange(10.0), "std": torch.ones(10) * 2},
+            "proprio": {"mean": torch.ones(10), "std": torch.ones(10)},
+        }
+    )
     state = policy.checkpoint_state()
     assert not any(k.startswith("encoder.") for k in state["weights"])
     assert "action_mean" in state["weights"]
