@@ -243,47 +243,113 @@ def _progress_enabled(progress: bool, force: bool) -> bool:
     return bool(force or (progress and sys.stderr.isatty()))
 
 
+class ExpertFailure(RuntimeError):
+    """The expert failed every attempt at one episode: the expert or the task is broken."""
+
+
+@dataclass
+class EpisodeResult:
+    episode: dict[str, Any]  # the kept (successful) attempt, with "attempts" set
+    failures: list[str]  # reasons of the failed attempts before it
+
+
+def demo_episode(env, fields: Mapping[str, Any], suite: str, i: int, max_attempts: int) -> EpisodeResult:
+    """Episode ``i`` of ``suite``: task ``i mod len(suite)``, retried with fresh layout seeds until the
+    expert succeeds. Depends only on (fields, suite, i), so any worker may run it."""
+    failures = []
+    for attempt in range(max_attempts):
+        out = rollout_expert(env, i % len(env.suite), episode_seed(fields["seed"], suite, i, attempt))
+        if out.success:
+            out.episode["attempts"] = attempt + 1
+            return EpisodeResult(out.episode, failures)
+        failures.append(out.reason)
+        log.info("%s episode %d attempt %d failed (%s), retrying", suite, i, attempt, out.reason)
+    raise ExpertFailure(f"expert failed {max_attempts} times on {suite} episode {i} (task "
+                        f"{out.episode['task']!r}); reasons: {failures}")
+
+
+class _EnvCache:
+    """One env at a time, rebuilt when the suite changes (jobs come grouped by suite)."""
+
+    def __init__(self, fields: Mapping[str, Any], env_factory: EnvFactory | None):
+        self.fields, self.factory = fields, env_factory or _make_env
+        self.override = _embodiment_override(fields["embodiment"])
+        self.suite, self.env = None, None
+
+    def get(self, suite: str):
+        if suite != self.suite:
+            self.close()
+            f = self.fields
+            self.env = self.factory(suite, seed=f["seed"], image_size=f["image_size"], cameras=f["cameras"],
+                                    max_steps=f["max_steps"], embodiment=self.override)
+            self.suite = suite
+        return self.env
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+        self.suite, self.env = None, None
+
+
+_WORKER: dict[str, Any] = {}  # per worker process: its env cache and settings
+
+
+def _worker_init(fields: Mapping[str, Any], env_factory: EnvFactory | None, max_attempts: int) -> None:
+    logging.basicConfig(level=logging.WARNING)
+    _WORKER.update(cache=_EnvCache(fields, env_factory), fields=fields, max_attempts=max_attempts)
+
+
+def _worker_job(job: tuple[str, int]) -> EpisodeResult:
+    suite, i = job
+    env = _WORKER["cache"].get(suite)
+    return demo_episode(env, _WORKER["fields"], suite, i, _WORKER["max_attempts"])
+
+
 def iter_episodes(fields: Mapping[str, Any], report: CollectReport, *, env_factory: EnvFactory | None = None,
-                  max_attempts: int = MAX_ATTEMPTS, bar: tqdm | None = None) -> Iterator[dict[str, Any]]:
-    """Kept (successful) expert episodes of the whole mixture, suite by suite, in a fixed order."""
-    override = _embodiment_override(fields["embodiment"])
-    env_factory = env_factory or _make_env
-    for item in fields["mixture"]:
-        suite, n = item["suite"], item["episodes"]
-        env = env_factory(suite, seed=fields["seed"], image_size=fields["image_size"],
-                          cameras=fields["cameras"], max_steps=fields["max_steps"], embodiment=override)
-        try:
-            n_tasks = len(env.suite)
-            for i in range(n):
-                for attempt in range(max_attempts):
-                    seed = episode_seed(fields["seed"], suite, i, attempt)
-                    out = rollout_expert(env, i % n_tasks, seed)
-                    report.attempts += 1
-                    if out.success:
-                        break
-                    report.failures[out.reason] += 1
-                    log.info("%s episode %d attempt %d failed (%s), retrying", suite, i, attempt, out.reason)
-                else:
-                    raise RuntimeError(
-                        f"expert failed {max_attempts} times on {suite} episode {i} "
-                        f"(task {out.episode['task']!r}; last reason: {out.reason}); failures so far: "
-                        f"{dict(report.failures)}"
-                    )
-                out.episode["attempts"] = attempt + 1
-                report.episodes += 1
-                report.steps += len(out.episode["proprio"])
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(suite=suite, retries=report.retries, refresh=False)
-                yield out.episode
-        finally:
-            env.close()
+                  max_attempts: int = MAX_ATTEMPTS, bar: tqdm | None = None, workers: int = 1,
+                  mp_start: str = "spawn") -> Iterator[dict[str, Any]]:
+    """Kept (successful) expert episodes of the whole mixture, suite by suite, in a fixed order.
+
+    With ``workers > 1`` episodes are rolled out in that many processes (each with its own scene and
+    renderer; ``spawn`` keeps GL contexts out of forks) and yielded in the same order, so the dataset
+    is identical to a single-process one.
+    """
+    jobs = [(item["suite"], i) for item in fields["mixture"] for i in range(item["episodes"])]
+    pool, cache = None, None
+    if workers > 1:
+        import multiprocessing as mp
+
+        pool = mp.get_context(mp_start).Pool(workers, initializer=_worker_init,
+                                              initargs=(dict(fields), env_factory, max_attempts))
+        results = pool.imap(_worker_job, jobs, chunksize=1)
+    else:
+        cache = _EnvCache(fields, env_factory)
+        results = (demo_episode(cache.get(s), fields, s, i, max_attempts) for s, i in jobs)
+    try:
+        for (suite, _), res in zip(jobs, results):
+            report.attempts += len(res.failures) + 1
+            report.failures.update(res.failures)
+            report.episodes += 1
+            report.steps += len(res.episode["proprio"])
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(suite=suite, retries=report.retries, refresh=False)
+            yield res.episode
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+        if cache is not None:
+            cache.close()
 
 
 def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, out: str | Path,
             progress: bool = True, force_progress: bool = False, env_factory: EnvFactory | None = None,
-            max_attempts: int = MAX_ATTEMPTS) -> DemoDataset:
-    """Collect the mixture into ``out`` (replacing whatever is there only once the new one is complete)."""
+            max_attempts: int = MAX_ATTEMPTS, workers: int = 1, mp_start: str = "spawn") -> DemoDataset:
+    """Collect the mixture into ``out`` (replacing whatever is there only once the new one is complete).
+
+    ``workers`` processes roll out episodes in parallel; the result does not depend on their number.
+    """
     fields = key_fields(data_cfg, image_size, cameras, max_steps)
     mixture = [SuiteCount(m["suite"], m["episodes"]) for m in fields["mixture"]]
     total = sum(sc.episodes for sc in mixture)
@@ -298,10 +364,10 @@ def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: in
         with DatasetWriter(out, cameras=fields["cameras"], image_size=fields["image_size"], meta=meta,
                            tasks=mixture_tasks(mixture)) as writer:
             for ep in iter_episodes(fields, report, env_factory=env_factory, max_attempts=max_attempts,
-                                    bar=bar):
+                                    bar=bar, workers=workers, mp_start=mp_start):
                 writer.add_episode(ep)
             report.seconds = time.perf_counter() - t0
-            ds = writer.finalize(extra={"collection": report.as_dict()})
+            ds = writer.finalize(extra={"collection": {**report.as_dict(), "workers": workers}})
     finally:
         bar.close()
     r = report.as_dict()
@@ -324,7 +390,7 @@ def _file_lock(path: Path) -> Iterator[None]:
 
 def ensure_at(path: str | Path, data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int,
               progress: bool = True, force_progress: bool = False, force: bool = False,
-              env_factory: EnvFactory | None = None) -> DemoDataset:
+              env_factory: EnvFactory | None = None, workers: int = 1) -> DemoDataset:
     """The dataset at ``path`` for this config: reused if complete with a matching manifest, else
     (re)collected there. A stale or mismatching directory is rebuilt, never used."""
     fields = key_fields(data_cfg, image_size, cameras, max_steps)
@@ -341,17 +407,19 @@ def ensure_at(path: str | Path, data_cfg: Any, *, image_size: int, cameras: list
             except DatasetError as e:
                 log.warning("rebuilding %s: %s", path, e)
         return collect(data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps, out=path,
-                       progress=progress, force_progress=force_progress, env_factory=env_factory)
+                       progress=progress, force_progress=force_progress, env_factory=env_factory,
+                       workers=workers)
 
 
 def load_or_collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, root: str | Path,
                     progress: bool = True, force_progress: bool = False,
-                    env_factory: EnvFactory | None = None) -> DemoDataset:
+                    env_factory: EnvFactory | None = None, workers: int = 1) -> DemoDataset:
     """The dataset for this config under ``root`` (at ``dataset_dir(root, data_cfg, key)``), reused when
     its manifest matches and collected otherwise; see ``ensure_at``."""
     path = dataset_dir(root, data_cfg, dataset_key(data_cfg, image_size, cameras, max_steps))
     return ensure_at(path, data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps,
-                     progress=progress, force_progress=force_progress, env_factory=env_factory)
+                     progress=progress, force_progress=force_progress, env_factory=env_factory,
+                     workers=workers)
 
 
 def demo_max_steps(cfg: Any) -> int:
@@ -360,12 +428,13 @@ def demo_max_steps(cfg: Any) -> int:
     return int(own if own is not None else cfg_get(cfg_get(cfg, "tasks"), "max_steps"))
 
 
-def load_for_run(cfg: Any, *, image_size: int, progress: bool = True) -> DemoDataset:
+def load_for_run(cfg: Any, *, image_size: int, progress: bool = True, workers: int = 1) -> DemoDataset:
     """``load_or_collect`` with a full run config: its data mixture and cameras, the demo time limit,
     and ``cfg.data_root`` as the shared root. ``image_size`` is the encoder's input size."""
     data = cfg_get(cfg, "data")
     return load_or_collect(data, image_size=image_size, cameras=list(cfg_get(data, "cameras")),
-                           max_steps=demo_max_steps(cfg), root=cfg_get(cfg, "data_root"), progress=progress)
+                           max_steps=demo_max_steps(cfg), root=cfg_get(cfg, "data_root"), progress=progress,
+                           workers=workers)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -393,6 +462,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--keyed", action="store_true",
                    help="treat --out as a root and use <out>/demos-<name>-<key> (as the pipeline does)")
     p.add_argument("--force", action="store_true", help="recollect even if a matching dataset exists")
+    p.add_argument("--workers", type=int, default=1,
+                   help="rollout processes (the dataset does not depend on it; on 2 cores 1 is as fast)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--force-progress", action="store_true", help="show the bar even without a TTY")
     a = p.parse_args(argv)
@@ -449,7 +520,7 @@ def main(argv: list[str] | None = None) -> int:
     max_steps = a.max_steps or cfg.get("max_steps") or 120
     cams = [c for c in a.cameras.split(",") if c]
     kw = dict(image_size=a.image_size, cameras=cams, max_steps=max_steps,
-              progress=not a.no_progress, force_progress=a.force_progress)
+              progress=not a.no_progress, force_progress=a.force_progress, workers=a.workers)
     out = dataset_dir(a.out, cfg, dataset_key(cfg, a.image_size, cams, max_steps)) if a.keyed else a.out
     ds = ensure_at(out, cfg, force=a.force, **kw)
     info = ds.manifest.get("collection", {})

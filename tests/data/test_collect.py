@@ -299,3 +299,16 @@ def test_damaged_dataset_under_same_key_is_rebuilt(tmp_path):
     rebuilt = C.load_or_collect(_cfg(), root=tmp_path, env_factory=fake_factory(), progress=False, **KW)
     rebuilt.verify()
     assert rebuilt.manifest["content_hash"] == first.manifest["content_hash"]  # same seeds, same demos
+
+
+def test_workers_give_the_same_dataset(tmp_path):
+    cfg = _cfg(episodes=5, suites=("pnp_train", "poke_train"))
+    one = C.collect(cfg, out=tmp_path / "one", env_factory=fake_factory(), progress=False, **KW)
+    two = C.collect(cfg, out=tmp_path / "two", env_factory=fake_factory(), progress=False, workers=2,
+                    mp_start="fork", **KW)
+    assert two.manifest["content_hash"] == one.manifest["content_hash"]
+    assert two.manifest["collection"]["attempts"] == one.manifest["collection"]["attempts"]
+    with pytest.raises(RuntimeError, match="expert failed 2 times"):
+        C.collect(cfg, out=tmp_path / "bad", env_factory=fake_factory(fail_every=1), progress=False,
+                  workers=2, mp_start="fork", max_attempts=2, **KW)
+    assert not (tmp_path / "bad").exists() and not list(tmp_path.glob(".staging-*"))
