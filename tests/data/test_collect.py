@@ -219,6 +219,9 @@ def test_real_env_collection(tmp_path):
     assert ds.n_episodes == 2 and bool(ds.episodes["success"].all())
     assert ds.td["pixels", "wrist"].shape[1:] == (16, 16, 3)
     assert ds.td["pixels", "primary"].float().std() > 0  # rendered, not blank
+    wrist = ds.td["pixels", "wrist"]
+    changed = (wrist[1:] != wrist[:-1]).flatten(1).any(1).float().mean()
+    assert changed > 0.5  # a fresh frame per step, not one reused render buffer
     assert ds.episodes["task"].tolist()[0].startswith("pnp-")
     torch.testing.assert_close(geometry.delta_action(ds.td["proprio"].double(), ds.td["target"].double()),
                                ds.td["action"].double(), atol=1e-4, rtol=0)
