@@ -17,7 +17,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 # Reset keys the world reads to choose each sub-env's episode (see otter_exp.envs).
-TASK_KEY, SEED_KEY = "task_index", "episode_seed"
+TASK_KEY, SEED_KEY = "reset_task_index", "reset_episode_seed"
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ class BatchSource:
         text_instructions: list[str],
         cache: FeatureCache | None = None,
         augment: Augment | None = None,
+        text_features: bool = True,
     ):
         missing = sorted(set(cameras) - set(dataset.cameras))
         if missing:
@@ -38,6 +39,8 @@ class BatchSource:
         if self.sampler.num_frames != len(dataset):
             raise ValueError(f"episode table covers {self.sampler.num_frames} steps, dataset {len(dataset)}")
         self.dataset, self.cache, self.augment = dataset, cache, augment
+        # False when the text tower trains: the policy then encodes "instruction" itself.
+        self.text_features = text_features
         self.batch_size, self.cameras = batch_size, sorted(cameras)
         # Small per-step arrays live in RAM; pixels stay on disk.
         self.proprio = dataset.td["proprio"].clone()  # (N, 10)
@@ -65,11 +68,12 @@ class BatchSource:
                 "action_chunk": action_chunks(self.proprio, self.target, w),  # (B, T, H, 10)
                 "chunk_mask": w.chunk_mask,  # (B, T, H)
                 "step_mask": w.step_mask,  # (B, T)
-                "text": self.text[ti],  # (B, L, D)
-                "text_mask": self.text_mask[ti],  # (B, L)
             },
             batch_size=[b],
         )
+        if self.text_features:
+            out["text"] = self.text[ti]  # (B, L, D)
+            out["text_mask"] = self.text_mask[ti]  # (B, L)
         out["instruction"] = NonTensorStack(*[self.instructions[int(e)] for e in w.episode])
         if self.cache is not None:
             views = torch.randint(0, self.cache.views, w.frames.shape, generator=gen)  # (B, T)

@@ -32,8 +32,8 @@ class FakeTaskEnv(EnvBase):
                            "task": f"task{self.task}"}, batch_size=[])
 
     def _reset(self, td):
-        self.task = int(td["task_index"]) if td is not None and "task_index" in td.keys() else 0
-        seed = int(td["episode_seed"]) if td is not None and "episode_seed" in td.keys() else 0
+        self.task = int(td["reset_task_index"]) if td is not None and "reset_task_index" in td.keys() else 0
+        seed = int(td["reset_episode_seed"]) if td is not None and "reset_episode_seed" in td.keys() else 0
         self.end = 2 + seed % 4
         self.t = 0
         out = self._obs()

@@ -1,0 +1,360 @@
+"""The experiment app's stages: collect -> cache -> train -> eval -> results (and ``summary``).
+
+``run(cfg)`` takes the composed config (never Hydra's global state). ``cfg.stage`` names the last
+stage to run: ``collect``, ``cache`` and ``train`` run every stage up to themselves; ``eval`` evaluates
+the run's final checkpoint (it fails clearly if there is none); ``all`` does everything; ``summary``
+prints the model summary and touches nothing.
+
+Every stage reuses what exists when its key matches: the dataset (``data.collect`` keys it by the data
+config), the feature cache (keyed by encoder weights, dataset hash and augmentation), training (the
+latest checkpoint of the run directory, so a rerun resumes a killed run) and evaluation (the key of the
+final weights and the eval config). The run directory's ``products.json`` records each product's key
+and content hash; a rerun whose dataset or cache no longer has the recorded hash is refused instead of
+continuing a run on other data. Only rank 0 writes. ``status.json`` tells analysis what state the run
+is in (running, done, failed, preempted).
+
+Optional keys under ``extra``: ``dataset`` (use this existing dataset directory; it must match the
+config), ``init_from`` (initialise the policy from a checkpoint directory or a run directory's final
+checkpoint; its architecture must match).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from otter_exp.config import validate
+from otter_exp.rundir import atomic_write_text, prepare_run_dir, stable_hash
+from otter_exp.training import distributed as D
+from otter_exp.training.csvlog import interactive
+from otter_exp.training.device import resolve_device
+
+PRODUCTS = "products.json"
+STATUS = "status.json"
+RESULTS = "results.json"
+ORDER = ("collect", "cache", "train", "eval")
+
+
+class PipelineError(RuntimeError):
+    """A stage cannot run as configured (missing product, mismatching product)."""
+
+
+# ------------------------------------------------------------------------------------------ helpers
+
+
+def _log(*args) -> None:
+    print(*args, flush=True)
+
+
+def _read_json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+class Products:
+    """products.json: what each stage made, under which key and content hash (rank 0 writes)."""
+
+    def __init__(self, run_dir: Path, write: bool):
+        self.path, self.write = run_dir / PRODUCTS, write
+        self.data = _read_json(self.path)
+
+    def get(self, stage: str) -> dict:
+        return self.data.get(stage, {})
+
+    def set(self, stage: str, record: dict) -> None:
+        self.data[stage] = record
+        if self.write:
+            atomic_write_text(self.path, json.dumps(self.data, indent=1, sort_keys=True))
+
+    def require_same(self, stage: str, field: str, value: Any, what: str) -> None:
+        old = self.get(stage).get(field)
+        if old is not None and old != value:
+            raise PipelineError(
+                f"this run was built on {what} {old!r}, the config now gives {value!r}; a run cannot "
+                "continue on other inputs: choose another out_dir (or remove the run directory)"
+            )
+
+
+def _status(run_dir: Path, write: bool, state: str, **kw) -> None:
+    if write:
+        atomic_write_text(run_dir / STATUS, json.dumps({"state": state, "time": time.time(), **kw}, indent=1))
+
+
+# ------------------------------------------------------------------------------------------ stages
+
+
+def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo):
+    """The demo dataset: reused or collected under cfg.data_root (rank 0 collects, the others wait)."""
+    from otter_exp.data import collect as C
+    from otter_exp.data.dataset import DemoDataset
+
+    image_size = int(cfg.encoder.image_size)
+    explicit = cfg.extra.get("dataset") if cfg.extra else None
+    fields = C.key_fields(cfg.data, image_size, list(cfg.data.cameras), C.demo_max_steps(cfg))
+    if explicit:
+        ds = DemoDataset.open(explicit, expect=fields)  # a mismatch raises, naming the fields
+    else:
+        if dist.is_main:
+            ds = C.load_for_run(cfg, image_size=image_size, progress=interactive())
+        D.barrier(dist)
+        if not dist.is_main:
+            ds = DemoDataset.open(C.dataset_dir(cfg.data_root, cfg.data, fields["key"]), expect=fields)
+    products.require_same("collect", "content_hash", ds.manifest["content_hash"], "dataset content")
+    products.set("collect", {"path": str(ds.path), "key": fields["key"], "episodes": ds.n_episodes,
+                             "content_hash": ds.manifest["content_hash"], "steps": len(ds)})
+    _log(f"collect: dataset {ds.path} ({ds.n_episodes} episodes, {len(ds)} steps)")
+    return ds
+
+
+def _augment_params(cfg: DictConfig):
+    from otter_exp.data.augment import AugmentParams
+
+    return AugmentParams.from_train_cfg(cfg.train) if cfg.train.augment else None
+
+
+def stage_cache(cfg: DictConfig, encoder, ds, products: Products, dist: D.DistInfo, device: torch.device):
+    """Frozen encoders: the fp16 feature cache with K augmented views. Trainable encoders: None."""
+    from otter_exp.data.cache import build_cache
+
+    if encoder.trainable:
+        _log("cache: skipped (the encoder trains, batches carry pixels)")
+        products.set("cache", {"path": None, "reason": "trainable encoder"})
+        return None
+    aug = _augment_params(cfg)
+    views = int(cfg.train.cache_views) if aug is not None else 1
+    kw = dict(root=cfg.data_root, encoder_name=cfg.encoder.name, readout=encoder.readout, views=views,
+              augment=aug, device=device, log=_log)
+    if dist.is_main:
+        cache = build_cache(encoder, ds, progress=interactive(), **kw)
+    D.barrier(dist)
+    if not dist.is_main:
+        cache = build_cache(encoder, ds, progress=False, **{**kw, "log": lambda *_: None})
+    key = cache.path.name
+    products.require_same("cache", "key", key, "feature cache")
+    products.set("cache", {"path": str(cache.path), "key": key, "bytes": cache.nbytes, "views": views})
+    _log(f"cache: {cache.path} ({cache.nbytes / 2**20:.1f} MiB, {views} views per frame)")
+    return cache
+
+
+def chunk_stats(ds, horizon: int) -> dict:
+    """Normalisation stats of what the policy predicts: H-step chunk targets (not one-step actions)."""
+    from otter_exp.data.windows import WindowSampler, action_chunks
+
+    eps = ds.episodes
+    sampler = WindowSampler(eps["start"].to_numpy(), eps["length"].to_numpy(), 1, horizon)
+    w = sampler.windows_at(torch.arange(sampler.num_frames))
+    proprio, target = ds.td["proprio"].clone(), ds.td["target"].clone()
+    chunks = action_chunks(proprio, target, w)[w.chunk_mask]  # (M, 10) valid targets only
+    return {
+        "action": {"mean": chunks.mean(0).tolist(), "std": chunks.std(0).tolist()},
+        "proprio": {"mean": proprio.mean(0).tolist(), "std": proprio.std(0).tolist()},
+    }
+
+
+def build_policy(cfg: DictConfig, encoder):
+    from otter_exp.models.build import build_policy as build
+
+    torch.manual_seed(int(cfg.seed))  # the same initial weights on every rank and every rerun
+    return build(cfg, encoder=encoder)
+
+
+def _weights_hash(ckpt_dir: Path) -> str:
+    h = hashlib.sha256()
+    with open(ckpt_dir / "weights.safetensors", "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def _init_from(policy, source: str) -> Path:
+    """Load trainable weights from a checkpoint directory or a run directory's latest checkpoint."""
+    from otter_exp.training.checkpoint import latest_checkpoint, load_checkpoint
+
+    src = Path(source)
+    ckpt = latest_checkpoint(src / "checkpoints") if (src / "checkpoints").is_dir() else src
+    if ckpt is None or not (ckpt / "state.json").is_file():
+        raise PipelineError(f"extra.init_from={source!r} holds no checkpoint")
+    load_checkpoint(ckpt, policy=policy)
+    return ckpt
+
+
+def stage_train(cfg, policy, encoder, ds, cache, run_dir: Path, products: Products, dist: D.DistInfo,
+                device: torch.device, on_step=None):
+    from otter_exp.data.augment import Augment
+    from otter_exp.training.batches import BatchSource
+    from otter_exp.training.checkpoint import latest_checkpoint
+    from otter_exp.training.trainer import CKPT_DIR, train
+
+    world = dist.world_size
+    if cfg.train.batch_size % world:
+        raise PipelineError(f"train.batch_size={cfg.train.batch_size} is not divisible by {world} processes")
+    fresh = latest_checkpoint(run_dir / CKPT_DIR) is None
+    if fresh:
+        policy.set_stats(chunk_stats(ds, int(cfg.policy.horizon)))
+        if cfg.extra and cfg.extra.get("init_from"):
+            src = _init_from(policy, cfg.extra["init_from"])
+            policy.set_stats(chunk_stats(ds, int(cfg.policy.horizon)))  # finetuning data's statistics
+            _log(f"train: initialised from {src}")
+    instr = sorted(set(ds.instructions))
+    if cache is not None:
+        text, text_instr = (cache.text, cache.text_mask), cache.instructions
+    else:
+        with torch.no_grad():
+            f_l, mask = encoder.encode_text(instr)
+        text, text_instr = (f_l.detach().cpu(), mask.cpu()), instr
+    aug = _augment_params(cfg)
+    source = BatchSource(
+        ds, context=int(cfg.policy.context), horizon=int(cfg.policy.horizon),
+        batch_size=int(cfg.train.batch_size) // world, cameras=sorted(cfg.data.cameras), text=text,
+        text_instructions=text_instr, cache=cache,
+        augment=Augment(aug) if cache is None and aug is not None else None,
+        text_features=not getattr(encoder, "text_trainable", False),
+    )
+    res = train(policy, source, cfg.train, run_dir, seed=int(cfg.seed), dist=dist, device=device,
+                precision=cfg.precision, on_step=on_step, log=_log)
+    if dist.is_main:
+        final = latest_checkpoint(run_dir / CKPT_DIR)
+        products.set("train", {"checkpoint": str(final), "step": res.step, "weights": _weights_hash(final),
+                               "final_metrics": res.metrics})
+    return res
+
+
+def _make_env_factory(cfg: DictConfig):
+    from otter_exp.envs import make_batched_env
+
+    def make(suite: str, n: int):
+        return make_batched_env(suite, n, parallel=bool(cfg.eval.parallel), seed=int(cfg.seed),
+                                image_size=int(cfg.encoder.image_size), cameras=sorted(cfg.data.cameras),
+                                max_steps=int(cfg.tasks.max_steps))
+
+    return make
+
+
+def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.device, make_env=None):
+    from otter_exp.envs.tasks import get_suite
+    from otter_exp.evaluation.evaluator import EVAL_DIR, SUMMARY, evaluate, plan_episodes
+    from otter_exp.training.checkpoint import latest_checkpoint, load_checkpoint
+    from otter_exp.training.trainer import CKPT_DIR
+
+    ckpt = latest_checkpoint(run_dir / CKPT_DIR)
+    state = _read_json(ckpt / "state.json") if ckpt else {}
+    if not state.get("final"):
+        raise PipelineError(f"{run_dir} has no final checkpoint to evaluate: run stage=train (or all) first")
+    load_checkpoint(ckpt, policy=policy)
+    policy.to(device)
+    e = cfg.eval
+    key = {"weights": _weights_hash(ckpt), "eval": OmegaConf.to_container(e, resolve=True),
+           "tasks": OmegaConf.to_container(cfg.tasks, resolve=True), "seed": int(cfg.seed)}
+    summary_file = run_dir / EVAL_DIR / SUMMARY
+    if products.get("eval").get("key") == stable_hash(key) and summary_file.is_file():
+        import pandas as pd
+
+        _log(f"eval: reusing {summary_file}")
+        episodes = pd.read_csv(run_dir / EVAL_DIR / "episodes.csv", keep_default_na=False)
+        return episodes, pd.read_csv(summary_file)
+    splits = {"train": [(s, len(get_suite(s))) for s in cfg.tasks.train_suites],
+              "unseen": [(s, len(get_suite(s))) for s in cfg.tasks.unseen_suites]}
+    plan = plan_episodes({k: v for k, v in splits.items() if v}, episodes_per_task=int(e.episodes_per_task),
+                         seed=int(cfg.seed), videos_per_task=int(e.videos_per_task))
+    t0 = time.perf_counter()
+    episodes, summary = evaluate(
+        policy, plan, make_env=make_env or _make_env_factory(cfg), out_dir=run_dir, eval_key=key,
+        num_envs=int(e.num_envs), cameras=sorted(cfg.data.cameras), max_steps=int(cfg.tasks.max_steps),
+        device=device, video_format=e.video_format, fps=float(cfg.tasks.control_hz),
+        show_progress=interactive(), log=_log)
+    products.set("eval", {"key": stable_hash(key), "episodes": len(episodes),
+                          "seconds": round(time.perf_counter() - t0, 1)})
+    return episodes, summary
+
+
+def print_summary(cfg: DictConfig) -> None:
+    from otter_exp.models.summary import format_summary
+
+    _log(format_summary(cfg))
+
+
+# ------------------------------------------------------------------------------------------ run
+
+
+def run(cfg: DictConfig, *, on_step=None, make_env=None) -> float | None:
+    """Run the stages ``cfg.stage`` selects. Returns the train-split success rate after eval, else None.
+
+    ``on_step`` (called after each training step) and ``make_env(suite, n)`` are for tests and
+    benchmarks; the command line never sets them.
+    """
+    validate(cfg)
+    if cfg.stage == "summary":
+        print_summary(cfg)
+        return None
+    dist = D.init_distributed(str(cfg.device))
+    try:
+        return _run(cfg, dist, on_step=on_step, make_env=make_env)
+    finally:
+        D.shutdown(dist)
+
+
+def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | None:
+    from otter_exp.models.encoders import build_encoder
+    from otter_exp.training.trainer import Preempted
+
+    device = resolve_device(str(cfg.device), dist.local_rank)
+    run_dir = prepare_run_dir(cfg, write=dist.is_main)  # refuses a directory holding another run
+    D.barrier(dist)
+    main = dist.is_main
+    products = Products(run_dir, write=main)
+    last = ORDER.index(cfg.stage) if cfg.stage in ORDER else len(ORDER) - 1
+    _status(run_dir, main, "running", stage=cfg.stage)
+    _log(f"run: {run_dir} (stage={cfg.stage}, device={device}, world_size={dist.world_size})")
+    try:
+        encoder = None
+        if cfg.stage != "eval":
+            ds = stage_collect(cfg, products, dist)
+            if last >= 1:
+                encoder = build_encoder(cfg.encoder, cfg.ablation).to(device)
+                cache = stage_cache(cfg, encoder, ds, products, dist, device)
+            if last >= 2:
+                policy = build_policy(cfg, encoder)
+                stage_train(cfg, policy, encoder, ds, cache, run_dir, products, dist, device, on_step=on_step)
+        if last < 3 or not main:
+            _status(run_dir, main, "done" if last == 3 else "partial", stage=cfg.stage)
+            return None
+        if encoder is None:
+            encoder = build_encoder(cfg.encoder, cfg.ablation).to(device)
+        policy = build_policy(cfg, encoder)
+        episodes, summary = stage_eval(cfg, policy, run_dir, products, device, make_env=make_env)
+        result = _results(cfg, encoder, policy, summary, run_dir, products)
+        _status(run_dir, main, "done", stage=cfg.stage)
+        return result
+    except Preempted as e:
+        _status(run_dir, main, "preempted", stage=cfg.stage, step=e.step)
+        _log(str(e))
+        raise
+    except BaseException as e:
+        _status(run_dir, main, "failed", stage=cfg.stage, error=f"{type(e).__name__}: {e}",
+                traceback=traceback.format_exc(limit=8))
+        raise
+
+
+def _results(cfg, encoder, policy, summary, run_dir: Path, products: Products) -> float | None:
+    from otter_exp.evaluation.metrics import format_table
+
+    split = summary[summary["level"] == "split"].set_index("split")
+    res = {
+        "success": {s: float(split.loc[s, "success_mean"]) for s in split.index},
+        "success_stderr": {s: float(split.loc[s, "success_stderr"]) for s in split.index},
+        "score": {s: float(split.loc[s, "score_mean"]) for s in split.index},
+        "gflops_per_image": encoder.flops_per_image() / 1e9,
+        "trainable_params": sum(p.numel() for p in policy.parameters() if p.requires_grad),
+        "train": products.get("train").get("final_metrics", {}),
+    }
+    atomic_write_text(run_dir / RESULTS, json.dumps(res, indent=1))
+    _log(f"\nresults ({run_dir}):\n" + format_table(summary))
+    sys.stdout.flush()
+    return res["success"].get("train")
