@@ -13,7 +13,8 @@ block here, with no forward hooks and no hidden state:
   mask the first K outputs depend only on the first K tokens, so only those are run.
 
 ``build_encoder(enc_cfg, ablation_cfg)`` makes one from config: ``kind=open_clip`` (a tag, default
-"openai", a local checkpoint file in open_clip or OpenAI format, an offline ``cache_dir``, or "none"),
+"openai", a local checkpoint file in open_clip or OpenAI (TorchScript) format, an offline ``cache_dir``,
+or "none"; a plain state dict of OpenAI weights needs the ``-quickgelu`` model name),
 ``kind=embedded`` (``otter_exp.models.embedded.load_embedded``), and ``kind=scratch_vit`` or
 ``ablation.vision=scratch_vit``: a ViT-Ti/16-style vision tower with half its layers, trained from
 scratch, next to the frozen CLIP text tower.
@@ -24,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import zipfile
 from collections.abc import Callable
 from typing import Any
 
@@ -323,19 +325,25 @@ def _hub_offline():
             os.environ["HF_HUB_OFFLINE"] = old_env
 
 
+def _is_torchscript(path: str) -> bool:
+    """OpenAI's CLIP checkpoints are TorchScript archives: zip files with a ``constants.pkl``."""
+    if not zipfile.is_zipfile(path):
+        return False
+    with zipfile.ZipFile(path) as zf:
+        return any(name.endswith("/constants.pkl") for name in zf.namelist())
+
+
 def load_open_clip(model: str, pretrained: str = "openai", cache_dir: str | None = None) -> open_clip.CLIP:
     """An open_clip CLIP from a tag, a local checkpoint file, or "none" (random init); fails at once."""
     if pretrained in (None, "", "none"):
         return open_clip.create_model(model, pretrained=None)
     if os.path.isfile(pretrained):
+        if _is_torchscript(pretrained):  # OpenAI's own .pt: open_clip rebuilds it, QuickGELU included
+            return open_clip.load_openai_model(pretrained, precision="fp32", device="cpu")
         try:
             return open_clip.create_model(model, pretrained=pretrained)
-        except Exception as first:  # maybe an OpenAI TorchScript archive
-            try:
-                clip = open_clip.load_openai_model(pretrained, precision="fp32", device="cpu")
-            except Exception:
-                raise RuntimeError(f"cannot load checkpoint {pretrained!r} into {model}: {first}") from first
-            return clip
+        except Exception as err:
+            raise RuntimeError(f"cannot load checkpoint {pretrained!r} into {model}: {err}") from err
     tag = open_clip.get_pretrained_cfg(model, pretrained)
     if not tag:
         raise ValueError(

@@ -80,7 +80,9 @@ class TemporalEnsembler:
             raise RuntimeError("no chunk covers this step: call add() for the rows needs_chunk() names")
         idx = self.age.clamp(max=self.horizon - 1)  # (B, S) action index within each chunk
         b, s = idx.shape
-        cand = self.targets[torch.arange(b)[:, None], torch.arange(s)[None, :], idx]  # (B, S, 10)
+        dev = idx.device
+        cand = self.targets[torch.arange(b, device=dev)[:, None], torch.arange(s, device=dev)[None, :], idx]
+        # cand: (B, S, 10) the target each stored chunk holds for this step
         if self.mode == "exp":
             older = (usable[:, None, :] & (self.age[:, None, :] > self.age[:, :, None])).sum(-1)  # (B, S)
             weights = torch.exp(-self.k * older.to(cand.dtype))

@@ -424,10 +424,15 @@ class OtterPolicy(nn.Module):
             if ep.naive:
                 ep.instructions = instructions
                 return
-            rows = done if done is not None else None
-            if rows is not None:
-                instructions = [s for s, r in zip(instructions, rows.tolist()) if r]
-            self._set_text(self._encode_text(instructions), rows)
+            if done is not None and ep.text is not None:  # ``instructions`` lists every row
+                if len(instructions) != ep.batch:
+                    raise ValueError(
+                        f"reset(done=...) needs all {ep.batch} instructions, got {len(instructions)}"
+                    )
+                picked = [s for s, r in zip(instructions, done.tolist()) if r]
+                self._set_text(self._encode_text(picked), done)
+            else:
+                self._set_text(self._encode_text(instructions), None)
         elif text is not None:
             mask = (
                 torch.ones(text.shape[:2], dtype=torch.bool, device=text.device)

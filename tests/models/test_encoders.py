@@ -164,3 +164,19 @@ def test_finetune_encoder_is_trainable():
     )
     assert enc.trainable and enc.clip.visual.conv1.weight.requires_grad
     assert not enc.clip.logit_scale.requires_grad
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "name, model, dim, grid", [("vitb16", "ViT-B-16", 512, 14), ("vitl14", "ViT-L-14", 768, 16)]
+)
+def test_large_towers_random_init_shapes(name, model, dim, grid):
+    enc = build_encoder(EncoderConfig(name=name, model=model, pretrained="none", feature_dim=dim))
+    with torch.no_grad():
+        out = enc.encode_image(torch.randint(0, 256, (1, 224, 224, 3), dtype=torch.uint8))
+        f_l, _ = enc.encode_text(["stack the cups"])
+    assert (
+        enc.grid == (grid, grid)
+        and out["patches"].shape == (1, grid * grid, dim)
+        and f_l.shape == (1, 15, dim)
+    )
