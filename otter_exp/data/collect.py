@@ -67,8 +67,8 @@ def _hash(obj: Any, n: int = 12) -> str:
 def env_version() -> str:
     """The world's declared version if it has one, else a hash of its source files.
 
-    Without a declared version any edit of ``otter_exp/envs`` invalidates datasets: conservative,
-    since physics, layouts and experts all decide what a demo contains.
+    Without a declared version any edit of ``otter_exp/envs`` (or geometry.py) invalidates datasets:
+    conservative, since physics, layouts and experts all decide what a demo contains.
     """
     from otter_exp import envs
 
@@ -76,7 +76,7 @@ def env_version() -> str:
     if declared is not None:
         return f"v{declared}"
     h = hashlib.sha256()
-    for f in sorted(ENVS_DIR.glob("*.py")):
+    for f in sorted(ENVS_DIR.glob("*.py")) + [ENVS_DIR.parent / "geometry.py"]:  # the env's pose maths too
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return "src-" + h.hexdigest()[:12]
