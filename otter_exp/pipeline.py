@@ -300,8 +300,16 @@ def run(cfg: DictConfig, *, on_step=None, make_env=None) -> float | None:
         D.shutdown(dist)
 
 
-def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | None:
+def _encoder(cfg: DictConfig, device: torch.device):
     from otter_exp.models.encoders import build_encoder
+
+    # Seeded: an encoder with random weights (pretrained=none, no_clip_vision's scratch ViT) must be the
+    # same one on every rerun, or its feature cache and checkpoints would not match.
+    torch.manual_seed(int(cfg.seed))
+    return build_encoder(cfg.encoder, cfg.ablation).to(device)
+
+
+def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | None:
     from otter_exp.training.trainer import Preempted
 
     device = resolve_device(str(cfg.device), dist.local_rank)
@@ -317,7 +325,7 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
         if cfg.stage != "eval":
             ds = stage_collect(cfg, products, dist)
             if last >= 1:
-                encoder = build_encoder(cfg.encoder, cfg.ablation).to(device)
+                encoder = _encoder(cfg, device)
                 cache = stage_cache(cfg, encoder, ds, products, dist, device)
             if last >= 2:
                 policy = build_policy(cfg, encoder)
@@ -326,7 +334,7 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
             _status(run_dir, main, "done" if last == 3 else "partial", stage=cfg.stage)
             return None
         if encoder is None:
-            encoder = build_encoder(cfg.encoder, cfg.ablation).to(device)
+            encoder = _encoder(cfg, device)
         policy = build_policy(cfg, encoder)
         episodes, summary = stage_eval(cfg, policy, run_dir, products, device, make_env=make_env)
         result = _results(cfg, encoder, policy, summary, run_dir, products)

@@ -1,0 +1,193 @@
+"""The app end to end on the tiny config (real world, real model with random encoder weights), its
+product reuse, resume after a kill, and the bad inputs that must fail clearly and overwrite nothing."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+
+from otter_exp import pipeline
+from otter_exp.rundir import RunDirError
+from tests.conftest import CONF
+
+TINY = ["data=tiny", "train=tiny", "eval=tiny", "tasks=tiny", "encoder.pretrained=none", "device=cpu"]
+EPISODE_COLUMNS = ["split", "suite", "task", "task_index", "episode", "seed", "instruction", "score",
+                   "success", "length", "wall_s"]
+
+
+def compose(overrides):
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from otter_exp.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return hydra_compose("config", overrides=list(overrides))
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """One full tiny run (collect, cache, train, eval); its data root is shared by the other tests."""
+    root = tmp_path_factory.mktemp("pipe")
+    torch.set_num_threads(1)
+    cfg = compose([*TINY, f"out_dir={root / 'run'}", f"data_root={root / 'data'}"])
+    result = pipeline.run(cfg)
+    return root, cfg, result
+
+
+def _files(d: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def test_end_to_end_tiny_run_writes_every_product(tiny_run, capsys):
+    root, cfg, result = tiny_run
+    run = root / "run"
+    for f in ("run.json", "config.yaml", "products.json", "status.json", "results.json", "metrics.csv",
+              "eval/episodes.csv", "eval/summary.csv"):
+        assert (run / f).is_file(), f
+    assert json.loads((run / "status.json").read_text())["state"] == "done"
+    eps = pd.read_csv(run / "eval" / "episodes.csv")
+    assert list(eps.columns) == EPISODE_COLUMNS
+    assert set(eps["split"]) == {"train", "unseen"} and len(eps) == 10 + 7  # one episode per task
+    assert eps["length"].between(1, cfg.tasks.max_steps).all()
+    summ = pd.read_csv(run / "eval" / "summary.csv")
+    assert {"split", "success_mean", "success_stderr", "success_ci95_low"} <= set(summ.columns)
+    assert result == pytest.approx(eps.loc[eps["split"] == "train", "success"].mean())
+    m = pd.read_csv(run / "metrics.csv")
+    assert list(m["step"]) == [2, 4, 6] and m["loss"].notna().all()
+    products = json.loads((run / "products.json").read_text())
+    assert {"collect", "cache", "train", "eval"} <= set(products)
+    assert products["cache"]["bytes"] > 0
+    results = json.loads((run / "results.json").read_text())
+    assert results["gflops_per_image"] > 0 and set(results["success"]) == {"train", "unseen"}
+
+    # Rerunning the same command reuses every product: no step trained, no episode rolled out again.
+    before = _files(run / "eval")
+    capsys.readouterr()
+    assert pipeline.run(cfg) == result
+    out = capsys.readouterr().out
+    assert "reusing dataset" in out or "collect: dataset" in out
+    assert "feature cache: reusing" in out and "eval: reusing" in out and "resumed from" in out
+    assert "train:" in out and "samples/s" not in out
+    assert "success" in out and "±" in out  # the results table
+    assert _files(run / "eval") == before
+
+
+def test_resume_after_kill_matches_the_uninterrupted_run(tiny_run):
+    root, cfg, _ = tiny_run
+    out = root / "killed"
+    cfg2 = compose([*TINY, f"out_dir={out}", f"data_root={root / 'data'}", "stage=train"])
+
+    def kill(step):
+        if step == 5:
+            raise KeyboardInterrupt("simulated kill")
+
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run(cfg2, on_step=kill)
+    assert json.loads((out / "status.json").read_text())["state"] == "failed"
+    pipeline.run(cfg2)
+    ref = pd.read_csv(root / "run" / "metrics.csv")
+    got = pd.read_csv(out / "metrics.csv")
+    pd.testing.assert_series_equal(got["loss"], ref["loss"])
+    pd.testing.assert_series_equal(got["step"], ref["step"])
+    ref_w = (root / "run" / "checkpoints" / "step_0000006" / "weights.safetensors").read_bytes()
+    assert (out / "checkpoints" / "step_0000006" / "weights.safetensors").read_bytes() == ref_w
+
+
+def test_output_directory_holding_another_run_is_refused(tiny_run):
+    root, _, _ = tiny_run
+    before = _files(root / "run")
+    other = compose([*TINY, f"out_dir={root / 'run'}", f"data_root={root / 'data'}", "seed=1"])
+    with pytest.raises(RunDirError, match="different run.*seed"):
+        pipeline.run(other)
+    assert _files(root / "run") == before
+
+
+@pytest.mark.parametrize("field,value", [("mixture", [{"suite": "pnp_unseen", "episodes": 4}]),
+                                         ("format_version", 0)])
+def test_dataset_of_another_suite_or_format_version_is_refused(tiny_run, tmp_path, field, value):
+    from otter_exp.data.dataset import DatasetMismatchError
+
+    root, _, _ = tiny_run
+    products = json.loads((root / "run" / "products.json").read_text())
+    ds = tmp_path / "other_ds"
+    shutil.copytree(products["collect"]["path"], ds)
+    manifest = json.loads((ds / "manifest.json").read_text())
+    manifest[field] = value
+    (ds / "manifest.json").write_text(json.dumps(manifest))
+    before = _files(ds)
+    cfg = compose([*TINY, f"out_dir={tmp_path / 'run'}", f"data_root={root / 'data'}", f"+extra.dataset={ds}",
+                   "stage=collect"])
+    with pytest.raises(DatasetMismatchError, match=field):
+        pipeline.run(cfg)
+    assert _files(ds) == before
+
+
+def test_cache_that_does_not_match_is_refused(tiny_run, tmp_path):
+    from otter_exp.data.cache import CacheError
+
+    root, _, _ = tiny_run
+    data = tmp_path / "data"
+    shutil.copytree(root / "data", data)
+    cache_dir = Path(json.loads((root / "run" / "products.json").read_text())["cache"]["path"])
+    meta_file = data / "features" / cache_dir.name / "meta.json"
+    meta = json.loads(meta_file.read_text())
+    meta["key"]["weights_id"] = "another-encoder"
+    meta_file.write_text(json.dumps(meta))
+    before = _files(data / "features")
+    cfg = compose([*TINY, f"out_dir={tmp_path / 'run'}", f"data_root={data}", "stage=cache"])
+    with pytest.raises(CacheError, match="weights_id"):
+        pipeline.run(cfg)
+    assert _files(data / "features") == before
+
+
+def test_checkpoint_of_another_architecture_is_refused(tiny_run, tmp_path):
+    from otter_exp.training.checkpoint import CheckpointError
+
+    root, _, _ = tiny_run
+    before = _files(root / "run" / "checkpoints")
+    cfg = compose([*TINY, f"out_dir={tmp_path / 'run'}", f"data_root={root / 'data'}", "stage=train",
+                   "policy.n_layers=2", f"+extra.init_from={root / 'run'}"])
+    with pytest.raises(CheckpointError, match="another architecture.*n_layers"):
+        pipeline.run(cfg)
+    assert _files(root / "run" / "checkpoints") == before
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_run_on_changed_inputs_is_refused(tiny_run, tmp_path):
+    root, _, _ = tiny_run
+    run = tmp_path / "run"
+    shutil.copytree(root / "run", run)
+    products = json.loads((run / "products.json").read_text())
+    products["collect"]["content_hash"] = "0" * 32
+    (run / "products.json").write_text(json.dumps(products))
+    cfg = compose([*TINY, f"out_dir={run}", f"data_root={root / 'data'}"])
+    with pytest.raises(pipeline.PipelineError, match="dataset content"):
+        pipeline.run(cfg)
+
+
+def test_eval_stage_without_a_trained_run_fails_clearly(tmp_path):
+    cfg = compose([*TINY, f"out_dir={tmp_path / 'run'}", f"data_root={tmp_path / 'data'}", "stage=eval"])
+    with pytest.raises(pipeline.PipelineError, match="no final checkpoint"):
+        pipeline.run(cfg)
+
+
+def test_summary_stage_prints_the_model_summary(capsys, tmp_path):
+    cfg = compose(["stage=summary", f"out_root={tmp_path}"])
+    assert pipeline.run(cfg) is None
+    assert "trainable_params=" in capsys.readouterr().out
+    assert not any(tmp_path.iterdir())
