@@ -12,6 +12,7 @@ Physics divergence or a MuJoCo warning ends the episode as a failure with ``reas
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,8 @@ from otter_exp.envs.tasks import Suite, Task, get_suite
 
 WORKSPACE_LO = np.array([-0.4, -0.4, 0.02])
 WORKSPACE_HI = np.array([0.4, 0.4, 0.4])
+log = logging.getLogger(__name__)
+
 MAX_STEP_M = 0.08  # largest commanded translation per control step
 
 
@@ -123,6 +126,14 @@ class TabletopTaskEnv:
         prev = self.scorer.status.score
         if self.reason:
             st = self.scorer.status
+            if not st.done:
+                log.warning(
+                    "episode failed: task %s seed %d step %d: %s",
+                    self.task.name,
+                    self.episode_seed,
+                    self.steps,
+                    self.reason,
+                )
             st.score, st.success, st.done = 0.0, False, True
             st.reason = self.reason
         else:

@@ -172,17 +172,20 @@ class Expert:
         pos0, yaw0, half = self._obj(0)
         yaw = grasp_yaw(self.layout.objects[0].shape, yaw0, rng)
         rot = gripper_rotation(yaw)
+        # Open only as wide as the object needs: the fingers then sweep less of the neighbourhood.
+        width = half[1] if self.layout.objects[0].shape != "cube" else math.hypot(half[0], half[1])
+        g_open = float(np.clip(1.0 - (width + float(rng.uniform(0.018, 0.026))) / sm.FINGER_TRAVEL, 0.0, 0.5))
         state: dict = {}
 
         def above() -> Waypoint:
             p, _, h = self._obj(0)
-            return Waypoint(np.array([p[0], p[1], p[2] + h[2] + app]) + self._n(0.003), rot, 0.0)
+            return Waypoint(np.array([p[0], p[1], p[2] + h[2] + app]) + self._n(0.003), rot, g_open)
 
         def descend() -> Waypoint:
             p, _, h = self._obj(0)
             z = max(p[2], MIN_TCP_Z) + float(rng.uniform(-0.004, 0.004))
             return Waypoint(
-                np.array([p[0], p[1], z]) + self._n(0.002) * [1, 1, 0], rot, 0.0, speed=0.6, settle=0.006
+                np.array([p[0], p[1], z]) + self._n(0.002) * [1, 1, 0], rot, g_open, speed=0.6, settle=0.006
             )
 
         def close() -> Waypoint:
@@ -214,7 +217,7 @@ class Expert:
 
         del pos0
         return [
-            *self._via(lambda: above().pos, 0.0, lambda: rot),
+            *self._via(lambda: above().pos, g_open, lambda: rot),
             above,
             descend,
             close,

@@ -25,9 +25,9 @@ from otter_exp.envs.tasks import Task
 # Where objects may stand (table xy, metres) and the gripper's clearance around each.
 WORKSPACE = ((-0.17, 0.17), (-0.24, 0.24))
 CONTAINER_SPACE = ((-0.22, 0.2), (-0.3, 0.3))  # containers may reach further out
-CLEARANCE = 0.035
+CLEARANCE = 0.025
 MAX_TRIES = 200
-MAX_DRAWS = 20
+MAX_DRAWS = 50
 
 
 @dataclass(frozen=True)
@@ -163,9 +163,14 @@ def _draw(task: Task, rng: np.random.Generator) -> Layout:
             containers.append(ContainerSpec(pick[1], pick[0], placer.sample(r, CONTAINER_SPACE)))
         t = _obj(rng, task, *task.target)
         objects.append(_at(t, placer.sample(footprint(t) + CLEARANCE)))
-    for c, s in _distractors(task, rng, n):
+    for k, (c, s) in enumerate(_distractors(task, rng, n)):
         o = _obj(rng, task, c, s)
-        objects.append(_at(o, placer.sample(footprint(o) + CLEARANCE)))
+        try:
+            objects.append(_at(o, placer.sample(footprint(o) + CLEARANCE)))
+        except LayoutError:
+            if k < task.num_distractors[0]:
+                raise
+            break  # a crowded table: keep the distractors placed so far (at least the minimum)
     _check_pools(objects, containers)
     return Layout(tuple(objects), tuple(containers), drawer, balls, gripper, gyaw, True)
 
