@@ -30,8 +30,11 @@ def _dot(a: Array, b: Array) -> Array:
 
 
 def _normalize(v: Array, eps: float = 1e-8) -> Array:
+    """Unit vectors over the last axis; the norm is floored at eps (not offset, which would bias
+    every result by eps / |v|)."""
     n = _dot(v, v) ** 0.5
-    return v / (n + eps)
+    n = n.clamp_min(eps) if isinstance(n, torch.Tensor) else np.maximum(n, eps)
+    return v / n
 
 
 def rot6d_to_matrix(r6: Array) -> Array:
