@@ -44,9 +44,11 @@ Closed loop (batched over environments; call ``eval()`` first):
   cannot survive a slide exactly, and the window is then recomputed from the cached step tokens (the
   encoder, extraction and pooling never rerun), only on steps that need a chunk. Chunks are blended
   by ``ensemble.TemporalEnsembler`` (exec_horizon, ensemble mode and k from the policy config).
-- ``act(obs)`` is ``select_action``. With ``reset(..., naive=True)`` the same calls take the naive path
-  of the public OTTER code: re-encode the instruction every step and rerun extraction, pooling and the
-  whole window; its actions equal the incremental path's within float tolerance.
+- ``act(obs)`` is ``select_action``. With ``reset(..., naive=True)`` (or ``"features"``) the same calls
+  take a naive path, for benchmarks: re-encode the instruction every step and rerun extraction, pooling
+  and the whole window from each frame's features (each frame still encoded once); with
+  ``naive="frames"`` the raw frames of the window are kept and all re-encoded at every step as well.
+  Their actions equal the incremental path's within float tolerance.
 
 Checkpoints: ``checkpoint_state()`` -> {"format", "arch" (JSON), "encoder" (JSON: name, weights_id),
 "weights" {name: tensor}} holds trainable weights and the normalisation buffers only, never a frozen
@@ -105,8 +107,8 @@ def as_strings(x: Any) -> list[str]:
 class _Episode:
     """Closed-loop state of a batch of environments (see the module docstring)."""
 
-    def __init__(self, batch: int, naive: bool):
-        self.batch, self.naive = batch, naive
+    def __init__(self, batch: int, naive: str):
+        self.batch, self.naive = batch, naive  # "" incremental | "features" | "frames"
         self.n: torch.Tensor | None = None  # (B,) valid steps in the window
         self.text: tuple[torch.Tensor, torch.Tensor] | None = None  # (B, K, D), (B, K)
         self.text_token: torch.Tensor | None = None  # (B, tw) pooled f'_l (incremental path)
@@ -116,7 +118,7 @@ class _Episode:
         self.caches: list | None = None  # per layer (k, v) (B, h, T, hd)
         self.cache_len: torch.Tensor | None = None  # (B,) cached positions valid for this window
         self.latest: torch.Tensor | None = None  # (B, W) transformer output of the newest step
-        self.frames: dict[str, torch.Tensor] = {}  # naive: cam -> (B, T, ...) features
+        self.frames: dict[str, torch.Tensor] = {}  # naive: cam -> (B, T, ...) features or raw frames
         self.proprio: torch.Tensor | None = None  # naive: (B, T, 10)
 
 
@@ -271,28 +273,42 @@ class OtterPolicy(nn.Module):
         return None
 
     def _frames(self, batch: Any, lead: int) -> dict[str, torch.Tensor]:
-        """cam -> features (*lead, N, D) or (*lead, D) for dfp_cls; ``lead`` leading axes (1 or 2)."""
-        out = {}
+        """cam -> features (*lead, N, D) or (*lead, D) for dfp_cls; ``lead`` leading axes (1 or 2).
+        Cached features are used as given; raw frames of all cameras go through the encoder in one call."""
+        out, raw = {}, {}
         trainable = self.encoder is not None and self.encoder.vision_trainable
         for cam in self.cameras:
             feat = None if trainable else lookup(batch, (self.frame_key, cam))
-            if feat is None:
-                pix = lookup(batch, ("pixels", cam))
-                if pix is None:
-                    need = (
-                        "raw ('pixels', cam) (the encoder is trainable)"
-                        if trainable
-                        else (f"('{self.frame_key}', cam) features or ('pixels', cam) images")
-                    )
-                    raise KeyError(f"camera {cam!r}: the batch must carry {need}")
-                if self.encoder is None:
-                    raise ValueError(f"camera {cam!r}: raw pixels need an encoder")
-                shape = pix.shape[:lead]
-                with self._grad_ctx("vision"):
-                    enc = self.encoder.encode_image(pix.flatten(0, lead - 1))
-                feat = enc[self.frame_key]
-                feat = feat.view(*shape, *feat.shape[1:])
-            out[cam] = feat.float()
+            if feat is not None:
+                out[cam] = feat.float()
+                continue
+            pix = lookup(batch, ("pixels", cam))
+            if pix is None:
+                need = (
+                    "raw ('pixels', cam) (the encoder is trainable)"
+                    if trainable
+                    else f"('{self.frame_key}', cam) features or ('pixels', cam) images"
+                )
+                raise KeyError(f"camera {cam!r}: the batch must carry {need}")
+            raw[cam] = pix
+        if raw:
+            out.update(self._encode_frames(raw, lead))
+        return {cam: out[cam] for cam in self.cameras}
+
+    def _encode_frames(self, raw: dict[str, torch.Tensor], lead: int) -> dict[str, torch.Tensor]:
+        """cam -> pixels (*lead, H, W, 3) -> cam -> features; same-sized cameras share one encoder call."""
+        if self.encoder is None:
+            raise ValueError(f"cameras {sorted(raw)}: raw pixels need an encoder")
+        out = {}
+        by_shape: dict[tuple, list[str]] = {}
+        for cam, pix in raw.items():
+            by_shape.setdefault((tuple(pix.shape), pix.dtype), []).append(cam)
+        for (shape, _), cams in by_shape.items():
+            flat = torch.cat([raw[c].flatten(0, lead - 1) for c in cams])  # (C * prod(lead), H, W, 3)
+            with self._grad_ctx("vision"):
+                feat = self.encoder.encode_image(flat)[self.frame_key]
+            for cam, f in zip(cams, feat.chunk(len(cams))):
+                out[cam] = f.reshape(*shape[:lead], *f.shape[1:]).float()
         return out
 
     def _text_token(self, text: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor | None:
@@ -396,8 +412,11 @@ class OtterPolicy(nn.Module):
         done: torch.Tensor | None = None,
         text: torch.Tensor | None = None,
         text_mask: torch.Tensor | None = None,
-        naive: bool = False,
+        naive: bool | str = False,
     ) -> None:
+        naive = {False: "", True: "features"}.get(naive, naive)
+        if naive not in ("", "features", "frames"):
+            raise ValueError(f"naive={naive!r}: use False, True/'features' or 'frames'")
         ep = self._episode
         if done is not None and ep is not None and ep.naive == naive:
             done = done.bool().to(self.action_mean.device)
@@ -482,7 +501,7 @@ class OtterPolicy(nn.Module):
     def _start_state(self, b: int, device: torch.device) -> None:
         ep = self._episode
         if ep is None:
-            self._episode = ep = _Episode(b, naive=False)
+            self._episode = ep = _Episode(b, naive="")
         if ep.n is None:
             ep.batch = b
             ep.n = torch.zeros(b, dtype=torch.long, device=device)
@@ -549,9 +568,11 @@ class OtterPolicy(nn.Module):
         return ep.latest
 
     def _naive_observe(self, obs: Any, ee: torch.Tensor) -> None:
-        """Naive path: keep each frame's features (encoded once) and proprio in the window."""
+        """Naive path: keep each frame's features (encoded once), or its raw pixels ("frames"), and
+        proprio in the window."""
         ep = self._episode
-        frames = self._frames(obs, 1)
+        raw = {c: lookup(obs, ("pixels", c)) for c in self.cameras} if ep.naive == "frames" else {}
+        frames = raw if raw and all(v is not None for v in raw.values()) else self._frames(obs, 1)
         t = self.context
         for cam, f in frames.items():
             if cam not in ep.frames:
@@ -572,7 +593,10 @@ class OtterPolicy(nn.Module):
                 text = self._encode_text(ep.instructions)
             if text is None:
                 raise KeyError("no instruction: pass it to reset() or put 'text'/'instruction' in obs")
-        tokens = self._tokens(ep.frames, text, self._text_token(text), ep.proprio)  # (B, T, W)
+        frames = ep.frames
+        if next(iter(frames.values())).dtype == torch.uint8:  # "frames": re-encode the whole window
+            frames = self._encode_frames(frames, 2)
+        tokens = self._tokens(frames, text, self._text_token(text), ep.proprio)  # (B, T, W)
         valid = torch.arange(self.context, device=ep.n.device)[None] < ep.n[:, None]
         h, _ = self.transformer(tokens, valid)
         return h[torch.arange(ep.batch, device=h.device), ep.n - 1]

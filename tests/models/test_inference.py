@@ -92,13 +92,17 @@ def test_text_once_per_episode_and_each_frame_once():
     enc = policy.encoder
     text_fn, image_fn = enc.encode_text, enc.encode_image
     enc.encode_text = lambda t: (calls.__setitem__("text", calls["text"] + 1), text_fn(t))[1]
-    enc.encode_image = lambda x: (calls.__setitem__("image", calls["image"] + 1), image_fn(x))[1]
+    enc.encode_image = lambda x: (calls.__setitem__("image", calls["image"] + x.shape[0]), image_fn(x))[1]
     obs = episode_obs(6)
     rollout(policy, obs, naive=False)
-    assert calls == {"text": 1, "image": 6 * len(CAMS)}
+    assert calls == {"text": 1, "image": 6 * len(CAMS) * 3}  # every frame of every env, once
     calls.update(text=0, image=0)
     rollout(policy, obs, naive=True)
-    assert calls == {"text": 6, "image": 6 * len(CAMS)}
+    assert calls == {"text": 6, "image": 6 * len(CAMS) * 3}
+    calls.update(text=0, image=0)
+    naive_frames = rollout(policy, obs, naive="frames")  # re-encodes all 4 window slots every step
+    assert calls == {"text": 6, "image": 6 * len(CAMS) * 3 * 4}
+    torch.testing.assert_close(naive_frames, rollout(policy, obs, naive=False), atol=1e-4, rtol=1e-4)
 
 
 def test_kv_cache_step_equals_full_forward():
