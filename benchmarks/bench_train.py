@@ -1,0 +1,148 @@
+"""Training throughput: samples/s with the feature cache against re-encoding frames at every step.
+
+    python -m benchmarks.bench_train [--encoder vitb32] [--steps 5]
+
+Both paths run the same policy, optimizer and window sampler on the same dataset in this process.
+Cached: the trainer's BatchSource reads one of K augmented fp16 views per frame from the cache built by
+``data.cache.build_cache``. Re-encoding (what the public OTTER training does): the BatchSource reads
+pixels, augments them, and the frozen encoder encodes B x T x cameras images at every step. A sample
+is one T-step window. The dataset is synthetic (random frames): throughput does not depend on content.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from benchmarks.common import compose, machine, peak_rss_mb, table
+from otter_exp.data.augment import Augment, AugmentParams
+from otter_exp.data.cache import build_cache
+from otter_exp.data.dataset import DatasetWriter, DemoDataset, synthetic_episode
+from otter_exp.models.build import build_policy
+from otter_exp.models.encoders import build_encoder
+from otter_exp.training.batches import BatchSource
+from otter_exp.training.optim import make_optimizer
+
+INSTRUCTIONS = ["put the red cube in the black bowl", "put the blue sphere in the gray plate"]
+
+
+def make_dataset(root: Path, cameras: list[str], image_size: int, episodes: int, length: int) -> DemoDataset:
+    rng = np.random.default_rng(0)
+    with DatasetWriter(root / "demos", cameras=cameras, image_size=image_size) as w:
+        for i in range(episodes):
+            w.add_episode(
+                synthetic_episode(
+                    rng,
+                    length=length,
+                    cameras=cameras,
+                    image_size=image_size,
+                    instruction=INSTRUCTIONS[i % 2],
+                )
+            )
+        w.finalize()
+    return DemoDataset.open(root / "demos")
+
+
+def step_fn(policy, opt, source, encoder, gen, cameras, reencode: bool):
+    def step():
+        batch = source.next(gen)
+        if reencode:
+            with torch.no_grad():
+                for cam in cameras:
+                    px = batch.pop(("pixels", cam))  # (B, T, H, W, 3) uint8, augmented
+                    b, t = px.shape[:2]
+                    feats = encoder.encode_image(encoder.preprocess(px.flatten(0, 1)))
+                    batch[("patches", cam)] = feats["patches"].unflatten(0, (b, t))  # (B, T, N, D)
+                    batch[("cls", cam)] = feats["cls"].unflatten(0, (b, t))  # (B, T, D)
+        loss, _ = policy(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+        opt.step()
+
+    return step
+
+
+def measure(step, batch_size: int, steps: int) -> float:
+    step()  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return batch_size * steps / (time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--encoder", default="vitb32")
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--batch", type=int, default=64, help="batch of the cached path (the paper's 64)")
+    ap.add_argument("--reencode-batch", type=int, default=4, help="re-encoding is slow: a small batch")
+    ap.add_argument("--episodes", type=int, default=6)
+    ap.add_argument("--length", type=int, default=30)
+    args = ap.parse_args(argv)
+    cfg = compose([f"encoder={args.encoder}", "encoder.pretrained=none"])
+    cams = sorted(cfg.data.cameras)
+    enc = build_encoder(cfg.encoder, cfg.ablation).eval()
+    policy = build_policy(cfg, encoder=enc)
+    opt = make_optimizer(policy, cfg.train)
+    aug = AugmentParams.from_train_cfg(cfg.train)
+    print(f"machine: {machine()}")
+    with tempfile.TemporaryDirectory() as tmp:
+        ds = make_dataset(Path(tmp), cams, int(cfg.encoder.image_size), args.episodes, args.length)
+        t0 = time.perf_counter()
+        cache = build_cache(
+            enc,
+            ds,
+            root=tmp,
+            encoder_name=cfg.encoder.name,
+            readout=enc.readout,
+            views=int(cfg.train.cache_views),
+            augment=aug,
+            progress=False,
+            log=lambda *_: None,
+        )
+        cache_s = time.perf_counter() - t0
+        with torch.no_grad():
+            text = enc.encode_text(sorted(set(ds.instructions)))
+        common = dict(context=int(cfg.policy.context), horizon=int(cfg.policy.horizon), cameras=cams)
+        gen = torch.Generator().manual_seed(0)
+        rows = []
+        for name, reencode, bs in (
+            ("cached", False, args.batch),
+            ("cached", False, args.reencode_batch),
+            ("re-encode", True, args.reencode_batch),
+        ):
+            source = BatchSource(
+                ds,
+                batch_size=bs,
+                text=text,
+                text_instructions=sorted(set(ds.instructions)),
+                cache=None if reencode else cache,
+                augment=Augment(aug) if reencode else None,
+                **common,
+            )
+            sps = measure(step_fn(policy, opt, source, enc, gen, cams, reencode), bs, args.steps)
+            rows.append({"path": name, "batch": bs, "samples/s": sps})
+    cached = max(r["samples/s"] for r in rows if r["path"] == "cached")
+    slow = next(r["samples/s"] for r in rows if r["path"] == "re-encode")
+    for r in rows:
+        r["samples/s"] = f"{r['samples/s']:.2f}"
+    print(table(rows, ["path", "batch", "samples/s"]))
+    images = len(ds) * len(cams) * int(cfg.train.cache_views)
+    print(
+        f"cache build: {images} images in {cache_s:.1f} s ({images / cache_s:.1f} img/s), "
+        f"{cache.nbytes / 2**20:.1f} MiB for {len(ds)} frames x {len(cams)} cameras "
+        f"x {cfg.train.cache_views} views"
+    )
+    print(f"speedup of the cache: {cached / slow:.0f}x (best cached batch against re-encoding)")
+    print(f"peak RSS {peak_rss_mb():.0f} MB")
+    return {"speedup": cached / slow, "rows": rows}
+
+
+if __name__ == "__main__":
+    main()
