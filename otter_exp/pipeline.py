@@ -50,8 +50,12 @@ class PipelineError(RuntimeError):
 # ------------------------------------------------------------------------------------------ helpers
 
 
+_QUIET = False  # set on ranks other than 0: one log per job
+
+
 def _log(*args) -> None:
-    print(*args, flush=True)
+    if not _QUIET:
+        print(*args, flush=True)
 
 
 def _read_json(path: Path) -> dict:
@@ -293,7 +297,9 @@ def run(cfg: DictConfig, *, on_step=None, make_env=None) -> float | None:
     if cfg.stage == "summary":
         print_summary(cfg)
         return None
+    global _QUIET
     dist = D.init_distributed(str(cfg.device))
+    _QUIET = not dist.is_main
     try:
         return _run(cfg, dist, on_step=on_step, make_env=make_env)
     finally:

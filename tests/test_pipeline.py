@@ -191,3 +191,31 @@ def test_summary_stage_prints_the_model_summary(capsys, tmp_path):
     assert pipeline.run(cfg) is None
     assert "trainable_params=" in capsys.readouterr().out
     assert not any(tmp_path.iterdir())
+
+
+def test_ddp_with_two_cpu_processes(tiny_run, tmp_path):
+    """torchrun, 2 gloo processes: one run directory written by rank 0, per-rank data streams."""
+    import os
+    import subprocess
+    import sys
+
+    from safetensors.torch import load_file
+
+    root, _, _ = tiny_run
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(CONF.parent)}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29731",
+           "-m", "otter_exp", *TINY, f"out_dir={out}", f"data_root={root / 'data'}", "stage=train"]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert p.stdout.count("run: ") == 1 and "world_size=2" in p.stdout  # rank 0 logs alone
+    m = pd.read_csv(out / "metrics.csv")
+    assert list(m["step"]) == [2, 4, 6]
+    state = json.loads((out / "checkpoints" / "step_0000006" / "state.json").read_text())
+    assert state["extra"]["world_size"] == 2
+    gens = state["rng"]["generators"]
+    assert gens["data_rank0"] != gens["data_rank1"]  # seeds offset per rank
+    # Same initial weights and global batch, other samples: close to, not equal to, the 1-process run.
+    w = load_file(str(out / "checkpoints" / "step_0000006" / "weights.safetensors"))
+    ref = load_file(str(root / "run" / "checkpoints" / "step_0000006" / "weights.safetensors"))
+    assert w.keys() == ref.keys() and any(not torch.equal(w[k], ref[k]) for k in w)

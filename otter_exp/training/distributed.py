@@ -5,6 +5,7 @@ A plain ``python -m otter_exp`` is world size 1 and never touches torch.distribu
 
 from __future__ import annotations
 
+import datetime
 import os
 from dataclasses import dataclass
 
@@ -37,7 +38,8 @@ def init_distributed(device_name: str) -> DistInfo:
         use_cuda = device_name != "cpu" and torch.cuda.is_available()
         if use_cuda:
             torch.cuda.set_device(local)
-        dist.init_process_group(backend="nccl" if use_cuda else "gloo")
+        # Long timeout: the other ranks wait at a barrier while rank 0 collects demos and builds the cache.
+        dist.init_process_group(backend="nccl" if use_cuda else "gloo", timeout=datetime.timedelta(hours=4))
     return DistInfo(rank=rank, world_size=world, local_rank=local)
 
 
