@@ -406,6 +406,7 @@ class OtterPolicy(nn.Module):
         return self.unnormalize_action(pred[torch.arange(b, device=pred.device), last])
 
     # ----------------------------------------------------------------- closed loop
+    @torch.no_grad()
     def reset(
         self,
         instructions: list[str] | None = None,
@@ -503,6 +504,8 @@ class OtterPolicy(nn.Module):
         if ep is None:
             self._episode = ep = _Episode(b, naive="")
         if ep.n is None:
+            if ep.batch and ep.batch != b:
+                raise ValueError(f"reset() was given {ep.batch} environments, obs has {b}")
             ep.batch = b
             ep.n = torch.zeros(b, dtype=torch.long, device=device)
             self.ensembler.reset(b, self.action_mean)

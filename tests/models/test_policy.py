@@ -179,3 +179,23 @@ def test_loading_another_architecture_or_encoder_fails_clearly():
     other.encoder._weights_id = None
     with pytest.raises(ValueError, match="trained on encoder"):
         other.load_checkpoint_state(state)
+
+
+def test_tensordict_batches_with_string_instructions():
+    from tensordict import NonTensorData, NonTensorStack, TensorDict
+
+    policy = make_policy("none")
+    plain = feature_batch()
+    plain["instruction"] = ["pick up the red cube", "push it"]
+    td = TensorDict({k: v for k, v in plain.items() if k != "instruction"}, batch_size=[B])
+    td["instruction"] = NonTensorStack(*(NonTensorData(s) for s in plain["instruction"]))
+    with torch.no_grad():
+        torch.testing.assert_close(policy(td)[0], policy(plain)[0])
+
+
+def test_closed_loop_refuses_a_batch_that_does_not_match_reset():
+    policy = make_policy("none").eval()
+    policy.reset(["a", "b", "c"])
+    obs = {"proprio": torch.zeros(2, 10)} | {("patches", c): torch.randn(2, N, D) for c in CAMS}
+    with pytest.raises(ValueError, match="3 environments"):
+        policy.select_action(obs)
