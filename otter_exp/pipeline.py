@@ -41,6 +41,7 @@ PRODUCTS = "products.json"
 STATUS = "status.json"
 RESULTS = "results.json"
 ORDER = ("collect", "cache", "train", "eval")
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 
 
 class PipelineError(RuntimeError):
@@ -94,26 +95,33 @@ def _status(run_dir: Path, write: bool, state: str, **kw) -> None:
 # ------------------------------------------------------------------------------------------ stages
 
 
-def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo):
-    """The demo dataset: reused or collected under cfg.data_root (rank 0 collects, the others wait)."""
+def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo, data_cfg=None,
+                  name: str = "collect"):
+    """A demo dataset (``cfg.data`` unless given): reused or collected under cfg.data_root (rank 0
+    collects, the others wait)."""
     from otter_exp.data import collect as C
     from otter_exp.data.dataset import DemoDataset
 
+    data_cfg = cfg.data if data_cfg is None else data_cfg
     image_size = int(cfg.encoder.image_size)
-    explicit = cfg.extra.get("dataset") if cfg.extra else None
-    fields = C.key_fields(cfg.data, image_size, list(cfg.data.cameras), C.demo_max_steps(cfg))
+    cameras = list(cfg.data.cameras)
+    own_limit = data_cfg.get("max_steps")
+    max_steps = int(own_limit) if own_limit is not None else int(cfg.tasks.max_steps)
+    explicit = cfg.extra.get("dataset") if cfg.extra and name == "collect" else None
+    fields = C.key_fields(data_cfg, image_size, cameras, max_steps)
     if explicit:
         ds = DemoDataset.open(explicit, expect=fields)  # a mismatch raises, naming the fields
     else:
         if dist.is_main:
-            ds = C.load_for_run(cfg, image_size=image_size, progress=interactive())
+            ds = C.load_or_collect(data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps,
+                                   root=cfg.data_root, progress=interactive())
         D.barrier(dist)
         if not dist.is_main:
-            ds = DemoDataset.open(C.dataset_dir(cfg.data_root, cfg.data, fields["key"]), expect=fields)
-    products.require_same("collect", "content_hash", ds.manifest["content_hash"], "dataset content")
-    products.set("collect", {"path": str(ds.path), "key": fields["key"], "episodes": ds.n_episodes,
-                             "content_hash": ds.manifest["content_hash"], "steps": len(ds)})
-    _log(f"collect: dataset {ds.path} ({ds.n_episodes} episodes, {len(ds)} steps)")
+            ds = DemoDataset.open(C.dataset_dir(cfg.data_root, data_cfg, fields["key"]), expect=fields)
+    products.require_same(name, "content_hash", ds.manifest["content_hash"], "dataset content")
+    products.set(name, {"path": str(ds.path), "key": fields["key"], "episodes": ds.n_episodes,
+                        "content_hash": ds.manifest["content_hash"], "steps": len(ds)})
+    _log(f"{name}: dataset {ds.path} ({ds.n_episodes} episodes, {len(ds)} steps)")
     return ds
 
 
@@ -123,13 +131,14 @@ def _augment_params(cfg: DictConfig):
     return AugmentParams.from_train_cfg(cfg.train) if cfg.train.augment else None
 
 
-def stage_cache(cfg: DictConfig, encoder, ds, products: Products, dist: D.DistInfo, device: torch.device):
+def stage_cache(cfg: DictConfig, encoder, ds, products: Products, dist: D.DistInfo, device: torch.device,
+                name: str = "cache"):
     """Frozen encoders: the fp16 feature cache with K augmented views. Trainable encoders: None."""
     from otter_exp.data.cache import build_cache
 
     if encoder.trainable:
-        _log("cache: skipped (the encoder trains, batches carry pixels)")
-        products.set("cache", {"path": None, "reason": "trainable encoder"})
+        _log(f"{name}: skipped (the encoder trains, batches carry pixels)")
+        products.set(name, {"path": None, "reason": "trainable encoder"})
         return None
     aug = _augment_params(cfg)
     views = int(cfg.train.cache_views) if aug is not None else 1
@@ -141,9 +150,9 @@ def stage_cache(cfg: DictConfig, encoder, ds, products: Products, dist: D.DistIn
     if not dist.is_main:
         cache = build_cache(encoder, ds, progress=False, **{**kw, "log": lambda *_: None})
     key = cache.path.name
-    products.require_same("cache", "key", key, "feature cache")
-    products.set("cache", {"path": str(cache.path), "key": key, "bytes": cache.nbytes, "views": views})
-    _log(f"cache: {cache.path} ({cache.nbytes / 2**20:.1f} MiB, {views} views per frame)")
+    products.require_same(name, "key", key, "feature cache")
+    products.set(name, {"path": str(cache.path), "key": key, "bytes": cache.nbytes, "views": views})
+    _log(f"{name}: {cache.path} ({cache.nbytes / 2**20:.1f} MiB, {views} views per frame)")
     return cache
 
 
@@ -189,42 +198,91 @@ def _init_from(policy, source: str) -> Path:
     return ckpt
 
 
-def stage_train(cfg, policy, encoder, ds, cache, run_dir: Path, products: Products, dist: D.DistInfo,
-                device: torch.device, on_step=None):
+def _fit(cfg, train_cfg, policy, encoder, ds, cache, out_dir: Path, dist: D.DistInfo, device: torch.device,
+         on_step=None, init=None):
+    """One training run into ``out_dir`` (resumed if it has a checkpoint). On a fresh start the policy
+    gets the data's normalisation stats, then ``init(policy)`` may load weights (finetuning)."""
     from otter_exp.data.augment import Augment
     from otter_exp.training.batches import BatchSource
     from otter_exp.training.checkpoint import latest_checkpoint
     from otter_exp.training.trainer import CKPT_DIR, train
 
     world = dist.world_size
-    if cfg.train.batch_size % world:
-        raise PipelineError(f"train.batch_size={cfg.train.batch_size} is not divisible by {world} processes")
-    fresh = latest_checkpoint(run_dir / CKPT_DIR) is None
-    if fresh:
-        policy.set_stats(chunk_stats(ds, int(cfg.policy.horizon)))
-        if cfg.extra and cfg.extra.get("init_from"):
-            src = _init_from(policy, cfg.extra["init_from"])
-            policy.set_stats(chunk_stats(ds, int(cfg.policy.horizon)))  # finetuning data's statistics
-            _log(f"train: initialised from {src}")
-    instr = sorted(set(ds.instructions))
+    if train_cfg.batch_size % world:
+        raise PipelineError(f"train.batch_size={train_cfg.batch_size} is not divisible by {world} processes")
+    if latest_checkpoint(out_dir / CKPT_DIR) is None:
+        if init is not None:
+            init(policy)
+        policy.set_stats(chunk_stats(ds, int(cfg.policy.horizon)))  # this data's statistics
     if cache is not None:
         text, text_instr = (cache.text, cache.text_mask), cache.instructions
     else:
+        instr = sorted(set(ds.instructions))
         with torch.no_grad():
             f_l, mask = encoder.encode_text(instr)
         text, text_instr = (f_l.detach().cpu(), mask.cpu()), instr
     aug = _augment_params(cfg)
     source = BatchSource(
         ds, context=int(cfg.policy.context), horizon=int(cfg.policy.horizon),
-        batch_size=int(cfg.train.batch_size) // world, cameras=sorted(cfg.data.cameras), text=text,
+        batch_size=int(train_cfg.batch_size) // world, cameras=sorted(cfg.data.cameras), text=text,
         text_instructions=text_instr, cache=cache,
         augment=Augment(aug) if cache is None and aug is not None else None,
         text_features=not getattr(encoder, "text_trainable", False),
     )
-    res = train(policy, source, cfg.train, run_dir, seed=int(cfg.seed), dist=dist, device=device,
+    res = train(policy, source, train_cfg, out_dir, seed=int(cfg.seed), dist=dist, device=device,
                 precision=cfg.precision, on_step=on_step, log=_log)
+    final = latest_checkpoint(out_dir / CKPT_DIR) if dist.is_main else None
+    return res, final
+
+
+def pretrain_data_config(cfg: DictConfig) -> DictConfig:
+    """The DataConfig of ``train.pretrain_data`` (a conf/data option), with the run's cameras."""
+    from otter_exp.config import DataConfig
+
+    f = CONF_DIR / "data" / f"{cfg.train.pretrain_data}.yaml"
+    if not f.is_file():
+        known = ", ".join(sorted(p.stem for p in (CONF_DIR / "data").glob("*.yaml")))
+        raise PipelineError(f"train.pretrain_data={cfg.train.pretrain_data!r} is not a data option ({known})")
+    raw = OmegaConf.to_container(OmegaConf.load(f), resolve=True)
+    raw.pop("defaults", None)
+    data = OmegaConf.merge(OmegaConf.structured(DataConfig), raw)
+    data.cameras = list(cfg.data.cameras)
+    return data
+
+
+def stage_pretrain(cfg, policy, encoder, run_dir: Path, products: Products, dist: D.DistInfo,
+                   device: torch.device, on_step=None) -> Path | None:
+    """OTTER-OXE analog: train on ``train.pretrain_data`` first (into run_dir/pretrain)."""
+    if not cfg.train.get("pretrain_data"):
+        return None
+    data = pretrain_data_config(cfg)
+    ds = stage_collect(cfg, products, dist, data_cfg=data, name="pretrain_collect")
+    cache = stage_cache(cfg, encoder, ds, products, dist, device, name="pretrain_cache")
+    train_cfg = OmegaConf.merge(cfg.train, {"steps": cfg.train.pretrain_steps or cfg.train.steps,
+                                            "pretrain_data": None})
+    res, final = _fit(cfg, train_cfg, policy, encoder, ds, cache, run_dir / "pretrain", dist, device,
+                      on_step=on_step)
     if dist.is_main:
-        final = latest_checkpoint(run_dir / CKPT_DIR)
+        products.set("pretrain", {"checkpoint": str(final), "step": res.step, "weights": _weights_hash(final),
+                                  "final_metrics": res.metrics})
+    return run_dir / "pretrain"
+
+
+def stage_train(cfg, policy, encoder, ds, cache, run_dir: Path, products: Products, dist: D.DistInfo,
+                device: torch.device, on_step=None, pretrained: Path | None = None):
+    sources = [str(pretrained)] if pretrained is not None else []
+    if cfg.extra and cfg.extra.get("init_from"):
+        sources.append(str(cfg.extra["init_from"]))
+    if len(sources) > 1:
+        raise PipelineError("train.pretrain_data and extra.init_from both initialise the policy; use one")
+
+    def init(p):
+        src = _init_from(p, sources[0])
+        _log(f"train: initialised from {src}")
+
+    res, final = _fit(cfg, cfg.train, policy, encoder, ds, cache, run_dir, dist, device, on_step=on_step,
+                      init=init if sources else None)
+    if dist.is_main:
         products.set("train", {"checkpoint": str(final), "step": res.step, "weights": _weights_hash(final),
                                "final_metrics": res.metrics})
     return res
@@ -335,7 +393,9 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
                 cache = stage_cache(cfg, encoder, ds, products, dist, device)
             if last >= 2:
                 policy = build_policy(cfg, encoder)
-                stage_train(cfg, policy, encoder, ds, cache, run_dir, products, dist, device, on_step=on_step)
+                pre = stage_pretrain(cfg, policy, encoder, run_dir, products, dist, device, on_step=on_step)
+                stage_train(cfg, policy, encoder, ds, cache, run_dir, products, dist, device, on_step=on_step,
+                            pretrained=pre)
         if last < 3 or not main:
             _status(run_dir, main, "done" if last == 3 else "partial", stage=cfg.stage)
             return None

@@ -219,3 +219,20 @@ def test_ddp_with_two_cpu_processes(tiny_run, tmp_path):
     w = load_file(str(out / "checkpoints" / "step_0000006" / "weights.safetensors"))
     ref = load_file(str(root / "run" / "checkpoints" / "step_0000006" / "weights.safetensors"))
     assert w.keys() == ref.keys() and any(not torch.equal(w[k], ref[k]) for k in w)
+
+
+def test_pretrain_then_finetune(tiny_run, tmp_path, capsys):
+    root, _, _ = tiny_run
+    run = tmp_path / "pre"
+    cfg = compose([*TINY, f"out_dir={run}", f"data_root={root / 'data'}", "stage=train",
+                   "train.pretrain_data=tiny", "train.pretrain_steps=3"])
+    pipeline.run(cfg)
+    out = capsys.readouterr().out
+    assert list(pd.read_csv(run / "pretrain" / "metrics.csv")["step"]) == [2, 3]
+    assert list(pd.read_csv(run / "metrics.csv")["step"]) == [2, 4, 6]
+    assert f"initialised from {run / 'pretrain' / 'checkpoints' / 'step_0000003'}" in out
+    products = json.loads((run / "products.json").read_text())
+    assert products["pretrain"]["step"] == 3 and products["train"]["step"] == 6
+    with pytest.raises(pipeline.PipelineError, match="not a data option"):
+        pipeline.run(compose([*TINY, f"out_dir={tmp_path / 'x'}", f"data_root={root / 'data'}", "stage=train",
+                              "train.pretrain_data=nonexistent"]))
