@@ -147,3 +147,10 @@ def test_weight_decay_groups_and_schedule():
     f = [lr_factor(s, 10, 100) for s in range(100)]
     assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0) and f[10] == pytest.approx(1.0)
     assert f[55] == pytest.approx(0.5, abs=0.02) and f[-1] < 0.01
+
+
+def test_bf16_training_runs(ds, tmp_path):
+    pol, src = _setup(ds, tmp_path)
+    res = train(pol, src, _cfg(steps=2, log_every=1), tmp_path / "r", seed=0, precision="bf16",
+                log=lambda *_: None)
+    assert res.step == 2 and pd.read_csv(tmp_path / "r" / "metrics.csv")["loss"].notna().all()
