@@ -12,13 +12,30 @@ approach direction (down at the home pose), its fingers slide along its y axis.
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from dm_control import mjcf
 
-from otter_exp.envs import catalog
+
+def _load_triton_before_gl() -> None:
+    """Import triton (if installed) before dm_control loads the GL libraries.
+
+    Mesa's software renderer brings its own LLVM; when triton is imported after it (tensordict and
+    torchrl import it lazily) the process segfaults in triton's LLVM initialisation. Measured: this
+    import costs ~0.9 s once per process.
+    """
+    if importlib.util.find_spec("triton") is not None:
+        importlib.import_module("triton")
+
+
+_load_triton_before_gl()
+
+from dm_control import mjcf  # noqa: E402  (must follow the triton import above)
+
+from otter_exp.envs import catalog  # noqa: E402
 
 # Pool sizes: the most objects of one shape / containers of one kind a scene may hold.
 SLOTS_PER_SHAPE = 5
