@@ -298,7 +298,8 @@ NO_WEIGHTS_HELP = (
     "pretrained weights for {model!r} ({pretrained!r}) cannot be had offline. Provide them one of these "
     "ways: encoder.pretrained=/path/to/checkpoint (open_clip .bin/.pt/.safetensors or OpenAI .pt); "
     "encoder.cache_dir=/path/to/an/open_clip/or/hf/cache holding the download; "
-    "or encoder.pretrained=none for random init (tests, FLOP counting)."
+    "encoder.pretrained=none for random init (tests, FLOP counting); or, with network access, "
+    "OTTER_ALLOW_DOWNLOAD=1 to let open_clip download them."
 )
 
 
@@ -350,8 +351,9 @@ def load_open_clip(model: str, pretrained: str = "openai", cache_dir: str | None
             f"encoder.pretrained={pretrained!r} is neither a file nor a tag of {model} "
             f"(tags: {', '.join(open_clip.list_pretrained_tags_by_model(model))}); use none for random init"
         )
+    online = os.environ.get("OTTER_ALLOW_DOWNLOAD") == "1"  # off these offline machines: may download
     try:
-        with _hub_offline():
+        with contextlib.nullcontext() if online else _hub_offline():
             return open_clip.create_model(
                 model,
                 pretrained=pretrained,
