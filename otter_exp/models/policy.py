@@ -34,8 +34,9 @@ to the ee pose of the latest valid step, that the model predicts at that step.
 
 Closed loop (batched over environments; call ``eval()`` first):
 - ``reset(instructions=None, done=None, text=None, text_mask=None, naive=False)`` starts episodes for
-  all rows, or only for rows where ``done`` (B,) is True. The instruction is encoded here, once per
-  episode; text may instead come as features, or from the first observation.
+  all rows, or only for rows where ``done`` (B,) is True (``instructions`` / ``text`` then still list
+  every row; only the done rows are used). The instruction is encoded here, once per episode; text may
+  instead come as features (B, K, D), or from the first observation's "text"/"instruction".
 - ``select_action(obs) -> (B, 10)``: obs holds one step: per camera ``("pixels", cam)`` (B, H, W, 3)
   uint8 or ``("patches", cam)`` (B, N, D) / ``("cls", cam)`` (B, D), and ``"proprio"`` (B, 10).
   Each frame is encoded once; its step token enters a left-aligned window of the last T tokens and the
@@ -459,7 +460,11 @@ class OtterPolicy(nn.Module):
                 if text_mask is None
                 else text_mask
             )
-            self._set_text((text.float(), mask.bool()), done)
+            text, mask = text.float(), mask.bool()  # like instructions: one row per environment
+            if done is not None and ep.text is not None:
+                self._set_text((text[done], mask[done]), done)
+            else:
+                self._set_text((text, mask), None)
         elif ep.text is not None and done is not None:
             ep.text_stale = done if ep.text_stale is None else ep.text_stale | done
 
@@ -594,6 +599,8 @@ class OtterPolicy(nn.Module):
             text = self._text(obs)
             if text is None and ep.instructions is not None:
                 text = self._encode_text(ep.instructions)
+            if text is None:
+                text = ep.text  # features given to reset(): nothing to re-encode
             if text is None:
                 raise KeyError("no instruction: pass it to reset() or put 'text'/'instruction' in obs")
         frames = ep.frames

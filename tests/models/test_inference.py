@@ -191,3 +191,26 @@ def test_blended_rotation_is_orthonormal():
         a = ens.act(ee)
     rows = a[:, 3:9].view(4, 2, 3)
     torch.testing.assert_close(rows @ rows.transpose(1, 2), torch.eye(2).expand(4, 2, 2), atol=1e-5, rtol=0)
+
+
+def test_cached_features_and_text_features_with_a_partial_reset():
+    """No encoder at all: frame features in obs, text features at reset, one env restarted midway."""
+    torch.manual_seed(0)
+    policy = OtterPolicy(small_policy_cfg(), ABLATIONS["none"], 32, CAMS, (4, 4)).eval()
+    g = torch.Generator().manual_seed(1)
+    text, mask = torch.randn(2, 5, 32, generator=g), torch.tensor([[True] * 5, [True] * 3 + [False] * 2])
+    new_text = torch.randn(2, 5, 32, generator=g)
+    obs = [
+        {("patches", c): torch.randn(2, 16, 32, generator=g) for c in CAMS} | {"proprio": random_pose(2, g)}
+        for _ in range(9)
+    ]
+    runs = []
+    for naive in (False, True):
+        policy.reset(text=text, text_mask=mask, naive=naive)
+        acts = []
+        for s, o in enumerate(obs):
+            if s == 5:
+                policy.reset(text=new_text, text_mask=mask, done=torch.tensor([False, True]), naive=naive)
+            acts.append(policy.select_action(o))
+        runs.append(torch.stack(acts))
+    torch.testing.assert_close(runs[0], runs[1], atol=1e-4, rtol=1e-4)
