@@ -172,10 +172,9 @@ def chunk_stats(ds, horizon: int) -> dict:
 
 
 def build_policy(cfg: DictConfig, encoder):
-    from otter_exp.models.build import build_policy as build
+    from otter_exp.evaluation.load import build_run_policy
 
-    torch.manual_seed(int(cfg.seed))  # the same initial weights on every rank and every rerun
-    return build(cfg, encoder=encoder)
+    return build_run_policy(cfg, encoder)
 
 
 def _weights_hash(ckpt_dir: Path) -> str:
@@ -365,12 +364,9 @@ def run(cfg: DictConfig, *, on_step=None, make_env=None) -> float | None:
 
 
 def _encoder(cfg: DictConfig, device: torch.device):
-    from otter_exp.models.encoders import build_encoder
+    from otter_exp.evaluation.load import build_run_encoder
 
-    # Seeded: an encoder with random weights (pretrained=none, no_clip_vision's scratch ViT) must be the
-    # same one on every rerun, or its feature cache and checkpoints would not match.
-    torch.manual_seed(int(cfg.seed))
-    return build_encoder(cfg.encoder, cfg.ablation).to(device)
+    return build_run_encoder(cfg, device)
 
 
 def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | None:

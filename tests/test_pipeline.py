@@ -236,3 +236,19 @@ def test_pretrain_then_finetune(tiny_run, tmp_path, capsys):
     with pytest.raises(pipeline.PipelineError, match="not a data option"):
         pipeline.run(compose([*TINY, f"out_dir={tmp_path / 'x'}", f"data_root={root / 'data'}", "stage=train",
                               "train.pretrain_data=nonexistent"]))
+
+
+def test_load_policy_from_a_run_directory_acts(tiny_run):
+    from tensordict import TensorDict
+
+    from otter_exp.evaluation.load import load_policy
+
+    root, cfg, _ = tiny_run
+    policy, run_cfg, ckpt = load_policy(root / "run", device="cpu")
+    assert ckpt.name == "step_0000006" and run_cfg.seed == cfg.seed
+    policy.reset(["put the red cube in the black bowl"] * 2)
+    s = cfg.encoder.image_size
+    obs = TensorDict({"proprio": torch.zeros(2, 10)}, batch_size=[2])
+    for cam in cfg.data.cameras:
+        obs["pixels", cam] = torch.zeros(2, s, s, 3, dtype=torch.uint8)
+    assert policy.act(obs).shape == (2, 10)

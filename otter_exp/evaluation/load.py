@@ -1,0 +1,53 @@
+"""Load a trained policy from a run directory, ready for ``reset(instructions)`` / ``act(obs)``.
+
+This is the public inference entry: the run's own resolved config rebuilds the encoder and the policy,
+and the final checkpoint (or the latest, with ``final_only=False``) supplies the trained weights.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from otter_exp.training.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from otter_exp.training.device import resolve_device
+
+
+def build_run_encoder(cfg: DictConfig, device: torch.device | str = "cpu"):
+    """The run's encoder. Seeded, so that one with random weights (pretrained=none, the scratch ViT
+    of no_clip_vision) is the same on every call: its feature cache and checkpoints keep matching."""
+    from otter_exp.models.encoders import build_encoder
+
+    torch.manual_seed(int(cfg.seed))
+    return build_encoder(cfg.encoder, cfg.ablation).to(device)
+
+
+def build_run_policy(cfg: DictConfig, encoder):
+    """The run's policy with its initial weights (seeded: the same on every rank and every rerun)."""
+    from otter_exp.models.build import build_policy
+
+    torch.manual_seed(int(cfg.seed))
+    return build_policy(cfg, encoder=encoder)
+
+
+def load_policy(run_dir: str | Path, device: str = "auto", final_only: bool = True):
+    """-> (policy in eval mode on ``device``, the run's config, the checkpoint directory used)."""
+    run_dir = Path(run_dir)
+    cfg_file = run_dir / "config.yaml"
+    if not cfg_file.is_file():
+        raise FileNotFoundError(f"{run_dir} holds no config.yaml: not a run directory")
+    cfg = OmegaConf.load(cfg_file)
+    ckpt = latest_checkpoint(run_dir / "checkpoints")
+    if ckpt is None:
+        raise CheckpointError(f"{run_dir} has no checkpoint: train it first")
+    if final_only and not json.loads((ckpt / "state.json").read_text()).get("final"):
+        raise CheckpointError(f"{ckpt} is not the final checkpoint of {run_dir} (training did not finish); "
+                              "pass final_only=False to use it anyway")
+    dev = resolve_device(device)
+    encoder = build_run_encoder(cfg, dev)
+    policy = build_run_policy(cfg, encoder)
+    load_checkpoint(ckpt, policy=policy)
+    return policy.to(dev).eval(), cfg, ckpt
