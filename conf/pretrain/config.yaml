@@ -14,7 +14,7 @@ corpus:
 
 train:
   p_single: 0.55  # share of single-object captions (multi-positive)
-  threads: 2
+  threads: 1  # one thread: with the 2 cores shared, 2 OpenMP threads ran 5x slower
   seed: 0
   log_every: 20
   min_lr_ratio: 0.02

@@ -60,11 +60,11 @@ def single_caption(scene: dict, target: int, rng: np.random.Generator) -> tuple[
     level = rng.choice(["color_shape", "shape", "color", "full"], p=[0.6, 0.17, 0.08, 0.15])
     d, filt = describe(obj, level)
     if level == "color":
-        text = rng.choice(COLOR_ONLY_TEMPLATES).format(c=d)
+        text = str(rng.choice(COLOR_ONLY_TEMPLATES)).format(c=d)
     elif level == "shape":
-        text = rng.choice(SHAPE_ONLY_TEMPLATES).format(s=d)
+        text = str(rng.choice(SHAPE_ONLY_TEMPLATES)).format(s=d)
     else:
-        text = rng.choice(SINGLE_TEMPLATES).format(d=d)
+        text = str(rng.choice(SINGLE_TEMPLATES)).format(d=d)
     return text, {"filters": [filt], "relation": None, "target": target}
 
 
@@ -92,7 +92,7 @@ def relation_caption(scene: dict, vis: list[int], rng: np.random.Generator) -> t
     if abs(dx) < RELATION_MARGIN:
         return None
     side = "left" if dx < 0 else "right"
-    text = rng.choice([f"the {da} {side} of the {db}", f"the {da} on the {side} of the {db}"])
+    text = str(rng.choice([f"the {da} {side} of the {db}", f"the {da} on the {side} of the {db}"]))
     return text, {"filters": [fa, fb], "relation": side, "target": a}
 
 
@@ -107,7 +107,7 @@ def container_caption(scene: dict, vis: list[int], rng: np.random.Generator) -> 
     if not options:
         return None
     if rng.choice(options) == "drawer":
-        text = rng.choice(["a drawer", "the drawer", "open the drawer", "close the drawer"])
+        text = str(rng.choice(["a drawer", "the drawer", "open the drawer", "close the drawer"]))
         return text, {"filters": [{"kind": "drawer"}], "relation": None, "target": -1}
     c = conts[int(rng.integers(len(conts)))]
     cf = {"kind": "container", "ctype": c["kind"], "color": c["color"]}
@@ -128,7 +128,10 @@ def sample_caption(
     vis = visible_objects(scene)
     if not vis:
         out = container_caption(scene, vis, rng)
-        return out if out else ("an empty table", {"filters": [], "relation": None, "target": -1})
+        if out:
+            return out
+        text = str(rng.choice(["an empty table", "a table", "nothing on the table"]))
+        return text, {"filters": [{"kind": "empty"}], "relation": None, "target": -1}
     u = rng.random()
     if u < p_single:
         target = focus if focus in vis and rng.random() < 0.5 else int(rng.choice(vis))
@@ -160,6 +163,8 @@ def _candidates(scene: dict, filt: dict) -> list[int]:
     if kind == "drawer":
         d = scene.get("drawer")
         return [0] if d and d["visible"] else []
+    if kind == "empty":  # nothing captionable in view
+        return [0] if entity_keys(scene) == {("e",)} else []
     raise ValueError(f"unknown filter kind {kind!r}")
 
 
@@ -190,6 +195,8 @@ def filter_key(filt: dict) -> tuple:
         return ("o", filt.get("color"), filt.get("shape"), filt.get("size"))
     if kind == "container":
         return ("k", filt["ctype"], filt["color"])
+    if kind == "empty":
+        return ("e",)
     return ("d",)
 
 
@@ -205,6 +212,8 @@ def entity_keys(scene: dict) -> set[tuple]:
         keys |= {("k", c["kind"], c["color"]) for c in scene["containers"] if c["visible"]}
         if scene.get("drawer") and scene["drawer"]["visible"]:
             keys.add(("d",))
+        if not keys:
+            keys.add(("e",))
         scene["_keys"] = keys
     return keys
 

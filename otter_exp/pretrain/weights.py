@@ -9,6 +9,7 @@ from __future__ import annotations
 import fcntl
 import json
 import shutil
+import tempfile
 from pathlib import Path
 
 import torch
@@ -38,7 +39,7 @@ def ship(weights: str | Path, model: str, provenance: dict) -> dict:
         "dtype": "float16",
         **provenance,
     }
-    with open(MANIFEST.with_suffix(".lock"), "w") as lock:
+    with open(Path(tempfile.gettempdir()) / "otter-emb-weights.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         manifest = json.loads(MANIFEST.read_text()) if MANIFEST.exists() else {}
         manifest[model] = entry

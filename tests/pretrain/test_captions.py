@@ -52,3 +52,19 @@ def test_train_split_never_shows_held_out_combos(train_corpus):
     for r in load_records(train_corpus):
         for o in r["objects"]:
             assert (o["color"], o["shape"]) not in PRETRAIN_HELD_OUT
+
+
+def test_empty_view_caption_is_not_true_of_every_image():
+    empty = {
+        "objects": [{"color": "red", "shape": "cube", "size": "small", "px": 0, "cx": -1, "cy": -1}],
+        "containers": [],
+        "drawer": None,
+    }
+    full = {
+        "objects": [{"color": "red", "shape": "cube", "size": "small", "px": 90, "cx": 5, "cy": 5}],
+        "containers": [],
+        "drawer": None,
+    }
+    text, q = sample_caption(empty, np.random.default_rng(0))
+    assert "table" in text
+    assert positive_matrix([empty, full], [q]).tolist() == [[True], [False]]

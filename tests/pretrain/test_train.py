@@ -26,7 +26,7 @@ def test_a_few_steps_lower_the_loss(train_corpus, tmp_path):
     after = _fixed_batch_loss(model, batch, tok)
     assert summary["steps_done"] == 25 and summary["stopped_by"] == "steps"
     assert after < 0.95 * before, (before, after)  # measured: 2.25 -> 2.06 with these seeds
-    assert (tmp_path / "log.csv").read_text().count("\n") == 6  # header + steps 0, 5, 10, 15, 20, 24 - 1
+    assert (tmp_path / "log.csv").read_text().count("\n") == 7  # header + steps 0, 5, 10, 15, 20, 24
 
 
 def test_schedule_warms_up_then_decays():

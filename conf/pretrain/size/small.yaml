@@ -3,6 +3,6 @@ name: small
 model: otter-emb-small
 steps: 3000  # upper bound; max_minutes ends the (clock-scheduled) cosine first on 2 shared cores
 batch_size: 128
-lr: 7.0e-4
+lr: 1.0e-3
 weight_decay: 0.1
 max_minutes: 40
