@@ -6,4 +6,4 @@ model: otter-emb-small
 pretrained: shipped  # the safetensors shipped in otter_exp/assets, checksum-verified
 readout: value
 image_size: 96
-feature_dim: 128
+feature_dim: 96
