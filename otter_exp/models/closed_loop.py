@@ -215,8 +215,7 @@ class ClosedLoop:
         ep = self._episode
         if ep.latest is None:
             valid = torch.arange(self.context, device=ep.n.device)[None] < ep.n[:, None]  # (B, T)
-            h, kv = self.transformer(ep.tokens, valid)
-            ep.latest = h[torch.arange(ep.batch, device=h.device), ep.n - 1]
+            ep.latest, kv = self.transformer(ep.tokens, valid, only=ep.n - 1)  # (B, W)
             ep.caches = [(k.contiguous(), v.contiguous()) for k, v in kv]
             ep.cache_len = ep.n.clone()
         return ep.latest

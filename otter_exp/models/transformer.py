@@ -74,6 +74,21 @@ class Block(nn.Module):
         x = x + self.drop(self.mlp(self.ln_2(x)))
         return x, (k, v)
 
+    def forward_one(self, x: torch.Tensor, mask: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, KV]:
+        """The output at one position per row only (keys/values still for all). x: (B, L, W);
+        mask: (B, 1, L, L); idx: (B,) -> (B, 1, W), (k, v). A last layer needs no more than this."""
+        b, n, w = x.shape
+        heads = self.attn.heads
+        rows = torch.arange(b, device=x.device)
+        h = self.ln_1(x)
+        weight, bias = self.attn.qkv.weight, self.attn.qkv.bias
+        kv = F.linear(h, weight[w:], bias[w:]).view(b, n, 2, heads, w // heads)  # (B, L, 2, h, hd)
+        k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, h, L, hd)
+        q = F.linear(h[rows, idx], weight[:w], bias[:w]).view(b, heads, 1, w // heads)  # (B, h, 1, hd)
+        m = mask[:, 0][rows, idx][:, None, None, :]  # (B, 1, 1, L)
+        y = x[rows, idx][:, None] + self.drop(self.attn.attend(q, k, v, m))  # (B, 1, W)
+        return y + self.drop(self.mlp(self.ln_2(y))), (k, v)
+
     def step(self, x: torch.Tensor, pos: torch.Tensor, cache: KV) -> torch.Tensor:
         """One new token per row. x: (B, 1, W); pos: (B,) slot to write; cache k, v: (B, h, S, hd),
         updated in place. Slots after ``pos`` are masked, so stale entries there are harmless."""
@@ -99,10 +114,15 @@ class CausalTransformer(nn.Module):
         self.ln_f = nn.LayerNorm(width)
         self.register_buffer("time_embed", sinusoidal_embedding(context, width), persistent=False)
 
-    def forward(self, x: torch.Tensor, valid: torch.Tensor | None = None) -> tuple[torch.Tensor, list[KV]]:
+    def forward(
+        self, x: torch.Tensor, valid: torch.Tensor | None = None, only: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, list[KV]]:
         """x: (B, L, W) step tokens, L <= context; valid: (B, L) bool (None: all valid).
 
-        Returns the outputs (B, L, W) and each layer's keys/values (B, h, L, hd) for a KV cache."""
+        Returns the outputs (B, L, W) and each layer's keys/values (B, h, L, hd) for a KV cache. With
+        ``only`` (B,) position indices, returns just those rows' outputs (B, W), and the last layer
+        skips the query, attention output and MLP of every other position (about 1/(2 x layers) of the
+        work)."""
         b, n, _ = x.shape
         if n > self.context:
             raise ValueError(f"{n} steps exceed the transformer's context of {self.context}")
@@ -116,8 +136,13 @@ class CausalTransformer(nn.Module):
         mask = (causal[None] & valid[:, None, :]) | eye[None]  # (B, L, L)
         mask = mask[:, None]  # (B, 1, L, L)
         caches = []
-        for blk in self.blocks:
-            x, kv = blk(x, mask)
+        last = len(self.blocks) - 1
+        for i, blk in enumerate(self.blocks):
+            if only is not None and i == last:
+                x, kv = blk.forward_one(x, mask, only)
+                x = x[:, 0]  # (B, W)
+            else:
+                x, kv = blk(x, mask)
             caches.append(kv)
         return self.ln_f(x), caches
 

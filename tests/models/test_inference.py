@@ -118,6 +118,21 @@ def test_kv_cache_step_equals_full_forward():
         tf.step(x[:, 0], torch.full((3,), 5), caches)
 
 
+def test_window_output_at_one_position_equals_the_full_output():
+    torch.manual_seed(0)
+    tf = CausalTransformer(16, layers=3, heads=2, mlp_dim=32, context=5).eval()
+    x = torch.randn(3, 5, 16)
+    valid = torch.arange(5)[None] < torch.tensor([5, 3, 1])[:, None]
+    idx = torch.tensor([4, 2, 0])
+    with torch.no_grad():
+        full, kv_full = tf(x, valid)
+        one, kv_one = tf(x, valid, only=idx)
+    torch.testing.assert_close(one, full[torch.arange(3), idx], atol=1e-5, rtol=1e-4)
+    for (k0, v0), (k1, v1) in zip(kv_full, kv_one):
+        torch.testing.assert_close(k1, k0, atol=1e-5, rtol=1e-4)
+        torch.testing.assert_close(v1, v0, atol=1e-5, rtol=1e-4)
+
+
 # ----------------------------------------------------------------------------- ensembling
 
 
