@@ -6,6 +6,9 @@ Rows (control steps of 0.1 s; a batched row counts frames, i.e. steps x envs):
 raw physics (substeps only), physics + rendering both cameras, the TorchRL env, SerialEnv and
 ParallelEnv of 2, and a Collector over the default batched env. The policy holds the gripper
 still (zero delta), so every row simulates the same scene and no episode ends mid-measure.
+
+On a loaded 2-core machine torch's intra-op threads fight Mesa's render threads: stacking and
+cloning the batched tensordicts then costs more than rendering. ``--torch-threads 1`` shows it.
 """
 
 from __future__ import annotations
@@ -89,7 +92,10 @@ def main(argv=None) -> None:
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--image-size", type=int, default=96)
     p.add_argument("--suite", default="pnp_train")
+    p.add_argument("--torch-threads", type=int, default=0, help="set torch threads first (0: leave as is)")
     a = p.parse_args(argv)
+    if a.torch_threads:
+        torch.set_num_threads(a.torch_threads)
     print(f"machine: {machine()}; suite {a.suite}; {a.image_size} px, 2 cameras; {a.steps} steps per row")
     rows = []
     raw = bench_core(a.suite, a.steps, a.image_size, render=False)

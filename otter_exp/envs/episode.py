@@ -12,6 +12,7 @@ Physics divergence or a MuJoCo warning ends the episode as a failure with ``reas
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 
@@ -58,6 +59,7 @@ class TabletopTaskEnv:
         control_hz: float = 10.0,
         split: Split = DEFAULT_SPLIT,
         embodiment: str | None = None,
+        distractors: tuple[int, int] | None = None,
         render: bool = True,
     ):
         self.suite = get_suite(task_suite, split) if isinstance(task_suite, str) else task_suite
@@ -70,6 +72,13 @@ class TabletopTaskEnv:
         self.max_steps = int(max_steps)
         self.substeps = max(1, round(1.0 / (control_hz * sm.TIMESTEP)))
         self.embodiment = embodiment  # overrides the tasks' own embodiment when set
+        if distractors is not None:
+            lo, hi = (int(d) for d in distractors)
+            if not 0 <= lo <= hi <= 4:
+                raise ValueError(f"distractors must be (lo, hi) with 0 <= lo <= hi <= 4, got {distractors}")
+            self.distractors = (lo, hi)
+        else:
+            self.distractors = None  # each task's own range
         self.render_images = render
         self.scene = TabletopScene(image_size=image_size)
         self.rng = np.random.default_rng(seed)
@@ -93,6 +102,8 @@ class TabletopTaskEnv:
         if episode_seed is None or episode_seed < 0:
             episode_seed = int(self.rng.integers(2**31 - 1))
         self.task = self.suite.task(int(task_index))
+        if self.distractors is not None:
+            self.task = dataclasses.replace(self.task, num_distractors=self.distractors)
         self.task_index, self.episode_seed = int(task_index), int(episode_seed)
         self.layout = sample_layout(self.task, self.episode_seed)
         self.scene.set_embodiment(self.embodiment or self.task.embodiment)

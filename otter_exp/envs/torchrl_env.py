@@ -67,6 +67,7 @@ class TabletopEnv(EnvBase):
         control_hz: float = 10.0,
         split: Split = DEFAULT_SPLIT,
         embodiment: str | None = None,
+        distractors: tuple[int, int] | None = None,
         episodes: Sequence[tuple[int, int]] | None = None,
         expert: bool = False,
         device: str | torch.device = "cpu",
@@ -81,6 +82,7 @@ class TabletopEnv(EnvBase):
             control_hz=control_hz,
             split=split,
             embodiment=embodiment,
+            distractors=distractors,
         )
         self.cameras = self.core.cameras
         self.expert = bool(expert)
@@ -222,7 +224,7 @@ def make_env(
     **kwargs,
 ) -> TabletopEnv:
     """One TorchRL env over a named suite (see tasks.list_suites()). Extra kwargs: control_hz, split,
-    embodiment, episodes, expert, device."""
+    embodiment, distractors ((lo, hi) per scene, TasksConfig.distractors), episodes, expert, device."""
     return TabletopEnv(
         task_suite, seed=seed, image_size=image_size, cameras=cameras, max_steps=max_steps, **kwargs
     )
