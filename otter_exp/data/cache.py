@@ -72,7 +72,7 @@ def cache_dir(root: str | Path, encoder_name: str, fields: dict[str, Any]) -> Pa
 
 @dataclass
 class FeatureCache:
-    """An opened, complete cache. ``gather`` returns float32 tensors ready for the policy."""
+    """An opened, complete cache. ``gather`` returns the stored fp16 features of the chosen views."""
 
     path: Path
     meta: dict[str, Any]
@@ -91,13 +91,14 @@ class FeatureCache:
         return int(self.meta["bytes"])
 
     def gather(self, frames: torch.Tensor, views: torch.Tensor) -> dict[tuple[str, str], torch.Tensor]:
-        """frames, views: (B, T) long -> {("patches", cam): (B, T, P, D), ("cls", cam): (B, T, D)} float32."""
+        """frames, views: (B, T) long -> {("patches", cam): (B, T, P, D), ("cls", cam): (B, T, D)}, fp16 as
+        stored (the policy upcasts; converting here would copy the largest tensors of the batch twice)."""
         f = frames.reshape(-1).numpy()
         v = views.reshape(-1).numpy()
         out = {}
         for cam in self.patches:
-            p = torch.from_numpy(self.patches[cam][f, v]).float()  # (B*T, P, D)
-            c = torch.from_numpy(self.cls[cam][f, v]).float()  # (B*T, D)
+            p = torch.from_numpy(self.patches[cam][f, v])  # (B*T, P, D)
+            c = torch.from_numpy(self.cls[cam][f, v])  # (B*T, D)
             out["patches", cam] = p.reshape(*frames.shape, *p.shape[1:])
             out["cls", cam] = c.reshape(*frames.shape, c.shape[-1])
         return out

@@ -74,7 +74,8 @@ class BatchSource:
         if self.text_features:
             out["text"] = self.text[ti]  # (B, L, D)
             out["text_mask"] = self.text_mask[ti]  # (B, L)
-        out["instruction"] = NonTensorStack(*[self.instructions[int(e)] for e in w.episode])
+        else:  # the text tower trains: the policy encodes the instruction strings itself
+            out["instruction"] = NonTensorStack(*[self.instructions[int(e)] for e in w.episode])
         if self.cache is not None:
             views = torch.randint(0, self.cache.views, w.frames.shape, generator=gen)  # (B, T)
             feats = self.cache.gather(w.frames, views)

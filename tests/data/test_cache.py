@@ -34,7 +34,7 @@ def test_cache_shapes_dtype_reuse_and_gather(ds, tmp_path):
     frames = torch.tensor([[0, 5], [7, 182]])
     views = torch.tensor([[0, 1], [1, 0]])
     g = c.gather(frames, views)
-    assert g["patches", "wrist"].shape == (2, 2, 4, 8) and g["cls", "primary"].dtype == torch.float32
+    assert g["patches", "wrist"].shape == (2, 2, 4, 8) and g["cls", "primary"].dtype == torch.float16
     assert torch.equal(g["cls", "primary"][1, 1], torch.tensor(c.cls["primary"][182, 0]).float())
     # A second call reuses the directory without encoding anything.
     enc.encode_image = lambda *a: (_ for _ in ()).throw(AssertionError("re-encoded"))

@@ -76,7 +76,7 @@ class FakePolicy(nn.Module):
         feats = []
         for cam in self.cameras:
             if ("cls", cam) in batch.keys(include_nested=True):
-                feats.append(batch["cls", cam])  # (B, T, D)
+                feats.append(batch["cls", cam].float())  # (B, T, D), cached as fp16
             else:
                 pix = batch["pixels", cam]  # (B, T, H, W, 3)
                 b, t = pix.shape[:2]
