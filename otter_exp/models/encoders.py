@@ -278,7 +278,8 @@ class Encoder(nn.Module):
     @property
     def weights_id(self) -> str:
         """Stable hash of everything that determines the features: architecture, weights, readout, K
-        and image size. A feature cache keyed by it is never reused across any of these."""
+        and image size. A feature cache keyed by it is never reused across any of these. Computed once, at
+        first use: for a trainable encoder it names the weights it started from."""
         if self._weights_id is None:
             h = hashlib.sha256()
             h.update(
