@@ -293,7 +293,8 @@ def _make_env_factory(cfg: DictConfig):
     def make(suite: str, n: int):
         return make_batched_env(suite, n, parallel=bool(cfg.eval.parallel), seed=int(cfg.seed),
                                 image_size=int(cfg.encoder.image_size), cameras=sorted(cfg.data.cameras),
-                                max_steps=int(cfg.tasks.max_steps))
+                                max_steps=int(cfg.tasks.max_steps), control_hz=float(cfg.tasks.control_hz),
+                                distractors=tuple(int(d) for d in cfg.tasks.distractors))
 
     return make
 
