@@ -10,6 +10,7 @@ crashed evaluation resumes with the episodes it still lacks; ``eval/episodes.csv
 from __future__ import annotations
 
 import json
+import re
 import zlib
 from collections.abc import Callable
 from pathlib import Path
@@ -107,7 +108,7 @@ def evaluate(
                 for j, frames in videos.items():
                     if j < real:
                         s = wave[j]
-                        name = f"{s.split}-{rows[j]['task']}-ep{s.episode}".replace(" ", "_")
+                        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{s.split}-{rows[j]['task']}-ep{s.episode}")
                         write_video(out / "videos" / name, side_by_side(frames), fps=fps, fmt=video_format)
                 df = pd.DataFrame(rows, columns=list(EPISODE_COLUMNS))
                 header = not partial.exists() or partial.stat().st_size == 0
