@@ -32,7 +32,7 @@ array-like) fills buffers that are saved with the checkpoint; std is clamped to 
 with a time axis (B, T', ...) or without one (a single step); returns the un-normalised deltas, relative
 to the ee pose of the latest valid step, that the model predicts at that step.
 
-Closed loop (batched over environments; call ``eval()`` first):
+Closed loop (``closed_loop.py``; batched over environments; call ``eval()`` first):
 - ``reset(instructions=None, done=None, text=None, text_mask=None, naive=False)`` starts episodes for
   all rows, or only for rows where ``done`` (B,) is True (``instructions`` / ``text`` then still list
   every row; only the done rows are used). The instruction is encoded here, once per episode; text may
