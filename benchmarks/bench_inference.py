@@ -3,8 +3,10 @@
     python -m benchmarks.bench_inference [--steps 40]
 
 Ours: the instruction is encoded once per episode (at reset), each new frame once, and the causal
-transformer advances by one token with a KV cache. Naive: every step re-encodes the instruction and the
-frame and reruns extraction, pooling and the whole T-step window. Both run in this process, on the same
+transformer advances by one token with a KV cache (recomputed from cached step tokens once the window
+slides). Naive: every step re-encodes the instruction and the new frame and reruns extraction, pooling
+and the whole T-step window. Naive-window: as naive, and the window's T frames are re-encoded too (a
+policy that keeps images, not features, as its history). Both run in this process, on the same
 weights and observations, for the embedded default and for ViT-B/32 (random weights), at batch 1 and 8,
 with 2 cameras. The share of our step spent outside the image encoder is measured by timing the image
 encoder alone on the same frames.
@@ -50,7 +52,7 @@ def bench(encoder_option: str, batch: int, steps: int) -> dict:
     frames = [observation(cfg, batch, gen) for _ in range(steps + 8)]
     out = {"encoder": encoder_option, "batch": batch}
     with torch.inference_mode():
-        for name, naive in (("ours", False), ("naive", True)):
+        for name, naive in (("ours", False), ("naive", True), ("naive_window", "frames")):
             policy.reset([INSTRUCTION] * batch, naive=naive)
             it = iter(frames * 4)
             # Fill the context window first, so that both paths run at full T.
@@ -72,7 +74,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--encoders", default="emb_small,vitb32")
     ap.add_argument("--batches", default="1,8")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     print(f"machine: {machine()}")
     rows = []
     for e in args.encoders.split(","):
@@ -87,6 +92,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     "naive ms/step": f"{r['naive']:.2f}",
                     "naive Hz": f"{1e3 / r['naive']:.0f}",
                     "speedup": f"{r['naive'] / r['ours']:.1f}x",
+                    "naive-window ms": f"{r['naive_window']:.1f}",
+                    "speedup vs window": f"{r['naive_window'] / r['ours']:.1f}x",
                     "image enc ms": f"{r['image_enc']:.2f}",
                     "outside enc": f"{max(0.0, 1 - r['image_enc'] / r['ours']):.0%}",
                 }
