@@ -18,13 +18,17 @@ Keys (batch dims omitted)::
 
 Choosing episodes (deterministic evaluation), in order of precedence:
 
-1. reset arguments: ``env.reset(task_index=i, episode_seed=s)``; batched envs take one dict per
+1. reset tensordict keys: ``env.reset(TensorDict({"reset_task_index": i, "reset_episode_seed": s}, []))``
+   (batched: one entry per sub-env, works through SerialEnv and ParallelEnv). They are one-shot
+   requests; outputs always carry -1 under these keys ("not chosen"), so a Collector's auto-resets
+   do not replay the episode.
+2. reset arguments: ``env.reset(task_index=i, episode_seed=s)``; batched envs take one dict per
    sub-env: ``benv.reset(list_of_kwargs=[{"task_index": i, "episode_seed": s}, ...])``.
-2. a schedule: ``episodes=[(task_index, episode_seed), ...]`` at construction; each reset without
-   arguments takes the next pair, cycling, so a Collector's auto-resets follow it too.
-   ``make_batched_env(..., episodes=...)`` deals them round robin to the sub-envs (sub-env i gets
-   ``episodes[i::num_envs]``).
-3. otherwise both are drawn from the env's generator, seeded by ``seed`` / ``set_seed``.
+3. a schedule: ``episodes=[(task_index, episode_seed), ...]`` at construction; each reset without a
+   request takes the next pair, cycling, so a Collector's auto-resets follow it too.
+   ``make_batched_env(..., episodes=...)`` deals them round robin (sub-env i gets episodes[i::n]).
+4. otherwise both are drawn from the env's generator, seeded by ``seed`` / ``set_seed``.
+The episode actually run is reported under "task_index" and "episode_seed".
 
 Why an episode ended (placed, picked a distractor, physics diverged, ...) is ``env.last_reason``;
 divergence is also logged as a warning. It is not a key: every NonTensor key costs ~2 ms a step.
@@ -47,6 +51,7 @@ from otter_exp.envs.catalog import DEFAULT_SPLIT, Split
 from otter_exp.envs.episode import TabletopTaskEnv
 from otter_exp.envs.scene import CAMERAS
 
+TASK_KEY, SEED_KEY = "reset_task_index", "reset_episode_seed"
 ACTION_LOW = np.array([-0.2] * 3 + [-1.0] * 6 + [0.0], dtype=np.float32)
 ACTION_HIGH = np.array([0.2] * 3 + [1.0] * 6 + [1.0], dtype=np.float32)
 
@@ -110,6 +115,10 @@ class TabletopEnv(EnvBase):
             "episode_seed": Unbounded(shape=(), dtype=torch.int64, device=self.device),
             "score": Unbounded(shape=(1,), dtype=torch.float32, device=self.device),
             "success": Bounded(0, 1, shape=(1,), dtype=torch.bool, device=self.device),
+            # Reset requests travel as observations (always -1 in outputs) so that ParallelEnv's
+            # shared buffers carry them to the workers.
+            TASK_KEY: Unbounded(shape=(), dtype=torch.int64, device=self.device),
+            SEED_KEY: Unbounded(shape=(), dtype=torch.int64, device=self.device),
         }
         if self.expert:
             obs["expert_action"] = Unbounded(shape=(10,), dtype=torch.float32, device=self.device)
@@ -141,6 +150,12 @@ class TabletopEnv(EnvBase):
         episode_seed: int | None = None,
         **kwargs,
     ) -> TensorDictBase:
+        if tensordict is not None:  # one-shot requests; -1 (what every output echoes) means "not chosen"
+            t, e = tensordict.get(TASK_KEY, None), tensordict.get(SEED_KEY, None)
+            if t is not None and int(t) >= 0:
+                task_index = int(t)
+            if e is not None and int(e) >= 0:
+                episode_seed = int(e)
         if self._schedule and task_index is None and episode_seed is None:
             task_index, episode_seed = self._schedule[self._next % len(self._schedule)]
             self._next += 1
@@ -176,6 +191,8 @@ class TabletopEnv(EnvBase):
             "episode_seed": torch.tensor(self.core.episode_seed, dtype=torch.int64, device=dev),
             "score": torch.tensor([score], dtype=torch.float32, device=dev),
             "success": torch.tensor([success], device=dev),
+            TASK_KEY: torch.tensor(-1, dtype=torch.int64, device=dev),
+            SEED_KEY: torch.tensor(-1, dtype=torch.int64, device=dev),
         }
         if self.expert:
             if self.core.reason:  # diverged: nothing sensible to imitate

@@ -72,3 +72,29 @@ def test_parallel_env_matches_serial():
     finally:
         ser.close()
         par.close()
+
+
+@pytest.mark.parametrize("parallel", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_reset_keys_choose_each_sub_envs_episode(parallel):
+    from tensordict import TensorDict
+
+    env = make_batched_env("pnp_unseen", 2, parallel=parallel, image_size=16, max_steps=5)
+    try:
+
+        def req():  # reset() writes its outputs into the request: build a fresh one each time
+            return TensorDict(
+                {"reset_task_index": torch.tensor([6, 2]), "reset_episode_seed": torch.tensor([77, 78])},
+                batch_size=[2],
+            )
+
+        td = env.reset(req())
+        assert td["task_index"].tolist() == [6, 2] and td["episode_seed"].tolist() == [77, 78]
+        assert td["reset_task_index"].tolist() == [-1, -1]
+        first = td["pixels", "primary"].clone()
+        env.reset()
+        again = env.reset(req())
+        assert torch.equal(again["pixels", "primary"], first)
+        free = env.reset()  # no request: drawn, not a replay
+        assert free["episode_seed"].tolist() != [77, 78]
+    finally:
+        env.close()
