@@ -16,6 +16,7 @@ Public API::
         # seg: int32 (H, W), index into the placed objects list, -1 elsewhere (containers, table...)
     scene.object_pose(i) -> (pos (3,), quat (4,));  scene.container_pos(j); scene.gripper_pose10()
     scene.finger_opening() -> metres per finger; scene.drawer_opening() -> [0, 1]
+    scene.camera_id("primary" | "wrist") -> MuJoCo camera id; scene.set_embodiment("default" | "alt")
     scene.set_gripper_target(pos, rotmat, grip)   # mocap target and finger command (1 = closed)
     scene.step(n)                                  # n physics substeps, returns a warning string or ""
 
@@ -108,6 +109,14 @@ class TabletopScene:
         name = "primary" if embodiment == "default" else f"primary_{embodiment}"
         self._cam_primary = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
         self.embodiment = embodiment
+
+    def camera_id(self, camera: str) -> int:
+        """MuJoCo camera id of "primary" (the current embodiment's placement) or "wrist"."""
+        if camera == "primary":
+            return self._cam_primary
+        if camera == "wrist":
+            return self._cam_wrist
+        raise KeyError(f"unknown camera {camera!r}; known cameras: {', '.join(CAMERAS)}")
 
     # ------------------------------------------------------------------ slots
     def _slot(self, body_name: str) -> dict:
