@@ -78,8 +78,8 @@ class CameraPlacement:
 # Primary (third-person) camera placements: "default" for robot data, "alt" is the second
 # embodiment of the pretraining mixture.
 PRIMARY_PLACEMENTS: dict[str, CameraPlacement] = {
-    "default": CameraPlacement(pos=(0.62, 0.0, 0.52), lookat=(0.0, 0.0, 0.0)),
-    "alt": CameraPlacement(pos=(0.45, -0.42, 0.48), lookat=(0.0, 0.02, 0.0)),
+    "default": CameraPlacement(pos=(0.48, 0.0, 0.5), lookat=(-0.04, 0.0, 0.0), fovy=48.0),
+    "alt": CameraPlacement(pos=(0.36, -0.4, 0.46), lookat=(-0.04, 0.02, 0.0), fovy=48.0),
 }
 
 
@@ -369,7 +369,7 @@ def build_mjcf() -> mjcf.RootElement:
         type="box",
         size=list(TABLE_HALF),
         pos=[0, 0, -TABLE_HALF[2]],
-        rgba=[0.72, 0.7, 0.66, 1],
+        rgba=[0.58, 0.52, 0.45, 1],
         friction=[1.0, 0.01, 0.001],
     )
     for name, cam in PRIMARY_PLACEMENTS.items():
