@@ -295,7 +295,7 @@ class Expert:
             d = b[:2] - cur[:2]
             y = math.atan2(-d[1], -d[0])
             return Waypoint(
-                self.pos.copy(), gripper_rotation(y, tilt), 1.0, hold=int(rng.integers(8, 11)), speed=0.5
+                self.pos.copy(), gripper_rotation(y, tilt), 1.0, hold=int(rng.integers(8, 11)), speed=0.3
             )
 
         def back() -> Waypoint:
