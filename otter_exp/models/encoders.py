@@ -63,6 +63,37 @@ def _value_readout(attn: nn.MultiheadAttention, x: torch.Tensor) -> torch.Tensor
     return attn.out_proj(v)
 
 
+def _self_attention(attn: nn.MultiheadAttention, h: torch.Tensor) -> torch.Tensor:
+    """``attn(h, h, h, need_weights=False)[0]`` for batch-first h (B, L, C), computed directly.
+
+    Why: ``nn.MultiheadAttention.forward`` spends more time in Python checks than in arithmetic on
+    small towers (the embedded encoder at batch 1); the math here is the same in-projection, SDPA and
+    out-projection. Needs a plain MHA (shared q/k/v width, no bias_k/v, no zero attention)."""
+    b, n, c = h.shape
+    heads = attn.num_heads
+    qkv = F.linear(h, attn.in_proj_weight, attn.in_proj_bias).view(b, n, 3, heads, c // heads)
+    q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, heads, L, C / heads)
+    drop = attn.dropout if attn.training else 0.0
+    y = F.scaled_dot_product_attention(q, k, v, dropout_p=drop)  # (B, heads, L, C / heads)
+    return attn.out_proj(y.transpose(1, 2).reshape(b, n, c))  # (B, L, C)
+
+
+def _plain_mha(attn: nn.Module) -> bool:
+    return (
+        isinstance(attn, nn.MultiheadAttention)
+        and attn._qkv_same_embed_dim
+        and attn.in_proj_bias is not None
+        and attn.bias_k is None
+        and not attn.add_zero_attn
+    )
+
+
+def _block(blk: ResidualAttentionBlock, x: torch.Tensor) -> torch.Tensor:
+    """One open_clip block on batch-first x (B, L, C), as ``blk(x)`` computes it."""
+    x = x + blk.ls_1(_self_attention(blk.attn, blk.ln_1(x)))
+    return x + blk.ls_2(blk.mlp(blk.ln_2(x)))
+
+
 def vision_features(visual: VisionTransformer, images: torch.Tensor, readout: str) -> dict[str, torch.Tensor]:
     """images: (B, 3, S, S) preprocessed -> {"patches": (B, N, D), "cls": (B, D)}, both L2-normalised."""
     if readout not in READOUTS:
@@ -74,16 +105,23 @@ def vision_features(visual: VisionTransformer, images: torch.Tensor, readout: st
     x = visual.ln_pre(x)
     blocks = visual.transformer.resblocks
     batch_first = visual.transformer.batch_first
-    x = x if batch_first else x.transpose(0, 1)
-    for blk in blocks[:-1]:
-        x = blk(x)
-    x = x if batch_first else x.transpose(0, 1)  # (B, 1+N, C)
-    last = blocks[-1]
-    h = last.ln_1(x)
-    if batch_first:
-        attn = last.attn(h, h, h, need_weights=False)[0]
+    if all(_plain_mha(blk.attn) for blk in blocks):  # the lean path: batch-first throughout
+        for blk in blocks[:-1]:
+            x = _block(blk, x)
+        last = blocks[-1]
+        h = last.ln_1(x)
+        attn = _self_attention(last.attn, h)
     else:
-        attn = last.attn(*(h.transpose(0, 1),) * 3, need_weights=False)[0].transpose(0, 1)
+        x = x if batch_first else x.transpose(0, 1)
+        for blk in blocks[:-1]:
+            x = blk(x)
+        x = x if batch_first else x.transpose(0, 1)  # (B, 1+N, C)
+        last = blocks[-1]
+        h = last.ln_1(x)
+        if batch_first:
+            attn = last.attn(h, h, h, need_weights=False)[0]
+        else:
+            attn = last.attn(*(h.transpose(0, 1),) * 3, need_weights=False)[0].transpose(0, 1)
     attn = last.ls_1(attn)  # X_attn (B, 1+N, C)
     out = x + attn
     out = out + last.ls_2(last.mlp(last.ln_2(out)))  # X_out (B, 1+N, C)
