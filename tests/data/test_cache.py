@@ -46,7 +46,7 @@ def test_without_augmentation_views_equal_the_plain_encoder(ds, tmp_path):
     enc = FakeEncoder()
     c = _build(enc, ds, tmp_path / "c", views=1, augment=None)
     want = enc.encode_image(enc.preprocess(ds.td["pixels", "primary"][:4].clone()))["patches"]
-    assert torch.allclose(torch.from_numpy(c.patches["primary"][:4, 0]).float(), want, atol=2e-3)
+    assert torch.allclose(torch.tensor(c.patches["primary"][:4, 0]).float(), want, atol=2e-3)
     with pytest.raises(ValueError, match="identical views"):
         _build(enc, ds, tmp_path / "c", views=2, augment=None)
 
