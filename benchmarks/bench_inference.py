@@ -1,32 +1,41 @@
 """Per-step inference latency: our incremental path against the naive step of the public code.
 
-    python -m benchmarks.bench_inference [--steps 40]
+    python -m benchmarks.bench_inference [--threads 1,0] [--contexts 12,4] [--seconds 3]
 
 Ours: the instruction is encoded once per episode (at reset), each new frame once, and the causal
 transformer advances by one token with a KV cache (recomputed from cached step tokens once the window
 slides). Naive: every step re-encodes the instruction and the new frame and reruns extraction, pooling
 and the whole T-step window. Naive-window: as naive, and the window's T frames are re-encoded too (a
-policy that keeps images, not features, as its history). Both run in this process, on the same
-weights and observations, for the embedded default and for ViT-B/32 (random weights), at batch 1 and 8,
-with 2 cameras. The share of our step spent outside the image encoder is measured by timing the image
-encoder alone on the same frames.
+policy that keeps images, not features, as its history); it is run for the encoders in
+``--window-encoders`` only (at vitb32 one such step encodes 2 x T x batch images). All paths run in
+this process, on the same weights and observations, for the embedded default and for ViT-B/32 (random
+weights; speed does not depend on the weights), at batch 1 and 8, with 2 cameras, for each context
+length T and torch thread count asked for.
+
+Columns: ms/step (median) and Hz of each path, the ratios, and a breakdown of our step measured on
+the same inputs: the image encoder alone (both cameras in one call, as the policy does), the window
+recompute of the transformer alone, and the share of the step spent outside the image encoder.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import torch
 
-from benchmarks.common import compose, machine, table, time_call
+from benchmarks.common import compose, load, machine, table, time_call
 from otter_exp.models.encoders import build_encoder
 from otter_exp.models.policy import OtterPolicy
 
 INSTRUCTION = "put the red cube in the black bowl"
 
 
-def build(encoder_option: str):
-    cfg = compose([f"encoder={encoder_option}", "encoder.pretrained=none"])
+def build(encoder_option: str, context: int | None = None):
+    over = [f"encoder={encoder_option}", "encoder.pretrained=none"]
+    if context:
+        over.append(f"policy.context={context}")
+    cfg = compose(over)
     enc = build_encoder(cfg.encoder, cfg.ablation).eval()
     policy = OtterPolicy(
         cfg.policy, cfg.ablation, enc.feature_dim, list(cfg.data.cameras), enc.grid, enc
@@ -46,60 +55,88 @@ def observation(cfg, batch: int, gen: torch.Generator) -> dict:
     return obs
 
 
-def bench(encoder_option: str, batch: int, steps: int) -> dict:
-    cfg, enc, policy = build(encoder_option)
+def repeats_for(fn, seconds: float, lo: int = 3, hi: int = 40) -> int:
+    """How many timed calls fit in ``seconds``, judged from one call (slow paths get fewer)."""
+    t0 = time.perf_counter()
+    fn()
+    one = time.perf_counter() - t0
+    return max(lo, min(hi, int(seconds / max(one, 1e-6))))
+
+
+def bench(encoder_option: str, batch: int, context: int, seconds: float, window: bool) -> dict:
+    cfg, enc, policy = build(encoder_option, context)
+    t = cfg.policy.context
     gen = torch.Generator().manual_seed(0)
-    frames = [observation(cfg, batch, gen) for _ in range(steps + 8)]
-    out = {"encoder": encoder_option, "batch": batch}
+    frames = [observation(cfg, batch, gen) for _ in range(8)]
+    out = {}
+    paths = [("ours", False), ("naive", True)] + ([("naive_window", "frames")] if window else [])
     with torch.inference_mode():
-        for name, naive in (("ours", False), ("naive", True), ("naive_window", "frames")):
+        for name, naive in paths:
             policy.reset([INSTRUCTION] * batch, naive=naive)
-            it = iter(frames * 4)
-            # Fill the context window first, so that both paths run at full T.
-            for _ in range(cfg.policy.context):
-                policy.select_action(next(it))
-            out[name] = time_call(lambda it=it: policy.select_action(next(it)), repeats=steps)["median_ms"]
+            step = iter(range(10**9))
 
-        def encode_frames():
-            f = frames[0]
-            for cam in cfg.data.cameras:
-                enc.encode_image(enc.preprocess(f[("pixels", cam)]))
+            def act(step=step):
+                policy.select_action(frames[next(step) % len(frames)])
 
-        out["image_enc"] = time_call(encode_frames, repeats=steps)["median_ms"]
+            for _ in range(t):  # fill the context window first: every path runs at full T
+                act()
+            n = repeats_for(act, seconds)
+            out[name] = time_call(act, repeats=n, warmup=1)["median_ms"]
+            if name == "ours":  # the same policy state, for the breakdown
+                ep = policy._episode
+                valid = torch.arange(t)[None] < ep.n[:, None]  # (B, T)
+
+                def window(ep=ep, valid=valid):
+                    policy.transformer(ep.tokens, valid, only=ep.n - 1)
+
+                out["transformer"] = time_call(window, repeats=n, warmup=1)["median_ms"]
+        pix = torch.cat([frames[0][("pixels", c)] for c in policy.cameras])  # (C * B, S, S, 3)
+        n = repeats_for(lambda: enc.encode_image(pix), seconds)
+        out["image_enc"] = time_call(lambda: enc.encode_image(pix), repeats=n, warmup=1)["median_ms"]
+    return out
+
+
+def row(encoder: str, batch: int, context: int, threads: int, r: dict) -> dict:
+    ours = r["ours"]
+    out = {
+        "encoder": encoder,
+        "T": context,
+        "batch": batch,
+        "threads": threads,
+        "ours ms": f"{ours:.2f}",
+        "ours Hz": f"{1e3 / ours:.0f}",
+        "naive ms": f"{r['naive']:.2f}",
+        "x naive": f"{r['naive'] / ours:.2f}",
+        "naive-window ms": f"{r['naive_window']:.1f}" if "naive_window" in r else "-",
+        "x window": f"{r['naive_window'] / ours:.1f}" if "naive_window" in r else "-",
+        "image enc ms": f"{r['image_enc']:.2f}",
+        "transformer ms": f"{r['transformer']:.2f}",
+        "outside enc": f"{max(0.0, 1 - r['image_enc'] / ours):.0%}",
+    }
     return out
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--encoders", default="emb_small,vitb32")
     ap.add_argument("--batches", default="1,8")
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--contexts", default="12,4", help="context lengths T (the paper: 12 real, 4 sim)")
+    ap.add_argument("--threads", default="1,0", help="torch thread counts to run (0: torch's default)")
+    ap.add_argument("--seconds", type=float, default=3.0, help="time budget per measured path")
+    ap.add_argument("--window-encoders", default="emb_small", help="encoders that run naive-window")
     args = ap.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    print(f"machine: {machine()}")
+    default_threads = torch.get_num_threads()
+    print(f"machine: {machine()}; {load()}")
     rows = []
-    for e in args.encoders.split(","):
-        for b in map(int, args.batches.split(",")):
-            r = bench(e, b, args.steps)
-            rows.append(
-                {
-                    "encoder": e,
-                    "batch": b,
-                    "ours ms/step": f"{r['ours']:.2f}",
-                    "ours Hz": f"{1e3 / r['ours']:.0f}",
-                    "naive ms/step": f"{r['naive']:.2f}",
-                    "naive Hz": f"{1e3 / r['naive']:.0f}",
-                    "speedup": f"{r['naive'] / r['ours']:.1f}x",
-                    "naive-window ms": f"{r['naive_window']:.1f}",
-                    "speedup vs window": f"{r['naive_window'] / r['ours']:.1f}x",
-                    "image enc ms": f"{r['image_enc']:.2f}",
-                    "outside enc": f"{max(0.0, 1 - r['image_enc'] / r['ours']):.0%}",
-                }
-            )
-            print(table(rows[-1:], list(rows[-1])), flush=True)
-    print()
+    for th in map(int, args.threads.split(",")):
+        torch.set_num_threads(th or default_threads)
+        for e in args.encoders.split(","):
+            for t in map(int, args.contexts.split(",")):
+                for b in map(int, args.batches.split(",")):
+                    r = bench(e, b, t, args.seconds, e in args.window_encoders.split(","))
+                    rows.append(row(e, b, t, torch.get_num_threads(), r))
+                    print(table(rows[-1:], list(rows[-1])), flush=True)
+    print(f"\nall rows ({load()}):")
     print(table(rows, list(rows[0])))
     return rows
 
