@@ -216,6 +216,18 @@ class TabletopEnv(EnvBase):
     def instruction(self) -> str:
         return self.core.instruction
 
+    def expert_action(self) -> tuple[np.ndarray, np.ndarray]:
+        """(action (10,), absolute target (10,)) of the privileged expert for the current frame.
+
+        Advances the expert's plan: call it once per step, and not together with expert=True (whose
+        observations already call it)."""
+        if self.expert:
+            raise RuntimeError(
+                "this env computes the expert in its observations (expert=True): read "
+                "'expert_action' / 'expert_target' instead"
+            )
+        return self.core.expert_action()
+
     def render_frame(self, camera: str = "primary", size: int | None = None) -> np.ndarray:
         """An extra (e.g. video) frame of the current state: uint8 (H, W, 3)."""
         return self.core.scene.render(camera, size=size)

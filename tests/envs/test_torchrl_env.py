@@ -98,3 +98,17 @@ def test_reset_keys_choose_each_sub_envs_episode(parallel):
         assert free["episode_seed"].tolist() != [77, 78]
     finally:
         env.close()
+
+
+def test_expert_action_method_drives_a_single_env_to_success():
+    env = make_env("drawer_train", image_size=16, max_steps=60)
+    td = env.reset(task_index=0, episode_seed=9)
+    for _ in range(60):
+        action, target = env.expert_action()
+        assert action.shape == target.shape == (10,)
+        td = env.step(td.set("action", torch.from_numpy(action)))["next"]
+        if td["done"]:
+            break
+    assert bool(td["success"]) and env.last_reason == "drawer opened"
+    with pytest.raises(RuntimeError, match="expert=True"):
+        make_env("drawer_train", image_size=16, expert=True).expert_action()
