@@ -1,12 +1,14 @@
 """Training throughput: samples/s with the feature cache against re-encoding frames at every step.
 
-    python -m benchmarks.bench_train [--encoder vitb32] [--steps 5]
+    python -m benchmarks.bench_train [--encoder vitb32] [--steps 5] [--threads 1] [--profile]
 
 Both paths run the same policy, optimizer and window sampler on the same dataset in this process.
 Cached: the trainer's BatchSource reads one of K augmented fp16 views per frame from the cache built by
 ``data.cache.build_cache``. Re-encoding (what the public OTTER training does): the BatchSource reads
 pixels, augments them, and the frozen encoder encodes B x T x cameras images at every step. A sample
 is one T-step window. The dataset is synthetic (random frames): throughput does not depend on content.
+With ``--profile`` the cached path's step is also split into its phases (batch assembly, forward,
+backward, clip + optimizer) and the torch profiler's top operators are printed.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.common import compose, machine, peak_rss_mb, table
+from benchmarks.common import compose, load, machine, peak_rss_mb, table
 from otter_exp.data.augment import Augment, AugmentParams
 from otter_exp.data.cache import build_cache
 from otter_exp.data.dataset import DatasetWriter, DemoDataset, synthetic_episode
@@ -68,6 +70,35 @@ def step_fn(policy, opt, source, encoder, gen, cameras, reencode: bool):
     return step
 
 
+def phases(policy, opt, source, gen, steps: int) -> dict[str, float]:
+    """Mean ms per cached training step in each phase (same work as ``step_fn``'s cached path)."""
+    total = {"batch": 0.0, "forward": 0.0, "backward": 0.0, "clip+optimizer": 0.0}
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        batch = source.next(gen)
+        t1 = time.perf_counter()
+        loss, _ = policy(batch)
+        t2 = time.perf_counter()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        t3 = time.perf_counter()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+        opt.step()
+        t4 = time.perf_counter()
+        for k, dt in zip(total, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+            total[k] += dt * 1e3 / steps
+    return total
+
+
+def profile_ops(step, steps: int, rows: int = 15) -> str:
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(steps):
+            step()
+    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
+
+
 def measure(step, batch_size: int, steps: int) -> float:
     step()  # warm-up
     t0 = time.perf_counter()
@@ -84,14 +115,18 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--reencode-batch", type=int, default=4, help="re-encoding is slow: a small batch")
     ap.add_argument("--episodes", type=int, default=6)
     ap.add_argument("--length", type=int, default=30)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--profile", action="store_true", help="phases and top operators of the cached step")
     args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     cfg = compose([f"encoder={args.encoder}", "encoder.pretrained=none"])
     cams = sorted(cfg.data.cameras)
     enc = build_encoder(cfg.encoder, cfg.ablation).eval()
     policy = build_policy(cfg, encoder=enc)
     opt = make_optimizer(policy, cfg.train)
     aug = AugmentParams.from_train_cfg(cfg.train)
-    print(f"machine: {machine()}")
+    print(f"machine: {machine()}; {load()}")
     with tempfile.TemporaryDirectory() as tmp:
         ds = make_dataset(Path(tmp), cams, int(cfg.encoder.image_size), args.episodes, args.length)
         t0 = time.perf_counter()
@@ -126,8 +161,16 @@ def main(argv: list[str] | None = None) -> dict:
                 augment=Augment(aug) if reencode else None,
                 **common,
             )
-            sps = measure(step_fn(policy, opt, source, enc, gen, cams, reencode), bs, args.steps)
+            step = step_fn(policy, opt, source, enc, gen, cams, reencode)
+            sps = measure(step, bs, args.steps)
             rows.append({"path": name, "batch": bs, "samples/s": sps})
+            if args.profile and not reencode and bs == args.batch:
+                ms = phases(policy, opt, source, gen, args.steps)
+                print(
+                    f"cached step at batch {bs}, ms per phase: "
+                    + ", ".join(f"{k} {v:.0f}" for k, v in ms.items())
+                )
+                print(profile_ops(step, args.steps))
     cached = max(r["samples/s"] for r in rows if r["path"] == "cached")
     slow = next(r["samples/s"] for r in rows if r["path"] == "re-encode")
     for r in rows:
@@ -140,7 +183,7 @@ def main(argv: list[str] | None = None) -> dict:
         f"x {cfg.train.cache_views} views"
     )
     print(f"speedup of the cache: {cached / slow:.0f}x (best cached batch against re-encoding)")
-    print(f"peak RSS {peak_rss_mb():.0f} MB")
+    print(f"peak RSS {peak_rss_mb():.0f} MB; {load()}")
     return {"speedup": cached / slow, "rows": rows}
 
 
