@@ -169,7 +169,7 @@ class Expert:
         rng = self.rng
         app = float(rng.uniform(0.07, 0.12))
         carry = CARRY_Z + float(rng.uniform(-0.02, 0.03))
-        pos0, yaw0, half = self._obj(0)
+        _, yaw0, half = self._obj(0)
         yaw = grasp_yaw(self.layout.objects[0].shape, yaw0, rng)
         rot = gripper_rotation(yaw)
         # Open only as wide as the object needs: the fingers then sweep less of the neighbourhood.
@@ -215,7 +215,6 @@ class Expert:
         def retreat() -> Waypoint:
             return Waypoint(self.pos + np.array([0, 0, float(rng.uniform(0.06, 0.1))]), rot, 0.0)
 
-        del pos0
         return [
             *self._via(lambda: above().pos, g_open, lambda: rot),
             above,
@@ -231,7 +230,6 @@ class Expert:
 
     def _plan_poke(self) -> list[Callable[[], Waypoint]]:
         rng = self.rng
-        _, yaw0, _ = self._obj(0)
         rot = gripper_rotation(float(rng.uniform(-0.6, 0.6)))
         app = float(rng.uniform(0.06, 0.1))
 

@@ -200,7 +200,6 @@ def _unseen_targets(split: Split, n_color: int, n_shape: int, n_both: int) -> li
 # ---------------------------------------------------------------------------------------- suites
 def _build(name: str, split: Split) -> Suite:
     seen = tuple(seen_objects(split))
-    pd_all = tuple(_places(split))
     if name == "pnp_train":
         return Suite(
             name, tuple(_pnp(split, _interleave(split, 10))), "train", "10 in-distribution pnp", split
@@ -288,7 +287,6 @@ def _build(name: str, split: Split) -> Suite:
             )
         for emb in ("default", "alt"):
             tasks += [_task("drawer", goal=g, distractors=seen, embodiment=emb) for g in ("open", "close")]
-        del pd_all
         return Suite(
             name, tuple(tasks), "pretrain", "Open-X analog: more seen-only tasks, two embodiments", split
         )
