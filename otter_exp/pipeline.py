@@ -20,6 +20,7 @@ checkpoint; its architecture must match).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import sys
@@ -364,6 +365,21 @@ def run(cfg: DictConfig, *, on_step=None, make_env=None) -> float | None:
         D.shutdown(dist)
 
 
+class _StageClock:
+    """Wall seconds per stage of this call (logged, and kept in status.json)."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = round(time.perf_counter() - t0, 1)
+
+
 def _encoder(cfg: DictConfig, device: torch.device):
     from otter_exp.evaluation.load import build_run_encoder
 
@@ -381,27 +397,34 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
     last = ORDER.index(cfg.stage) if cfg.stage in ORDER else len(ORDER) - 1
     _status(run_dir, main, "running", stage=cfg.stage)
     _log(f"run: {run_dir} (stage={cfg.stage}, device={device}, world_size={dist.world_size})")
+    clock = _StageClock()
     try:
         encoder = None
         if cfg.stage != "eval":
-            ds = stage_collect(cfg, products, dist)
+            with clock("collect"):
+                ds = stage_collect(cfg, products, dist)
             if last >= 1:
-                encoder = _encoder(cfg, device)
-                cache = stage_cache(cfg, encoder, ds, products, dist, device)
+                with clock("cache"):
+                    encoder = _encoder(cfg, device)
+                    cache = stage_cache(cfg, encoder, ds, products, dist, device)
             if last >= 2:
-                policy = build_policy(cfg, encoder)
-                pre = stage_pretrain(cfg, policy, encoder, run_dir, products, dist, device, on_step=on_step)
-                stage_train(cfg, policy, encoder, ds, cache, run_dir, products, dist, device, on_step=on_step,
-                            pretrained=pre)
+                with clock("train"):
+                    policy = build_policy(cfg, encoder)
+                    pre = stage_pretrain(cfg, policy, encoder, run_dir, products, dist, device,
+                                         on_step=on_step)
+                    stage_train(cfg, policy, encoder, ds, cache, run_dir, products, dist, device,
+                                on_step=on_step, pretrained=pre)
         if last < 3 or not main:
-            _status(run_dir, main, "done" if last == 3 else "partial", stage=cfg.stage)
+            _status(run_dir, main, "partial", stage=cfg.stage, seconds=clock.seconds)
             return None
-        if encoder is None:
-            encoder = _encoder(cfg, device)
-        policy = build_policy(cfg, encoder)
-        episodes, summary = stage_eval(cfg, policy, run_dir, products, device, make_env=make_env)
+        with clock("eval"):
+            if encoder is None:
+                encoder = _encoder(cfg, device)
+            policy = build_policy(cfg, encoder)
+            episodes, summary = stage_eval(cfg, policy, run_dir, products, device, make_env=make_env)
         result = _results(cfg, encoder, policy, summary, run_dir, products)
-        _status(run_dir, main, "done", stage=cfg.stage)
+        _log("stage seconds: " + ", ".join(f"{k} {v:.0f}" for k, v in clock.seconds.items()))
+        _status(run_dir, main, "done", stage=cfg.stage, seconds=clock.seconds)
         return result
     except Preempted as e:
         _status(run_dir, main, "preempted", stage=cfg.stage, step=e.step)
