@@ -53,7 +53,7 @@ class ClosedLoop:
     """Mixin of ``OtterPolicy``'s closed-loop methods (see the policy's module docstring for the API)."""
 
     # ----------------------------------------------------------------- closed loop
-    @torch.no_grad()
+    @torch.inference_mode()
     def reset(
         self,
         instructions: list[str] | None = None,
@@ -163,8 +163,15 @@ class ClosedLoop:
         if ep.batch != b:
             raise ValueError(f"the episode has {ep.batch} environments, obs has {b}")
 
-    @torch.no_grad()
     def select_action(self, obs: Any) -> torch.Tensor:
+        """Runs under ``torch.inference_mode`` (no autograd bookkeeping at all; about 10% of a batch-1
+        step at the embedded default); the episode state never leaves it, and the action is returned
+        as an ordinary tensor, so callers may modify it in place."""
+        with torch.inference_mode():
+            action = self._select_action(obs)
+        return action.clone()
+
+    def _select_action(self, obs: Any) -> torch.Tensor:
         ee = lookup(obs, "proprio")
         if ee is None or ee.dim() != 2:
             raise ValueError(f"obs['proprio'] must be (B, {self.proprio_dim}) for one step")

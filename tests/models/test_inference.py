@@ -229,3 +229,17 @@ def test_cached_features_and_text_features_with_a_partial_reset():
             acts.append(policy.select_action(o))
         runs.append(torch.stack(acts))
     torch.testing.assert_close(runs[0], runs[1], atol=1e-4, rtol=1e-4)
+
+
+def test_actions_are_ordinary_tensors_and_the_episode_survives_grad_mode():
+    """select_action runs under inference_mode; what it returns must still be usable anywhere."""
+    policy = make()
+    obs = episode_obs(3)
+    policy.reset(INSTR)
+    a = policy.select_action(obs[0])
+    assert not a.is_inference() and not a.requires_grad
+    a.add_(1.0)  # in-place on the returned action is allowed
+    with torch.enable_grad():  # a later step outside any no-grad context still works
+        b = policy.select_action(obs[1])
+    assert not b.requires_grad
+    torch.testing.assert_close(b, rollout(policy, obs[:2], naive=True)[1], atol=1e-4, rtol=1e-4)
