@@ -8,6 +8,11 @@ Positions are counted over *valid* steps: with a (B, L) validity mask, the first
 position 0 whatever padding precedes it, and padded steps are never attended to. This makes a window
 padded on either side compute exactly what the same steps compute unpadded, which is what lets the
 incremental path (``step``) reproduce ``forward`` bit for bit up to float rounding.
+
+Inference on CPU runs the linear layers through oneDNN with weights packed once (``PackedLinears``):
+the window recompute of closed-loop control is a handful of tokens through ~10M parameters, where
+the default GEMM path is about 1.5-1.9x slower than packed oneDNN on the project's 2-core machine.
+The packs follow the weights (rebuilt when a parameter changes) and are never used with autograd on.
 """
 
 from __future__ import annotations
@@ -19,6 +24,60 @@ import torch.nn.functional as F
 from torch import nn
 
 KV = tuple[torch.Tensor, torch.Tensor]  # (B, heads, S, head_dim) keys and values
+
+
+def _onednn_linear_available() -> bool:
+    return torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_reorder_linear_weight")
+
+
+class PackedLinears:
+    """oneDNN-packed copies of linear weights for grad-free CPU float32 inference.
+
+    ``linear(x, weight, bias, rows)`` equals ``F.linear(x, weight[rows], bias[rows])`` up to float
+    rounding. A pack holds a reference to its parameter and is checked against the parameter's storage
+    and version counter, so an optimizer step or ``load_state_dict`` makes the next call repack it.
+    Copies and pickles start empty (packs are a cache, not state)."""
+
+    enabled = _onednn_linear_available()
+
+    def __init__(self):
+        self._packs: dict[tuple, tuple] = {}
+
+    def __deepcopy__(self, memo):
+        return PackedLinears()
+
+    def __getstate__(self):
+        return {}
+
+    def __setstate__(self, state):
+        self._packs = {}
+
+    def linear(
+        self,
+        x: torch.Tensor,
+        weight: torch.Tensor,
+        bias: torch.Tensor | None,
+        rows: tuple[int, int] | None = None,
+    ) -> torch.Tensor:
+        w = weight if rows is None else weight[rows[0] : rows[1]]
+        b = bias if bias is None or rows is None else bias[rows[0] : rows[1]]
+        usable = (
+            self.enabled
+            and not torch.is_grad_enabled()
+            and x.device.type == "cpu"
+            and x.dtype == torch.float32
+            and weight.dtype == torch.float32
+        )
+        if not usable:
+            return F.linear(x, w, b)
+        key = (id(weight), rows)
+        stamp = (weight.data_ptr(), weight._version)
+        entry = self._packs.get(key)
+        if entry is None or entry[0] is not weight or entry[1] != stamp:
+            packed = torch.ops.mkldnn._reorder_linear_weight(w.detach().contiguous(), 16)
+            entry = (weight, stamp, packed)
+            self._packs[key] = entry
+        return torch.ops.mkldnn._linear_pointwise(x.contiguous(), entry[2], b, "none", [], "")
 
 
 def sinusoidal_embedding(length: int, width: int) -> torch.Tensor:
@@ -42,11 +101,13 @@ class CausalSelfAttention(nn.Module):
         self.qkv = nn.Linear(width, 3 * width)
         self.o = nn.Linear(width, width)
         self.dropout = dropout
+        self.packs = PackedLinears()  # shared with the block's MLP
 
     def project(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(B, L, W) -> q, k, v each (B, heads, L, W / heads)."""
         b, n, w = x.shape
-        qkv = self.qkv(x).view(b, n, 3, self.heads, w // self.heads)  # (B, L, 3, h, hd)
+        qkv = self.packs.linear(x, self.qkv.weight, self.qkv.bias)  # (B, L, 3W)
+        qkv = qkv.view(b, n, 3, self.heads, w // self.heads)  # (B, L, 3, h, hd)
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, h, L, hd)
         return q, k, v
 
@@ -55,7 +116,9 @@ class CausalSelfAttention(nn.Module):
         drop = self.dropout if self.training else 0.0
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=drop)  # (B, h, L, hd)
         b, h, n, hd = y.shape
-        return self.o(y.transpose(1, 2).reshape(b, n, h * hd))  # (B, L, W)
+        return self.packs.linear(
+            y.transpose(1, 2).reshape(b, n, h * hd), self.o.weight, self.o.bias
+        )  # (B, L, W)
 
 
 class Block(nn.Module):
@@ -67,11 +130,17 @@ class Block(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(width, mlp_dim), nn.GELU(), nn.Linear(mlp_dim, width))
         self.drop = nn.Dropout(dropout)
 
+    def feed_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``self.mlp(self.ln_2(x))``, through the packed weights when they apply. (B, L, W) -> (B, L, W)."""
+        fc, proj, packs = self.mlp[0], self.mlp[2], self.attn.packs
+        h = self.mlp[1](packs.linear(self.ln_2(x), fc.weight, fc.bias))  # (B, L, mlp_dim)
+        return packs.linear(h, proj.weight, proj.bias)
+
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, KV]:
         # x: (B, L, W); mask: (B, 1, L, L)
         q, k, v = self.attn.project(self.ln_1(x))
         x = x + self.drop(self.attn.attend(q, k, v, mask))
-        x = x + self.drop(self.mlp(self.ln_2(x)))
+        x = x + self.drop(self.feed_forward(x))
         return x, (k, v)
 
     def forward_one(self, x: torch.Tensor, mask: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, KV]:
@@ -81,13 +150,13 @@ class Block(nn.Module):
         heads = self.attn.heads
         rows = torch.arange(b, device=x.device)
         h = self.ln_1(x)
-        weight, bias = self.attn.qkv.weight, self.attn.qkv.bias
-        kv = F.linear(h, weight[w:], bias[w:]).view(b, n, 2, heads, w // heads)  # (B, L, 2, h, hd)
+        weight, bias, packs = self.attn.qkv.weight, self.attn.qkv.bias, self.attn.packs
+        kv = packs.linear(h, weight, bias, (w, 3 * w)).view(b, n, 2, heads, w // heads)  # (B, L, 2, h, hd)
         k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, h, L, hd)
-        q = F.linear(h[rows, idx], weight[:w], bias[:w]).view(b, heads, 1, w // heads)  # (B, h, 1, hd)
+        q = packs.linear(h[rows, idx], weight, bias, (0, w)).view(b, heads, 1, w // heads)  # (B, h, 1, hd)
         m = mask[:, 0][rows, idx][:, None, None, :]  # (B, 1, 1, L)
         y = x[rows, idx][:, None] + self.drop(self.attn.attend(q, k, v, m))  # (B, 1, W)
-        return y + self.drop(self.mlp(self.ln_2(y))), (k, v)
+        return y + self.drop(self.feed_forward(y)), (k, v)
 
     def step(self, x: torch.Tensor, pos: torch.Tensor, cache: KV) -> torch.Tensor:
         """One new token per row. x: (B, 1, W); pos: (B,) slot to write; cache k, v: (B, h, S, hd),
@@ -100,7 +169,7 @@ class Block(nn.Module):
         slots = torch.arange(ck.shape[2], device=x.device)  # (S,)
         mask = (slots[None, :] <= pos[:, None])[:, None, None, :]  # (B, 1, 1, S)
         x = x + self.drop(self.attn.attend(q, ck, cv, mask))
-        return x + self.drop(self.mlp(self.ln_2(x)))
+        return x + self.drop(self.feed_forward(x))
 
 
 class CausalTransformer(nn.Module):

@@ -243,3 +243,37 @@ def test_actions_are_ordinary_tensors_and_the_episode_survives_grad_mode():
         b = policy.select_action(obs[1])
     assert not b.requires_grad
     torch.testing.assert_close(b, rollout(policy, obs[:2], naive=True)[1], atol=1e-4, rtol=1e-4)
+
+
+def test_packed_linears_follow_the_weights():
+    """The oneDNN packs equal F.linear, and a changed weight (optimizer step, load) is repacked."""
+    import copy
+
+    import torch.nn.functional as F
+
+    from otter_exp.models.transformer import PackedLinears
+
+    torch.manual_seed(0)
+    lin = torch.nn.Linear(24, 36)
+    packs = PackedLinears()
+    x = torch.randn(2, 5, 24)
+    with torch.no_grad():
+        torch.testing.assert_close(packs.linear(x, lin.weight, lin.bias), lin(x), atol=1e-5, rtol=1e-5)
+        part = packs.linear(x, lin.weight, lin.bias, (12, 36))
+        torch.testing.assert_close(part, F.linear(x, lin.weight[12:], lin.bias[12:]), atol=1e-5, rtol=1e-5)
+        lin.weight.mul_(-2.0)  # an in-place update, as an optimizer makes
+        torch.testing.assert_close(packs.linear(x, lin.weight, lin.bias), lin(x), atol=1e-5, rtol=1e-5)
+    y = packs.linear(x, lin.weight, lin.bias)  # autograd on: the plain path, gradients flow
+    y.sum().backward()
+    assert lin.weight.grad is not None
+    assert copy.deepcopy(packs)._packs == {}
+
+
+def test_transformer_in_inference_equals_its_autograd_forward():
+    torch.manual_seed(0)
+    tr = CausalTransformer(48, 3, 4, 64, 6).eval()
+    x, valid = torch.randn(3, 6, 48), torch.rand(3, 6) > 0.3
+    ref, _ = tr(x, valid)  # autograd on: F.linear
+    with torch.inference_mode():
+        out, _ = tr(x, valid)
+    torch.testing.assert_close(out, ref.detach(), atol=1e-5, rtol=1e-4)
