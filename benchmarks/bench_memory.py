@@ -6,8 +6,11 @@ Each measurement runs in a fresh subprocess so that its peak RSS is its own. For
 (episodes of 60 steps, synthetic, memmapped) one subprocess writes the dataset and builds its feature
 cache (the peak of that build is printed too), and a second one opens both and trains at batch 64
 through the trainer's BatchSource: pixels stay on disk and the cache is memmapped, so the training peak
-should stay flat as N grows. Evaluation holds 8 envs and the policy. The encoder is emb_small with
-seeded random weights, so both subprocesses key the same cache.
+should stay flat as N grows. The current RSS at the end of training is split into anonymous memory
+and file-backed pages: pages of the memmapped dataset and cache that training has read count in RSS
+but are page cache (reclaimable, shared), so growth there is not growth of the process's own memory.
+Evaluation holds 8 envs and the policy. The encoder is emb_small with seeded random weights, so both
+subprocesses key the same cache.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from benchmarks.common import REPO, load, machine, table
 TRAIN = r"""
 import json, sys, numpy as np, torch
 from pathlib import Path
-from benchmarks.common import compose, peak_rss_mb
+from benchmarks.common import compose, peak_rss_mb, rss_parts_mb
 from benchmarks.bench_train import make_dataset, step_fn
 from otter_exp.data.augment import AugmentParams
 from otter_exp.data.cache import build_cache
@@ -57,6 +60,7 @@ if phase == "train":
     for _ in range(5):
         step()
 out["peak_rss_mb"] = peak_rss_mb()
+out.update(rss_parts_mb())
 print(json.dumps(out))
 """
 
@@ -96,6 +100,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 "dataset MB": f"{r['dataset_mb']:.0f}",
                 "cache MB": f"{r['cache_mb']:.0f}",
                 "peak RSS MB": f"{r['peak_rss_mb']:.0f}",
+                "end anon MB": f"{r.get('RssAnon', 0):.0f}",
+                "end file-backed MB": f"{r.get('RssFile', 0):.0f}",
                 "cache-build peak MB": f"{built['peak_rss_mb']:.0f}",
             }
         )

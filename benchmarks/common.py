@@ -46,6 +46,17 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def rss_parts_mb() -> dict[str, float]:
+    """Current resident memory split as Linux reports it: anonymous (heap, tensors) and file-backed
+    (mapped files, e.g. memmapped datasets: page cache, reclaimable, shared between processes)."""
+    out = {}
+    for line in Path("/proc/self/status").read_text().splitlines():
+        key, _, val = line.partition(":")
+        if key in ("RssAnon", "RssFile", "RssShmem"):
+            out[key] = int(val.split()[0]) / 1024
+    return out
+
+
 def cpu_model() -> str:
     """The CPU's model name from /proc/cpuinfo (platform.processor() is empty on many Linuxes)."""
     try:
