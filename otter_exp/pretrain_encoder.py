@@ -16,14 +16,18 @@ from omegaconf import DictConfig, OmegaConf
 
 @hydra.main(version_base="1.3", config_path="../conf/pretrain", config_name="config")
 def main(cfg: DictConfig) -> None:
-    from otter_exp.pretrain.corpus import generate
+    from otter_exp.pretrain.corpus import generate, world_hash
     from otter_exp.pretrain.data import Corpus
     from otter_exp.pretrain.evaluate import evaluate, write_metrics
     from otter_exp.pretrain.train import TrainSettings, train
     from otter_exp.pretrain.weights import save_fp16, ship
 
     c = cfg.corpus
-    if not (Path(c.path) / "scenes.jsonl").exists():
+    meta_path = Path(c.path) / "meta.json"
+    stale = meta_path.exists() and json.loads(meta_path.read_text()).get("world_hash") != world_hash()
+    if stale:  # the world renders differently now: the encoder must learn from what the robot sees
+        print(f"{c.path} was rendered from another version of the world's scene; rendering it again")
+    if stale or not (Path(c.path) / "scenes.jsonl").exists():
         generate(c.path, c.n, "train", seed=c.seed, size=c.image_size, workers=c.workers)
     corpus = Corpus(c.path)
     meta = json.loads((Path(c.path) / "meta.json").read_text())
@@ -42,7 +46,8 @@ def main(cfg: DictConfig) -> None:
     (run / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     model, summary = train(corpus, settings, log_path=run / "train_log.csv")
     weights = save_fp16(model, run / f"{z.model}.safetensors")
-    corpus_info = {k: meta[k] for k in ("n", "seed", "image_size", "held_out_combos", "images_per_second")}
+    keys = ("n", "seed", "image_size", "held_out_combos", "images_per_second", "world_hash")
+    corpus_info = {k: meta.get(k, "unrecorded") for k in keys}
     (run / "summary.json").write_text(json.dumps({"train": summary, "corpus": corpus_info}, indent=1))
     print(json.dumps(summary))
     if cfg.ship:

@@ -446,11 +446,24 @@ def generate(
         "twins": twins,
         "workers": workers,
         "held_out_combos": [list(c) for c in PRETRAIN_HELD_OUT] if split == "train" else [],
+        "world_hash": world_hash(),
         "render_seconds": round(elapsed, 1),
         "images_per_second": round(n / elapsed, 1),
     }
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
     return meta
+
+
+def world_hash() -> str:
+    """Hash of the world's scene sources: renders made under another hash look different."""
+    import hashlib
+
+    from otter_exp.envs import scene, scene_model
+
+    h = hashlib.sha256()
+    for mod in (scene, scene_model, catalog):
+        h.update(Path(mod.__file__).read_bytes())
+    return h.hexdigest()[:16]
 
 
 def load_records(path: str | Path) -> list[dict]:

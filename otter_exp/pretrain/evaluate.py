@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from otter_exp.envs import catalog
-from otter_exp.models.embedded import ASSETS, WordTokenizer, create_embedded
+from otter_exp.models.embedded import ASSETS, WordTokenizer, create_embedded, read_manifest
 from otter_exp.pretrain.captions import MIN_PX
 from otter_exp.pretrain.corpus import PRETRAIN_HELD_OUT, generate, robot_seen
 from otter_exp.pretrain.data import Corpus
@@ -224,6 +224,7 @@ def evaluate(model: str, weights: str, eval_root: str | Path, seed: int = 0) -> 
         "model": model,
         "weights": weights,
         "eval_sets": {"point": {"n": len(pc), "seed": 1}, "probe": {"n": len(qc), "seed": 2}},
+        "eval_world_hash": json.loads((point / "meta.json").read_text()).get("world_hash", "unrecorded"),
         "hit_rule": f"top patch covered >= {HIT_COVERAGE} by the target, or the target's best-covered patch",
         "zero_shot": zero_shot(clip, tok, qc),
         "retrieval": retrieval(clip, tok, pc),
@@ -315,10 +316,12 @@ def main(argv: list[str] | None = None) -> None:
         "--eval-root", default="data_cache/pretrain/eval", help="held-out renders (made if missing)"
     )
     p.add_argument("--out", default=str(ASSETS / "metrics"), help="folder for <model>.json and .md")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1, help="1 on a shared 2-core machine")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     m = evaluate(a.model, a.weights, a.eval_root)
+    if a.weights == "shipped":  # keep the provenance next to the numbers
+        m["train_summary"] = read_manifest()[a.model]["train_summary"]
     print(f"wrote {write_metrics(m, a.out)}")
     print(markdown(m))
 

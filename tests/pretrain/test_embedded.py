@@ -3,6 +3,7 @@ accuracy, and a missing or corrupt file is refused with the command that regener
 
 import json
 import shutil
+from pathlib import Path
 
 import open_clip
 import pytest
@@ -25,7 +26,7 @@ DEFAULT = {
 def test_default_encoder_yaml_matches_the_shipped_model():
     from omegaconf import OmegaConf
 
-    y = OmegaConf.load("conf/encoder/emb_small.yaml")
+    y = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "encoder" / "emb_small.yaml")
     embedded.register_model_configs()
     cfg = open_clip.get_model_config("otter-emb-small")
     assert y.model == "otter-emb-small" and y.image_size == cfg["vision_cfg"]["image_size"]
