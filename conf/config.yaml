@@ -8,6 +8,7 @@ defaults:
   - tasks: pnp
   - train: cpu
   - eval: cpu
+  - scale: cpu  # scale=paper: ViT-L/14, the paper's budgets and T=12
   - _self_
   - override hydra/job_logging: stdout
 

@@ -3,7 +3,6 @@
 # Curve: python -m analysis.scaling runs/sweeps/encoder_scaling
 defaults:
   - config
-  - scale: cpu
   - _self_
 
 out_root: runs/sweeps/encoder_scaling

@@ -2,7 +2,7 @@
 #   python -m otter_exp --config-dir sweeps --config-name encoder_scaling_paper --multirun hydra/launcher=slurm
 defaults:
   - config
-  - scale: paper
+  - override scale: paper
   - _self_
 
 out_root: runs/sweeps/encoder_scaling_paper

@@ -2,7 +2,6 @@
 #   python -m otter_exp --config-dir sweeps --config-name extra_ablations --multirun [scale=paper]
 defaults:
   - config
-  - scale: cpu
   - _self_
 
 out_root: runs/sweeps/extra_ablations

@@ -2,7 +2,6 @@
 #   python -m otter_exp --config-dir sweeps --config-name multi_primitive --multirun [scale=paper hydra/launcher=slurm]
 defaults:
   - config
-  - scale: cpu
   - override data: all
   - override tasks: all
   - _self_

@@ -5,7 +5,6 @@
 # Tables: python -m analysis.tables runs/sweeps/single_primitive
 defaults:
   - config
-  - scale: cpu
   - _self_
 
 out_root: runs/sweeps/single_primitive

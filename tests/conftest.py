@@ -6,8 +6,15 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# One intra-op thread per process: the tests' tensors are small, and with two cores shared by the
+# renderer (and by the 2-process DDP test) two threads per process spin against each other. Measured
+# under load here: the trainer tests ran 17x faster. Subprocesses inherit the setting.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
