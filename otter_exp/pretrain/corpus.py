@@ -42,12 +42,8 @@ CONDITIONS = ("none", "color", "shape")  # point split: what a distractor shares
 
 
 def robot_seen(color: str, shape: str, split: catalog.Split = catalog.DEFAULT_SPLIT) -> bool:
-    """An object the robot data can contain: seen color, seen shape, not a robot-held-out combo."""
-    return (
-        color in split.seen_colors
-        and shape in split.seen_shapes
-        and (color, shape) not in split.held_out_combos
-    )
+    """An object the robot data can contain (the world's own rule, ``Split.is_seen``)."""
+    return split.is_seen(color, shape)
 
 
 def _footprint(shape: str, size: str) -> float:
