@@ -500,9 +500,18 @@ def _sigterm_as_interrupt(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
+    # A killed job cleans its staging dir up; the previous handler comes back when main returns, so
+    # an in-process caller (tests, notebooks) keeps its own.
+    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    try:
+        return _main(argv)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: list[str] | None) -> int:
     a = _parse(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)  # a killed job cleans its staging dir up
     if a.data:
         cfg = _data_from_conf(a.data)
         if a.name:
