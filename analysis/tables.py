@@ -104,6 +104,10 @@ def main(argv: list[str] | None = None) -> Path:
     runs = load_runs(args.root)
     done = runs.runs[runs.runs["state"] == "done"]
     check_comparable(done if not done.empty else runs.runs, SCALING_KEYS if args.scaling else ROW_KEYS)
+    if args.scaling:  # one row per encoder
+        for df in (runs.runs, runs.episodes):
+            if not df.empty:
+                df["label"] = df["label"].astype(str) + " / " + df["encoder.name"].astype(str)
     table = build_table(runs, args.columns, args.metric)
     failed = failures(runs)
     out = Path(args.out) if args.out else Path(args.root) / "analysis"
