@@ -22,6 +22,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from analysis.plots import save_figure  # noqa: E402
 from benchmarks.common import compose  # noqa: E402
 
 SCENES = (  # (objects (color, shape, xy), which one the phrase names)
@@ -157,13 +158,9 @@ def main(argv: list[str] | None = None) -> Path:
     for ax in axes.flat:
         ax.axis("off")
     fig.tight_layout()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for ext in ("png", "pdf"):
-        fig.savefig(out / f"attention_maps_{args.encoder}.{ext}", dpi=150)
-    plt.close(fig)
-    print(f"wrote {out}/attention_maps_{args.encoder}.png")
-    return out
+    png = save_figure(fig, Path(args.out), f"attention_maps_{args.encoder}")
+    print(f"wrote {png}")
+    return png.parent
 
 
 if __name__ == "__main__":

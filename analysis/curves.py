@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from analysis.plots import save_figure  # noqa: E402
 from analysis.runs import load_runs  # noqa: E402
 
 
@@ -49,9 +50,7 @@ def main(argv: list[str] | None = None) -> Path:
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    for ext in ("png", "pdf"):
-        fig.savefig(out / f"curves_{args.key}.{ext}", dpi=150)
-    plt.close(fig)
+    save_figure(fig, out, f"curves_{args.key}")
     print(f"{drawn} curves -> {out}")
     return out
 

@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from analysis.plots import save_figure  # noqa: E402
 from analysis.runs import SCALING_KEYS, check_comparable, load_runs  # noqa: E402
 from analysis.stats import aggregate  # noqa: E402
 
@@ -75,9 +76,7 @@ def plot(frame: pd.DataFrame, out: Path, metric: str) -> None:
     ax.grid(alpha=0.3, which="both")
     ax.legend()
     fig.tight_layout()
-    for ext in ("png", "pdf"):
-        fig.savefig(out / f"scaling.{ext}", dpi=150)
-    plt.close(fig)
+    save_figure(fig, out, "scaling")
 
 
 def main(argv: list[str] | None = None) -> Path:

@@ -31,14 +31,6 @@ def compose(overrides):
         return hydra_compose("config", overrides=list(overrides))
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """One full tiny run (collect, cache, train, eval); its data root is shared by the other tests."""
