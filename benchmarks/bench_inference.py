@@ -2,19 +2,24 @@
 
     python -m benchmarks.bench_inference [--threads 1,0] [--contexts 12,4] [--seconds 3]
 
-Ours: the instruction is encoded once per episode (at reset), each new frame once, and the causal
-transformer advances by one token with a KV cache (recomputed from cached step tokens once the window
-slides). Naive: every step re-encodes the instruction and the new frame and reruns extraction, pooling
-and the whole T-step window. Naive-window: as naive, and the window's T frames are re-encoded too (a
-policy that keeps images, not features, as its history); it is run for the encoders in
+Ours: the instruction is encoded once per episode (at reset), each new frame once (only the output
+the policy reads), and the causal transformer advances by one token with a KV cache (recomputed from
+cached step tokens once the window slides). Naive (``naive="tokens"``): the public OTTER inference,
+``OtterInference.__call__`` -> ``OTTER.forward_inference``: every step re-encodes and re-pools the
+instruction, encodes the new frame into a step token, appends it to a window of step tokens and reruns
+the transformer over the whole window. Naive-features (``naive="features"``): keeps frame features
+instead of step tokens and reruns extraction and pooling of all T steps too. Naive-window
+(``naive="frames"``): keeps raw frames and re-encodes all T of them every step (a policy that keeps
+images as its history, or the public code's training-time forward); run for the encoders in
 ``--window-encoders`` only (at vitb32 one such step encodes 2 x T x batch images). All paths run in
-this process, on the same weights and observations, for the embedded default and for ViT-B/32 (random
-weights; speed does not depend on the weights), at batch 1 and 8, with 2 cameras, for each context
-length T and torch thread count asked for.
+this process, on the same weights, observations and kernels, for the embedded default and for
+ViT-B/32 (random weights; speed does not depend on the weights), at batch 1 and 8, with 2 cameras,
+for each context length T and torch thread count asked for.
 
 Columns: ms/step (median) and Hz of each path, the ratios, and a breakdown of our step measured on
-the same inputs: the image encoder alone (both cameras in one call, as the policy does), the window
-recompute of the transformer alone, and the share of the step spent outside the image encoder.
+the same inputs: the image encoder alone (both cameras in one call computing the output the policy
+reads, as the policy does), the window recompute of the transformer alone, and the share of the step
+spent outside the image encoder.
 """
 
 from __future__ import annotations
@@ -69,7 +74,8 @@ def bench(encoder_option: str, batch: int, context: int, seconds: float, window:
     gen = torch.Generator().manual_seed(0)
     frames = [observation(cfg, batch, gen) for _ in range(8)]
     out = {}
-    paths = [("ours", False), ("naive", True)] + ([("naive_window", "frames")] if window else [])
+    paths = [("ours", False), ("naive", "tokens"), ("naive_features", "features")]
+    paths += [("naive_window", "frames")] if window else []
     with torch.inference_mode():
         for name, naive in paths:
             policy.reset([INSTRUCTION] * batch, naive=naive)
@@ -83,16 +89,19 @@ def bench(encoder_option: str, batch: int, context: int, seconds: float, window:
             n = repeats_for(act, seconds)
             out[name] = time_call(act, repeats=n, warmup=1)["median_ms"]
             if name == "ours":  # the same policy state, for the breakdown
-                ep = policy._episode
-                valid = torch.arange(t)[None] < ep.n[:, None]  # (B, T)
+                ep = policy._episode  # full: the recompute sees no padding
 
-                def window(ep=ep, valid=valid):
-                    policy.transformer(ep.tokens, valid, only=ep.n - 1)
+                def window(ep=ep):
+                    policy.transformer(ep.tokens, None, only=ep.n - 1)
 
                 out["transformer"] = time_call(window, repeats=n, warmup=1)["median_ms"]
         pix = torch.cat([frames[0][("pixels", c)] for c in policy.cameras])  # (C * B, S, S, 3)
-        n = repeats_for(lambda: enc.encode_image(pix), seconds)
-        out["image_enc"] = time_call(lambda: enc.encode_image(pix), repeats=n, warmup=1)["median_ms"]
+
+        def encode():
+            enc.encode_image(pix, keys=(policy.frame_key,))
+
+        n = repeats_for(encode, seconds)
+        out["image_enc"] = time_call(encode, repeats=n, warmup=1)["median_ms"]
     return out
 
 
@@ -107,6 +116,8 @@ def row(encoder: str, batch: int, context: int, threads: int, r: dict) -> dict:
         "ours Hz": f"{1e3 / ours:.0f}",
         "naive ms": f"{r['naive']:.2f}",
         "x naive": f"{r['naive'] / ours:.2f}",
+        "naive-feat ms": f"{r['naive_features']:.2f}",
+        "x feat": f"{r['naive_features'] / ours:.2f}",
         "naive-window ms": f"{r['naive_window']:.1f}" if "naive_window" in r else "-",
         "x window": f"{r['naive_window'] / ours:.1f}" if "naive_window" in r else "-",
         "image enc ms": f"{r['image_enc']:.2f}",

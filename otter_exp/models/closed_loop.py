@@ -5,8 +5,16 @@ features and pooled token from ``reset()``, encodes each frame once, and keeps e
 left-aligned window; the transformer advances one token at a time with a KV cache until the window is
 full. After that every new step slides the window, which changes every step's position (and, past the
 first layer, every state), so the window is recomputed from the cached step tokens, on steps that need
-a chunk only. The naive paths re-encode the instruction and rerun extraction, pooling and the window
-from stored features (or raw frames). Both feed ``ensemble.TemporalEnsembler``.
+a chunk only. Frames are encoded for the one output the policy reads (patches, or CLS for dfp_cls).
+
+The naive paths, for benchmarks, in increasing cost: "tokens" is the public OTTER inference
+(``OtterInference.__call__`` -> ``OTTER.forward_inference``): every step re-encodes and re-pools the
+instruction, encodes the new frame through the whole image tower (as ``CLIP.encode_image`` does, the
+last block's MLP and the CLS head included), turns it into a step token with that text, appends the
+token to a window of step tokens and reruns the transformer over the whole window (all positions),
+reading the newest; "features" keeps each frame's features and reruns extraction and pooling of all T
+steps as well; "frames" keeps raw frames and re-encodes all T of them every step. All feed
+``ensemble.TemporalEnsembler``, and all give the incremental path's actions within float tolerance.
 """
 
 from __future__ import annotations
@@ -23,13 +31,13 @@ class Episode:
     """Closed-loop state of a batch of environments (see the module docstring)."""
 
     def __init__(self, batch: int, naive: str):
-        self.batch, self.naive = batch, naive  # "" incremental | "features" | "frames"
+        self.batch, self.naive = batch, naive  # "" incremental | "tokens" | "features" | "frames"
         self.n: torch.Tensor | None = None  # (B,) valid steps in the window
         self.text: tuple[torch.Tensor, torch.Tensor] | None = None  # (B, K, D), (B, K)
         self.text_token: torch.Tensor | None = None  # (B, tw) pooled f'_l (incremental path)
         self.text_stale: torch.Tensor | None = None  # (B,) rows whose text comes from the next obs
         self.instructions: list[str] | None = None
-        self.tokens: torch.Tensor | None = None  # (B, T, W) step tokens (incremental)
+        self.tokens: torch.Tensor | None = None  # (B, T, W) step tokens (incremental, naive "tokens")
         self.caches: list | None = None  # per layer (k, v) (B, h, T, hd)
         self.cache_len: torch.Tensor | None = None  # (B,) cached positions valid for this window
         self.latest: torch.Tensor | None = None  # (B, W) transformer output of the newest step
@@ -41,6 +49,8 @@ def push(buf: torch.Tensor, value: torch.Tensor, n: torch.Tensor) -> torch.Tenso
     """Append value (B, ...) to the left-aligned window buf (B, T, ...) holding n (B,) entries;
     a full row drops its oldest entry."""
     t = buf.shape[1]
+    if bool((n >= t).all()):  # the steady state: every row slides
+        return torch.cat([buf[:, 1:], value[:, None].to(buf.dtype)], dim=1)
     full = (n >= t).view(-1, *([1] * (buf.dim() - 1)))
     buf = torch.where(full, torch.roll(buf, -1, dims=1), buf)
     rows = torch.arange(buf.shape[0], device=buf.device)
@@ -63,8 +73,8 @@ class ClosedLoop:
         naive: bool | str = False,
     ) -> None:
         naive = {False: "", True: "features"}.get(naive, naive)
-        if naive not in ("", "features", "frames"):
-            raise ValueError(f"naive={naive!r}: use False, True/'features' or 'frames'")
+        if naive not in ("", "tokens", "features", "frames"):
+            raise ValueError(f"naive={naive!r}: use False, 'tokens', True/'features' or 'frames'")
         ep = self._episode
         if done is not None and ep is not None and ep.naive == naive:
             done = done.bool().to(self.action_mean.device)
@@ -200,7 +210,7 @@ class ClosedLoop:
     def _incremental_observe(self, obs: Any, ee: torch.Tensor) -> None:
         ep = self._episode
         text = self._episode_text(obs)
-        frames = {c: f[:, None] for c, f in self._frames(obs, 1).items()}  # (B, 1, ...)
+        frames = {c: f[:, None] for c, f in self._step_frames(obs).items()}  # (B, 1, ...)
         token = self._tokens(frames, text, ep.text_token, ee[:, None])[:, 0]  # (B, W)
         t = self.context
         if ep.tokens is None:
@@ -221,19 +231,83 @@ class ClosedLoop:
     def _incremental_latest(self) -> torch.Tensor:
         ep = self._episode
         if ep.latest is None:
-            valid = torch.arange(self.context, device=ep.n.device)[None] < ep.n[:, None]  # (B, T)
+            t = self.context
+            full = bool((ep.n >= t).all())
+            valid = None if full else torch.arange(t, device=ep.n.device)[None] < ep.n[:, None]  # (B, T)
             ep.latest, kv = self.transformer(ep.tokens, valid, only=ep.n - 1)  # (B, W)
-            ep.caches = [(k.contiguous(), v.contiguous()) for k, v in kv]
-            ep.cache_len = ep.n.clone()
+            if bool((ep.n < t).all()):  # the next step can advance by the cache alone
+                ep.caches = [(k.contiguous(), v.contiguous()) for k, v in kv]
+                ep.cache_len = ep.n.clone()
+            else:  # a full row slides at its next step, which invalidates every cached position
+                ep.cache_len = torch.full_like(ep.n, -1)
         return ep.latest
 
-    def _naive_observe(self, obs: Any, ee: torch.Tensor) -> None:
-        """Naive path: keep each frame's features (encoded once), or its raw pixels ("frames"), and
-        proprio in the window."""
+    def _step_frames(self, obs: Any) -> dict[str, torch.Tensor]:
+        """cam -> features (B, N, D) or (B, D) of one step: cached features as given, raw frames of all
+        same-sized cameras through one encoder call that computes only the output the policy reads
+        (``self._frames(obs, 1)`` with less encoder work and the same values)."""
+        out, raw = {}, {}
+        trainable = self.encoder is not None and self.encoder.vision_trainable
+        for cam in self.cameras:
+            feat = None if trainable else lookup(obs, (self.frame_key, cam))
+            if feat is not None:
+                out[cam] = feat.float()
+                continue
+            pix = lookup(obs, ("pixels", cam))
+            if pix is None:
+                raise KeyError(f"camera {cam!r}: obs must carry ('{self.frame_key}', cam) or ('pixels', cam)")
+            raw[cam] = pix
+        if raw:
+            out.update(self._encode_pixels(raw, 1))
+        return {cam: out[cam] for cam in self.cameras}
+
+    def _encode_pixels(self, raw: dict[str, torch.Tensor], lead: int) -> dict[str, torch.Tensor]:
+        """cam -> pixels (*lead, H, W, 3) -> cam -> features, same-sized cameras in one encoder call
+        that computes the policy's output only (closed loop: no autograd)."""
+        if self.encoder is None:
+            raise ValueError(f"cameras {sorted(raw)}: raw pixels need an encoder")
+        out: dict[str, torch.Tensor] = {}
+        by_shape: dict[tuple, list[str]] = {}
+        for cam, pix in raw.items():
+            by_shape.setdefault((tuple(pix.shape), pix.dtype), []).append(cam)
+        for (shape, _), cams in by_shape.items():
+            flat = torch.cat([raw[c].flatten(0, lead - 1) for c in cams])  # (C * prod(lead), H, W, 3)
+            feat = self.encoder.encode_image(flat, keys=(self.frame_key,))[self.frame_key]
+            for cam, f in zip(cams, feat.chunk(len(cams))):
+                out[cam] = f.reshape(*shape[:lead], *f.shape[1:]).float()
+        return out
+
+    def _naive_text(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The instruction, re-encoded (naive paths; features given to reset() are taken as they are)."""
+        if not self.needs_text:
+            return None
         ep = self._episode
+        text = self._text(obs)
+        if text is None and ep.instructions is not None:
+            text = self._encode_text(ep.instructions)
+        if text is None:
+            text = ep.text  # features given to reset(): nothing to re-encode
+        if text is None:
+            raise KeyError("no instruction: pass it to reset() or put 'text'/'instruction' in obs")
+        return text
+
+    def _naive_observe(self, obs: Any, ee: torch.Tensor) -> None:
+        """Naive paths: "tokens" turns the new frame into a step token with freshly encoded text and
+        keeps the token; "features" keeps each frame's features (encoded once), "frames" its raw
+        pixels; all keep proprio in the window."""
+        ep = self._episode
+        t = self.context
+        if ep.naive == "tokens":  # the public code, every call: text, text pooling, the new frame
+            text = self._naive_text(obs)
+            frames = {c: f[:, None] for c, f in self._frames(obs, 1).items()}  # (B, 1, ...)
+            token = self._tokens(frames, text, self._text_token(text), ee[:, None])[:, 0]  # (B, W)
+            if ep.tokens is None:
+                ep.tokens = token.new_zeros(ep.batch, t, token.shape[-1])
+            ep.tokens = push(ep.tokens, token, ep.n)
+            ep.n = (ep.n + 1).clamp(max=t)
+            return
         raw = {c: lookup(obs, ("pixels", c)) for c in self.cameras} if ep.naive == "frames" else {}
         frames = raw if raw and all(v is not None for v in raw.values()) else self._frames(obs, 1)
-        t = self.context
         for cam, f in frames.items():
             if cam not in ep.frames:
                 ep.frames[cam] = f.new_zeros(ep.batch, t, *f.shape[1:])
@@ -244,21 +318,17 @@ class ClosedLoop:
         ep.n = (ep.n + 1).clamp(max=t)
 
     def _naive_latest(self, obs: Any) -> torch.Tensor:
-        """Re-encode the instruction, rerun extraction, pooling and the whole window."""
+        """Rerun the whole window (all positions) and read the newest step; "features" and "frames"
+        also re-encode the instruction and rerun extraction and pooling of every step."""
         ep = self._episode
-        text = None
-        if self.needs_text:
-            text = self._text(obs)
-            if text is None and ep.instructions is not None:
-                text = self._encode_text(ep.instructions)
-            if text is None:
-                text = ep.text  # features given to reset(): nothing to re-encode
-            if text is None:
-                raise KeyError("no instruction: pass it to reset() or put 'text'/'instruction' in obs")
-        frames = ep.frames
-        if next(iter(frames.values())).dtype == torch.uint8:  # "frames": re-encode the whole window
-            frames = self._encode_frames(frames, 2)
-        tokens = self._tokens(frames, text, self._text_token(text), ep.proprio)  # (B, T, W)
         valid = torch.arange(self.context, device=ep.n.device)[None] < ep.n[:, None]
+        if ep.naive == "tokens":
+            tokens = ep.tokens
+        else:
+            text = self._naive_text(obs)
+            frames = ep.frames
+            if next(iter(frames.values())).dtype == torch.uint8:  # "frames": re-encode the whole window
+                frames = self._encode_frames(frames, 2)
+            tokens = self._tokens(frames, text, self._text_token(text), ep.proprio)  # (B, T, W)
         h, _ = self.transformer(tokens, valid)
         return h[torch.arange(ep.batch, device=h.device), ep.n - 1]

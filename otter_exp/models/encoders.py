@@ -94,10 +94,23 @@ def _block(blk: ResidualAttentionBlock, x: torch.Tensor) -> torch.Tensor:
     return x + blk.ls_2(blk.mlp(blk.ln_2(x)))
 
 
-def vision_features(visual: VisionTransformer, images: torch.Tensor, readout: str) -> dict[str, torch.Tensor]:
-    """images: (B, 3, S, S) preprocessed -> {"patches": (B, N, D), "cls": (B, D)}, both L2-normalised."""
+def vision_features(
+    visual: VisionTransformer,
+    images: torch.Tensor,
+    readout: str,
+    keys: tuple[str, ...] = ("patches", "cls"),
+) -> dict[str, torch.Tensor]:
+    """images: (B, 3, S, S) preprocessed -> {"patches": (B, N, D), "cls": (B, D)}, both L2-normalised.
+
+    ``keys`` names the outputs wanted; only the work they need is done, and what is returned is
+    identical (bit for bit) to the same entries of the full call. With the "value" readout and
+    ``keys=("patches",)`` (the closed loop's call) the last block's attention mixing and MLP are
+    skipped; with "attn", the last block's MLP; the CLS head runs only for "cls"."""
     if readout not in READOUTS:
         raise ValueError(f"readout={readout!r}: use one of {', '.join(READOUTS)}")
+    unknown = set(keys) - {"patches", "cls"}
+    if unknown or not keys:
+        raise ValueError(f"keys={keys!r}: use 'patches' and/or 'cls'")
     x = visual.conv1(images.to(visual.conv1.weight.dtype))  # (B, C, h, w)
     x = x.flatten(2).transpose(1, 2)  # (B, N, C)
     cls = visual.class_embedding.to(x.dtype).expand(x.shape[0], 1, -1)  # (B, 1, C)
@@ -105,35 +118,45 @@ def vision_features(visual: VisionTransformer, images: torch.Tensor, readout: st
     x = visual.ln_pre(x)
     blocks = visual.transformer.resblocks
     batch_first = visual.transformer.batch_first
-    if all(_plain_mha(blk.attn) for blk in blocks):  # the lean path: batch-first throughout
+    last = blocks[-1]
+    need_out = "cls" in keys or ("patches" in keys and readout == "out")  # X_out of the last block
+    need_attn = need_out or ("patches" in keys and readout == "attn")  # X_attn of the last block
+    lean = all(_plain_mha(blk.attn) for blk in blocks)  # batch-first throughout
+    if lean:
         for blk in blocks[:-1]:
             x = _block(blk, x)
-        last = blocks[-1]
-        h = last.ln_1(x)
-        attn = _self_attention(last.attn, h)
     else:
         x = x if batch_first else x.transpose(0, 1)
         for blk in blocks[:-1]:
             x = blk(x)
         x = x if batch_first else x.transpose(0, 1)  # (B, 1+N, C)
-        last = blocks[-1]
-        h = last.ln_1(x)
-        if batch_first:
+    h = last.ln_1(x)
+    attn = out = None
+    if need_attn:
+        if lean:
+            attn = _self_attention(last.attn, h)
+        elif batch_first:
             attn = last.attn(h, h, h, need_weights=False)[0]
         else:
             attn = last.attn(*(h.transpose(0, 1),) * 3, need_weights=False)[0].transpose(0, 1)
-    attn = last.ls_1(attn)  # X_attn (B, 1+N, C)
-    out = x + attn
-    out = out + last.ls_2(last.mlp(last.ln_2(out)))  # X_out (B, 1+N, C)
-    if readout == "attn":
-        feat = attn
-    elif readout == "value":
-        feat = last.ls_1(_value_readout(last.attn, h))
-    else:
-        feat = out
-    patches = visual.ln_post(feat[:, 1:]) @ visual.proj  # (B, N, D)
-    cls_emb = visual.ln_post(out[:, 0]) @ visual.proj  # (B, D), as CLIP.encode_image
-    return {"patches": F.normalize(patches, dim=-1), "cls": F.normalize(cls_emb, dim=-1)}
+        attn = last.ls_1(attn)  # X_attn (B, 1+N, C)
+    if need_out:
+        out = x + attn
+        out = out + last.ls_2(last.mlp(last.ln_2(out)))  # X_out (B, 1+N, C)
+    result = {}
+    if "patches" in keys:
+        if readout == "attn":
+            feat = attn[:, 1:]
+        elif readout == "value":  # the same ops as the full call, so the same bits
+            feat = last.ls_1(_value_readout(last.attn, h))[:, 1:]
+        else:
+            feat = out[:, 1:]
+        patches = visual.ln_post(feat) @ visual.proj  # (B, N, D)
+        result["patches"] = F.normalize(patches, dim=-1)
+    if "cls" in keys:
+        cls_emb = visual.ln_post(out[:, 0]) @ visual.proj  # (B, D), as CLIP.encode_image
+        result["cls"] = F.normalize(cls_emb, dim=-1)
+    return result
 
 
 def _text_eot(clip: open_clip.CLIP, tokens: torch.Tensor) -> torch.Tensor:
@@ -291,12 +314,15 @@ class Encoder(nn.Module):
             )
         return (x - self.mean) / self.std  # (B, 3, S, S)
 
-    def encode_image(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
+    def encode_image(
+        self, images: torch.Tensor, keys: tuple[str, ...] = ("patches", "cls")
+    ) -> dict[str, torch.Tensor]:
         """uint8 frames (B, H, W, 3) are preprocessed here; float (B, 3, S, S) input is taken as already
-        preprocessed (e.g. augmented by the feature cache). -> {"patches": (B, N, D), "cls": (B, D)}."""
+        preprocessed (e.g. augmented by the feature cache). -> {"patches": (B, N, D), "cls": (B, D)},
+        or only the ``keys`` asked for (less work, the same values; see ``vision_features``)."""
         if images.dtype == torch.uint8 or images.shape[1] != 3 or images.shape[-1] != self.image_size:
             images = self.preprocess(images)
-        return vision_features(self.visual, images, self.readout)
+        return vision_features(self.visual, images, self.readout, keys)
 
     def tokenize(self, texts: list[str]) -> torch.Tensor:
         if isinstance(texts, str):

@@ -137,7 +137,7 @@ class Block(nn.Module):
         return packs.linear(h, proj.weight, proj.bias)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, KV]:
-        # x: (B, L, W); mask: (B, 1, L, L)
+        # x: (B, L, W); mask: (B or 1, 1, L, L)
         q, k, v = self.attn.project(self.ln_1(x))
         x = x + self.drop(self.attn.attend(q, k, v, mask))
         x = x + self.drop(self.feed_forward(x))
@@ -145,7 +145,7 @@ class Block(nn.Module):
 
     def forward_one(self, x: torch.Tensor, mask: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, KV]:
         """The output at one position per row only (keys/values still for all). x: (B, L, W);
-        mask: (B, 1, L, L); idx: (B,) -> (B, 1, W), (k, v). A last layer needs no more than this."""
+        mask: (B or 1, 1, L, L); idx: (B,) -> (B, 1, W), (k, v). A last layer needs no more than this."""
         b, n, w = x.shape
         heads = self.attn.heads
         rows = torch.arange(b, device=x.device)
@@ -154,7 +154,7 @@ class Block(nn.Module):
         kv = packs.linear(h, weight, bias, (w, 3 * w)).view(b, n, 2, heads, w // heads)  # (B, L, 2, h, hd)
         k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, h, L, hd)
         q = packs.linear(h[rows, idx], weight, bias, (0, w)).view(b, heads, 1, w // heads)  # (B, h, 1, hd)
-        m = mask[:, 0][rows, idx][:, None, None, :]  # (B, 1, 1, L)
+        m = mask[:, 0].expand(b, n, n)[rows, idx][:, None, None, :]  # (B, 1, 1, L)
         y = x[rows, idx][:, None] + self.drop(self.attn.attend(q, k, v, m))  # (B, 1, W)
         return y + self.drop(self.feed_forward(y)), (k, v)
 
@@ -182,6 +182,8 @@ class CausalTransformer(nn.Module):
         self.blocks = nn.ModuleList(Block(width, heads, mlp_dim, dropout) for _ in range(layers))
         self.ln_f = nn.LayerNorm(width)
         self.register_buffer("time_embed", sinusoidal_embedding(context, width), persistent=False)
+        causal = torch.ones(context, context, dtype=torch.bool).tril()
+        self.register_buffer("causal", causal, persistent=False)  # (T, T) the all-valid window's mask
 
     def forward(
         self, x: torch.Tensor, valid: torch.Tensor | None = None, only: torch.Tensor | None = None
@@ -195,15 +197,17 @@ class CausalTransformer(nn.Module):
         b, n, _ = x.shape
         if n > self.context:
             raise ValueError(f"{n} steps exceed the transformer's context of {self.context}")
-        if valid is None:
-            valid = torch.ones(b, n, dtype=torch.bool, device=x.device)
-        pos = (valid.long().cumsum(1) - 1).clamp(min=0)  # (B, L) position among valid steps
-        x = x + self.time_embed[pos].to(x.dtype)
-        causal = torch.ones(n, n, dtype=torch.bool, device=x.device).tril()  # (L, L)
-        eye = torch.eye(n, dtype=torch.bool, device=x.device)
-        # a padded query attends to itself only, so that no softmax row is empty
-        mask = (causal[None] & valid[:, None, :]) | eye[None]  # (B, L, L)
-        mask = mask[:, None]  # (B, 1, L, L)
+        if valid is None:  # every step valid: positions 0..L-1, the causal mask, shared by all rows
+            x = x + self.time_embed[:n].to(x.dtype)
+            mask = self.causal[None, None, :n, :n]  # (1, 1, L, L)
+        else:
+            pos = (valid.long().cumsum(1) - 1).clamp(min=0)  # (B, L) position among valid steps
+            x = x + self.time_embed[pos].to(x.dtype)
+            causal = torch.ones(n, n, dtype=torch.bool, device=x.device).tril()  # (L, L)
+            eye = torch.eye(n, dtype=torch.bool, device=x.device)
+            # a padded query attends to itself only, so that no softmax row is empty
+            mask = (causal[None] & valid[:, None, :]) | eye[None]  # (B, L, L)
+            mask = mask[:, None]  # (B, 1, L, L)
         caches = []
         last = len(self.blocks) - 1
         for i, blk in enumerate(self.blocks):

@@ -66,8 +66,10 @@ def test_incremental_actions_equal_the_naive_path(ablation, ensemble):
     obs = episode_obs(11)  # context 4: the window slides seven times
     inc = rollout(policy, obs, naive=False, reset_at=6)
     naive = rollout(policy, obs, naive=True, reset_at=6)
+    tokens = rollout(policy, obs, naive="tokens", reset_at=6)
     assert inc.shape == (11, 3, 10)
     torch.testing.assert_close(inc, naive, atol=1e-4, rtol=1e-4)  # float32 rounding only
+    torch.testing.assert_close(inc, tokens, atol=1e-4, rtol=1e-4)
 
 
 def test_incremental_chunks_equal_a_stateless_window():
@@ -92,7 +94,10 @@ def test_text_once_per_episode_and_each_frame_once():
     enc = policy.encoder
     text_fn, image_fn = enc.encode_text, enc.encode_image
     enc.encode_text = lambda t: (calls.__setitem__("text", calls["text"] + 1), text_fn(t))[1]
-    enc.encode_image = lambda x: (calls.__setitem__("image", calls["image"] + x.shape[0]), image_fn(x))[1]
+    enc.encode_image = lambda x, **kw: (
+        calls.__setitem__("image", calls["image"] + x.shape[0]),
+        image_fn(x, **kw),
+    )[1]
     obs = episode_obs(6)
     rollout(policy, obs, naive=False)
     assert calls == {"text": 1, "image": 6 * len(CAMS) * 3}  # every frame of every env, once
@@ -100,9 +105,14 @@ def test_text_once_per_episode_and_each_frame_once():
     rollout(policy, obs, naive=True)
     assert calls == {"text": 6, "image": 6 * len(CAMS) * 3}
     calls.update(text=0, image=0)
+    naive_tokens = rollout(policy, obs, naive="tokens")  # the public code: text and the new frame
+    assert calls == {"text": 6, "image": 6 * len(CAMS) * 3}
+    calls.update(text=0, image=0)
     naive_frames = rollout(policy, obs, naive="frames")  # re-encodes all 4 window slots every step
     assert calls == {"text": 6, "image": 6 * len(CAMS) * 3 * 4}
-    torch.testing.assert_close(naive_frames, rollout(policy, obs, naive=False), atol=1e-4, rtol=1e-4)
+    ours = rollout(policy, obs, naive=False)
+    torch.testing.assert_close(naive_frames, ours, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(naive_tokens, ours, atol=1e-4, rtol=1e-4)
 
 
 def test_kv_cache_step_equals_full_forward():
@@ -277,3 +287,64 @@ def test_transformer_in_inference_equals_its_autograd_forward():
     with torch.inference_mode():
         out, _ = tr(x, valid)
     torch.testing.assert_close(out, ref.detach(), atol=1e-5, rtol=1e-4)
+
+
+# ----------------------------------------------------------------------------- speed paths, same values
+
+
+@pytest.mark.parametrize("readout", ["attn", "value", "out"])
+def test_encoder_outputs_asked_for_alone_are_the_full_calls_bits(readout):
+    enc = tiny_encoder(readout=readout)
+    x = torch.randint(0, 256, (5, 32, 32, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():
+        full = enc.encode_image(x)
+        patches = enc.encode_image(x, keys=("patches",))
+        cls = enc.encode_image(x, keys=("cls",))
+    assert set(patches) == {"patches"} and set(cls) == {"cls"}
+    assert torch.equal(patches["patches"], full["patches"])
+    assert torch.equal(cls["cls"], full["cls"])
+    with pytest.raises(ValueError, match="keys"):
+        enc.encode_image(x, keys=("tokens",))
+
+
+def test_all_valid_window_fast_path_equals_the_masked_one():
+    torch.manual_seed(0)
+    tf = CausalTransformer(16, layers=3, heads=2, mlp_dim=32, context=5).eval()
+    x = torch.randn(3, 5, 16)
+    ones = torch.ones(3, 5, dtype=torch.bool)
+    idx = torch.tensor([4, 4, 4])
+    with torch.no_grad():
+        for only in (None, idx):
+            fast, kv_fast = tf(x, None, only=only)
+            slow, kv_slow = tf(x, ones, only=only)
+            torch.testing.assert_close(fast, slow, atol=1e-6, rtol=1e-6)
+            for (k0, v0), (k1, v1) in zip(kv_slow, kv_fast):
+                torch.testing.assert_close(k1, k0, atol=1e-6, rtol=1e-6)
+                torch.testing.assert_close(v1, v0, atol=1e-6, rtol=1e-6)
+
+
+def test_push_slides_full_rows_and_fills_the_others():
+    from otter_exp.models.closed_loop import push
+
+    buf = torch.arange(12.0).view(2, 3, 2)
+    val = torch.tensor([[100.0, 101.0], [200.0, 201.0]])
+    slid = push(buf, val, torch.tensor([3, 3]))  # steady state: both rows full
+    assert torch.equal(slid, torch.cat([buf[:, 1:], val[:, None]], 1))
+    mixed = push(buf, val, torch.tensor([3, 1]))  # row 0 slides, row 1 writes slot 1
+    assert torch.equal(mixed[0], slid[0])
+    assert torch.equal(mixed[1], torch.tensor([[6.0, 7.0], [200.0, 201.0], [10.0, 11.0]]))
+    assert torch.equal(buf, torch.arange(12.0).view(2, 3, 2))  # the input is not modified
+
+
+def test_steady_state_keeps_no_kv_copies_and_matches_after_a_partial_reset():
+    """Once every row is full each step recomputes the window, so the episode keeps no KV copies; a
+    partial reset then mixes full and filling rows, and actions still equal the naive path's."""
+    policy = make(exec_horizon=3)
+    obs = episode_obs(9)
+    policy.reset(INSTR)
+    for o in obs[:6]:
+        policy.select_action(o)
+    assert bool((policy._episode.cache_len == -1).all())
+    inc = rollout(policy, obs, naive=False, reset_at=5)
+    naive = rollout(policy, obs, naive="tokens", reset_at=5)
+    torch.testing.assert_close(inc, naive, atol=1e-4, rtol=1e-4)
