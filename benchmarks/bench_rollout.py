@@ -3,19 +3,29 @@
     python -m benchmarks.bench_rollout [--envs 1,8] [--steps 40] [--encoder emb_small] [--threads 1]
 
 Raw: the same number of plain ``TabletopTaskEnv`` episode loops (physics, both cameras rendered, no
-TorchRL, no policy) stepped with a hold-still action. Ours: the evaluator's path, a TorchRL SerialEnv of
-the same envs rolled out with ``env.rollout`` and the policy's ``select_action`` (text encoded once per
-episode, each frame once, incremental transformer). Both report env-steps/s summed over the envs, and
-the ratio of the two (the target: >= 70% at 8 envs), and the share of the evaluation's wall time spent
-inside the policy's ``select_action``. The encoder runs with random weights by default
-(``--pretrained none``): speed does not depend on the weights. Peak RSS of the process is printed at
-the end.
+TorchRL, no policy) stepped with a hold-still action, once before and once after the policy loops
+(the ratios use their mean, as the machine's load drifts between loops). Ours: the evaluator's
+path, a TorchRL SerialEnv of the same envs rolled out with ``env.rollout`` and the policy's
+``select_action`` (text encoded once per episode, each frame once, incremental transformer). Both
+report env-steps/s summed over the envs, the ratio of the two (the target: >= 70% at 8 envs), and
+the share of the evaluation's wall time spent inside the policy's ``select_action``.
+
+With ``--overlap`` two more loops run on the same envs, without TorchRL: "plain", the policy and the
+envs in turn in one thread (the evaluator's order of work, without its TensorDict plumbing), and
+"overlap", the envs split in two halves, each owned (created, reset, stepped and rendered) by its own
+worker thread, so that one half's physics and rendering run while the policy acts for the other half
+(MuJoCo and torch release the GIL; the policy keeps one closed-loop state per half through
+``episode_state`` / ``set_episode_state``). The raw loop uses one thread; "overlap" can use two cores.
+
+The encoder runs with random weights by default (``--pretrained none``): speed does not depend on the
+weights. Peak RSS of the process is printed at the end.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -78,6 +88,68 @@ def policy_rate(cfg, suite: str, n: int, steps: int) -> tuple[float, float]:
     return n * steps / dt, actor.seconds / dt
 
 
+def _make_envs(suite: str, first: int, n: int, image_size: int, cameras) -> tuple[list, list[dict]]:
+    envs = [
+        TabletopTaskEnv(suite, seed=i, image_size=image_size, cameras=cameras, max_steps=10**6)
+        for i in range(first, first + n)
+    ]
+    obs = [e.reset(task_index=i % len(e.suite), episode_seed=i) for i, e in enumerate(envs, first)]
+    return envs, obs
+
+
+def _step_envs(envs: list, actions) -> list[dict]:
+    return [e.step(a).obs for e, a in zip(envs, actions)]
+
+
+def _batch_obs(obs: list[dict], cams) -> dict:
+    out = {("pixels", c): torch.from_numpy(np.stack([o["pixels"][c] for o in obs])) for c in cams}
+    out["proprio"] = torch.from_numpy(np.stack([o["proprio"] for o in obs])).float()
+    return out
+
+
+def split_rate(cfg, suite: str, n: int, steps: int, halves: bool) -> tuple[float, float]:
+    """-> (env-steps/s, share of wall time in the policy) of the loop without TorchRL: envs and policy
+    in turn in this thread (halves=False), or two halves of the envs, each in its own worker thread,
+    stepping while the policy acts for the other half (halves=True)."""
+    enc = build_encoder(cfg.encoder, cfg.ablation).eval()
+    policy = build_policy(cfg, encoder=enc).eval()
+    cams, size = tuple(sorted(cfg.data.cameras)), int(cfg.encoder.image_size)
+    sizes = [n // 2, n - n // 2] if halves and n > 1 else [n]
+    pools = [ThreadPoolExecutor(max_workers=1) for _ in sizes] if halves else [None] * len(sizes)
+    starts = [sum(sizes[:g]) for g in range(len(sizes))]
+    made = [
+        pool.submit(_make_envs, suite, first, k, size, cams) if pool else None
+        for pool, first, k in zip(pools, starts, sizes)
+    ]
+    groups, states, pending = [], [], []
+    for g, (pool, first, k) in enumerate(zip(pools, starts, sizes)):
+        envs, obs = made[g].result() if pool else _make_envs(suite, first, k, size, cams)
+        groups.append(envs)
+        policy.set_episode_state(None)
+        policy.reset([o["instruction"] for o in obs])
+        states.append(policy.episode_state())
+        pending.append(obs)
+    in_policy = 0.0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        for g, envs in enumerate(groups):
+            obs = pending[g] if isinstance(pending[g], list) else pending[g].result()
+            t1 = time.perf_counter()
+            policy.set_episode_state(states[g])
+            actions = policy.select_action(_batch_obs(obs, cams)).numpy()
+            states[g] = policy.episode_state()
+            in_policy += time.perf_counter() - t1
+            pending[g] = pools[g].submit(_step_envs, envs, actions) if pools[g] else _step_envs(envs, actions)
+    for p in pending:
+        if not isinstance(p, list):
+            p.result()
+    dt = time.perf_counter() - t0
+    for pool in pools:
+        if pool:
+            pool.shutdown()
+    return n * steps / dt, in_policy / dt
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--envs", default="1,8")
@@ -87,6 +159,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--pretrained", default="none", help="encoder.pretrained (none: random weights)")
     ap.add_argument("--context", type=int, default=0, help="policy.context (0: the config's)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--overlap", action="store_true", help="also the plain and the overlapped loops")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -95,19 +168,33 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"machine: {machine()}; {load()}; T={cfg.policy.context}")
     rows = []
     for n in map(int, args.envs.split(",")):
-        raw = raw_rate(
-            args.suite, n, args.steps, int(cfg.encoder.image_size), tuple(sorted(cfg.data.cameras))
-        )
+        size, cams = int(cfg.encoder.image_size), tuple(sorted(cfg.data.cameras))
+        raw_before = raw_rate(args.suite, n, args.steps, size, cams)
         ours, share = policy_rate(cfg, args.suite, n, args.steps)
-        rows.append(
-            {
-                "envs": n,
-                "raw physics+render steps/s": f"{raw:.1f}",
-                "eval with policy steps/s": f"{ours:.1f}",
-                "ratio": f"{ours / raw:.0%}",
-                "time in policy": f"{share:.0%}",
-            }
-        )
+        if args.overlap:
+            plain, plain_share = split_rate(cfg, args.suite, n, args.steps, halves=False)
+            over, over_share = split_rate(cfg, args.suite, n, args.steps, halves=True)
+        raw_after = raw_rate(args.suite, n, args.steps, size, cams)
+        raw = (raw_before + raw_after) / 2  # the load drifts: the mean of one raw run before, one after
+        row = {
+            "envs": n,
+            "raw before/after": f"{raw_before:.1f}/{raw_after:.1f}",
+            "raw physics+render steps/s": f"{raw:.1f}",
+            "eval with policy steps/s": f"{ours:.1f}",
+            "ratio": f"{ours / raw:.0%}",
+            "time in policy": f"{share:.0%}",
+        }
+        if args.overlap:
+            row.update(
+                {
+                    "plain steps/s": f"{plain:.1f}",
+                    "plain ratio": f"{plain / raw:.0%}",
+                    "overlap steps/s": f"{over:.1f}",
+                    "overlap ratio": f"{over / raw:.0%}",
+                    "overlap in policy": f"{over_share:.0%}",
+                }
+            )
+        rows.append(row)
         print(table(rows[-1:], list(rows[-1])), flush=True)
     print(f"\nall rows ({load()}):")
     print(table(rows, list(rows[0])))

@@ -37,7 +37,8 @@ class PolicyActor:
         self.policy, self.cameras, self.device = policy, sorted(cameras), device
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        obs = TensorDict({"proprio": td["proprio"].to(self.device)}, batch_size=td.batch_size)
+        # a plain dict with tuple keys (the policy's ``lookup`` reads both): no TensorDict per step
+        obs = {"proprio": td["proprio"].to(self.device)}
         for cam in self.cameras:
             obs["pixels", cam] = td["pixels", cam].to(self.device)  # (B, H, W, 3) uint8
         action = self.policy.select_action(obs)  # (B, 10)
@@ -59,14 +60,20 @@ def _first_done(done: torch.Tensor) -> torch.Tensor:
     return idx.min(1).values.clamp(max=t - 1)
 
 
-def run_wave(env, policy, specs: list[EpisodeSpec], *, cameras: list[str], max_steps: int,
-             device: torch.device) -> tuple[list[dict], dict[int, dict[str, np.ndarray]]]:
+def run_wave(
+    env, policy, specs: list[EpisodeSpec], *, cameras: list[str], max_steps: int, device: torch.device
+) -> tuple[list[dict], dict[int, dict[str, np.ndarray]]]:
     """One wave: len(specs) == env.batch_size[0]. Returns episode rows and videos {row: {cam: frames}}."""
     b = env.batch_size[0]
     if len(specs) != b:
         raise ValueError(f"a wave needs {b} episode specs, got {len(specs)}")
-    reset = TensorDict({TASK_KEY: torch.tensor([s.task_index for s in specs]),
-                        SEED_KEY: torch.tensor([s.seed for s in specs])}, batch_size=[b])
+    reset = TensorDict(
+        {
+            TASK_KEY: torch.tensor([s.task_index for s in specs]),
+            SEED_KEY: torch.tensor([s.seed for s in specs]),
+        },
+        batch_size=[b],
+    )
     td = env.reset(reset)
     instructions = _strings(td.get("instruction")) if "instruction" in td.keys() else None
     tasks = _strings(td.get("task")) if "task" in td.keys() else [str(s.task_index) for s in specs]
@@ -74,9 +81,15 @@ def run_wave(env, policy, specs: list[EpisodeSpec], *, cameras: list[str], max_s
     stamps: list[float] = []
     t0 = time.perf_counter()
     actor = PolicyActor(policy, cameras, device)
-    traj = env.rollout(max_steps, actor, auto_reset=False, tensordict=td, break_when_all_done=True,
-                       break_when_any_done=False,
-                       callback=lambda *_: stamps.append(time.perf_counter()))  # (B, T)
+    traj = env.rollout(
+        max_steps,
+        actor,
+        auto_reset=False,
+        tensordict=td,
+        break_when_all_done=True,
+        break_when_any_done=False,
+        callback=lambda *_: stamps.append(time.perf_counter()),
+    )  # (B, T)
     t_end = time.perf_counter()
     done = traj["next", "done"].reshape(b, -1)  # (B, T)
     last = _first_done(done)  # (B,)
@@ -87,12 +100,17 @@ def run_wave(env, policy, specs: list[EpisodeSpec], *, cameras: list[str], max_s
         n = int(last[i]) + 1
         wall = (stamps[n - 1] if n - 1 < len(stamps) else t_end) - t0
         row = {
-            "split": s.split, "suite": s.suite, "task": tasks[i], "task_index": s.task_index,
-            "episode": s.episode, "seed": s.seed,
+            "split": s.split,
+            "suite": s.suite,
+            "task": tasks[i],
+            "task_index": s.task_index,
+            "episode": s.episode,
+            "seed": s.seed,
             "instruction": instructions[i] if instructions is not None else "",
             "score": float(score[i, n - 1]) if score is not None else float(success[i, n - 1]),
             "success": bool(success[i, n - 1]),
-            "length": n, "wall_s": round(wall, 4),
+            "length": n,
+            "wall_s": round(wall, 4),
         }
         rows.append(row)
         if s.video:

@@ -25,6 +25,7 @@ import torch
 
 from otter_exp import geometry
 from otter_exp.models.batch import as_strings, lookup
+from otter_exp.models.ensemble import TemporalEnsembler
 
 
 class Episode:
@@ -63,6 +64,19 @@ class ClosedLoop:
     """Mixin of ``OtterPolicy``'s closed-loop methods (see the policy's module docstring for the API)."""
 
     # ----------------------------------------------------------------- closed loop
+    def episode_state(self) -> tuple[Episode | None, TemporalEnsembler]:
+        """The closed-loop state (episode caches and ensembler), to be handed back to
+        ``set_episode_state``: one policy can then drive several batches of environments in turn
+        (e.g. two halves of the envs, one stepping its physics while the policy acts for the other)."""
+        return self._episode, self.ensembler
+
+    def set_episode_state(self, state: tuple[Episode | None, TemporalEnsembler] | None = None) -> None:
+        """Restore a state from ``episode_state``, or (None) start a fresh one with no episode yet."""
+        if state is None:
+            e = self.ensembler
+            state = (None, TemporalEnsembler(e.horizon, e.exec_horizon, e.mode, e.k))
+        self._episode, self.ensembler = state
+
     @torch.inference_mode()
     def reset(
         self,

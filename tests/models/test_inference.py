@@ -348,3 +348,28 @@ def test_steady_state_keeps_no_kv_copies_and_matches_after_a_partial_reset():
     inc = rollout(policy, obs, naive=False, reset_at=5)
     naive = rollout(policy, obs, naive="tokens", reset_at=5)
     torch.testing.assert_close(inc, naive, atol=1e-4, rtol=1e-4)
+
+
+def test_two_batches_in_turn_through_episode_states_equal_separate_runs():
+    policy = make()
+    obs_a, obs_b = episode_obs(7, seed=1), episode_obs(7, batch=2, seed=2)
+    alone_a = rollout(policy, obs_a, naive=False)
+    policy.set_episode_state(None)
+    policy.reset(INSTR[:2])
+    alone_b = torch.stack([policy.select_action(o) for o in obs_b])
+    policy.set_episode_state(None)
+    policy.reset(INSTR)
+    state_a = policy.episode_state()
+    policy.set_episode_state(None)
+    policy.reset(INSTR[:2])
+    state_b = policy.episode_state()
+    turns_a, turns_b = [], []
+    for oa, ob in zip(obs_a, obs_b):
+        policy.set_episode_state(state_a)
+        turns_a.append(policy.select_action(oa))
+        state_a = policy.episode_state()
+        policy.set_episode_state(state_b)
+        turns_b.append(policy.select_action(ob))
+        state_b = policy.episode_state()
+    assert torch.equal(torch.stack(turns_a), alone_a)
+    assert torch.equal(torch.stack(turns_b), alone_b)
