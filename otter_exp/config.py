@@ -114,6 +114,9 @@ class TrainConfig:
     # OTTER-OXE analog: first train on this data option (e.g. "pretrain"), then finetune on `data`.
     pretrain_data: Optional[str] = None
     pretrain_steps: Optional[int] = None  # default: the same number of steps as `steps`
+    # Episodes of the pretrain_data mixture, split over its entries in proportion (None: as the option
+    # says). The CPU budget sets it, so that OTTER-Pre's 1000-demo mixture fits 2 cores.
+    pretrain_episodes: Optional[int] = None
 
 
 @dataclass

@@ -247,6 +247,14 @@ def pretrain_data_config(cfg: DictConfig) -> DictConfig:
     raw.pop("defaults", None)
     data = OmegaConf.merge(OmegaConf.structured(DataConfig), raw)
     data.cameras = list(cfg.data.cameras)
+    total = cfg.train.get("pretrain_episodes")
+    if total is not None:
+        if total < len(data.mixture):
+            raise PipelineError(f"train.pretrain_episodes={total} is fewer than the {len(data.mixture)} "
+                                f"suites of data option {cfg.train.pretrain_data!r}")
+        full = sum(int(m.episodes) for m in data.mixture)
+        for m in data.mixture:
+            m.episodes = max(1, round(int(m.episodes) * total / full))
     return data
 
 

@@ -244,3 +244,15 @@ def test_load_policy_from_a_run_directory_acts(tiny_run):
     for cam in cfg.data.cameras:
         obs["pixels", cam] = torch.zeros(2, s, s, 3, dtype=torch.uint8)
     assert policy.act(obs).shape == (2, 10)
+
+
+def test_pretrain_episodes_scales_the_mixture_in_proportion(compose):
+    cfg = compose(["train.pretrain_data=all", "train.pretrain_episodes=100"])
+    full = pipeline.pretrain_data_config(compose(["train.pretrain_data=all", "train.pretrain_episodes=null"]))
+    data = pipeline.pretrain_data_config(cfg)
+    assert [m.suite for m in data.mixture] == [m.suite for m in full.mixture]
+    total = sum(m.episodes for m in full.mixture)
+    for m, f in zip(data.mixture, full.mixture):
+        assert m.episodes == max(1, round(f.episodes * 100 / total))
+    with pytest.raises(pipeline.PipelineError, match="fewer than"):
+        pipeline.pretrain_data_config(compose(["train.pretrain_data=all", "train.pretrain_episodes=1"]))

@@ -10,3 +10,4 @@ warmup_steps: 100
 cache_views: 2
 log_every: 50
 ckpt_every: 200
+pretrain_episodes: 200  # OTTER-Pre: 200 demos of the 1000-demo pretraining mixture at CPU scale
