@@ -16,10 +16,11 @@ this process, on the same weights, observations and kernels, for the embedded de
 ViT-B/32 (random weights; speed does not depend on the weights), at batch 1 and 8, with 2 cameras,
 for each context length T and torch thread count asked for.
 
-Columns: ms/step (median) and Hz of each path, the ratios, and a breakdown of our step measured on
-the same inputs: the image encoder alone (both cameras in one call computing the output the policy
-reads, as the policy does), the window recompute of the transformer alone, and the share of the step
-spent outside the image encoder.
+Columns: ms/step (median wall time) and Hz of each path, the ratios, our step's median CPU time and
+the naive/ours ratio of CPU times (steadier than wall time on a shared machine), and a breakdown of
+our step measured on the same inputs: the image encoder alone (both cameras in one call computing the
+output the policy reads, as the policy does), the window recompute of the transformer alone, and the
+share of the step spent outside the image encoder (from CPU times: 1 - encoder / step).
 """
 
 from __future__ import annotations
@@ -87,7 +88,8 @@ def bench(encoder_option: str, batch: int, context: int, seconds: float, window:
             for _ in range(t):  # fill the context window first: every path runs at full T
                 act()
             n = repeats_for(act, seconds)
-            out[name] = time_call(act, repeats=n, warmup=1)["median_ms"]
+            timed = time_call(act, repeats=n, warmup=1)
+            out[name], out[name + "_cpu"] = timed["median_ms"], timed["cpu_median_ms"]
             if name == "ours":  # the same policy state, for the breakdown
                 ep = policy._episode  # full: the recompute sees no padding
 
@@ -101,7 +103,8 @@ def bench(encoder_option: str, batch: int, context: int, seconds: float, window:
             enc.encode_image(pix, keys=(policy.frame_key,))
 
         n = repeats_for(encode, seconds)
-        out["image_enc"] = time_call(encode, repeats=n, warmup=1)["median_ms"]
+        timed = time_call(encode, repeats=n, warmup=1)
+        out["image_enc"], out["image_enc_cpu"] = timed["median_ms"], timed["cpu_median_ms"]
     return out
 
 
@@ -114,15 +117,17 @@ def row(encoder: str, batch: int, context: int, threads: int, r: dict) -> dict:
         "threads": threads,
         "ours ms": f"{ours:.2f}",
         "ours Hz": f"{1e3 / ours:.0f}",
+        "ours cpu ms": f"{r['ours_cpu']:.2f}",
         "naive ms": f"{r['naive']:.2f}",
         "x naive": f"{r['naive'] / ours:.2f}",
+        "x naive cpu": f"{r['naive_cpu'] / r['ours_cpu']:.2f}",
         "naive-feat ms": f"{r['naive_features']:.2f}",
         "x feat": f"{r['naive_features'] / ours:.2f}",
         "naive-window ms": f"{r['naive_window']:.1f}" if "naive_window" in r else "-",
         "x window": f"{r['naive_window'] / ours:.1f}" if "naive_window" in r else "-",
         "image enc ms": f"{r['image_enc']:.2f}",
         "transformer ms": f"{r['transformer']:.2f}",
-        "outside enc": f"{max(0.0, 1 - r['image_enc'] / ours):.0%}",
+        "outside enc": f"{max(0.0, 1 - r['image_enc_cpu'] / r['ours_cpu']):.0%}",
     }
     return out
 

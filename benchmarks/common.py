@@ -30,15 +30,24 @@ def compose(overrides: list[str]):
 
 
 def time_call(fn: Callable[[], object], repeats: int, warmup: int = 3) -> dict:
-    """Median and mean wall time of fn() in milliseconds."""
+    """Median and mean wall time of fn() in milliseconds, and the median CPU time of this thread
+    (``cpu_median_ms``): on a shared machine wall time includes the time other jobs held the core,
+    CPU time does not (it still includes their cache and memory-bandwidth contention)."""
     for _ in range(warmup):
         fn()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         fn()
         times.append((time.perf_counter() - t0) * 1e3)
-    return {"median_ms": statistics.median(times), "mean_ms": statistics.fmean(times), "n": repeats}
+        cpu.append((time.thread_time() - c0) * 1e3)
+    return {
+        "median_ms": statistics.median(times),
+        "mean_ms": statistics.fmean(times),
+        "cpu_median_ms": statistics.median(cpu),
+        "n": repeats,
+    }
 
 
 def peak_rss_mb() -> float:
