@@ -79,6 +79,9 @@ class DataConfig:
     include_unseen: bool = False  # robot-unseen attributes stay out unless this says otherwise
     embodiment: str = "default"
     max_steps: Optional[int] = None  # demo time limit; None: tasks.max_steps (data.collect.demo_max_steps)
+    # Object distractors per demo scene, (lo, hi); None: each task's own range (2-3). [0, 0] gives scenes
+    # with the target and the containers only: visual grounding made trivial, a diagnostic setting.
+    distractors: Optional[list[int]] = None
 
 
 @dataclass

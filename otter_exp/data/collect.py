@@ -127,6 +127,12 @@ def key_fields(data_cfg: Any, image_size: int, cameras: list[str], max_steps: in
         "env_version": env_version(),
         "tasks_version": tasks_version(mixture),
     }
+    distractors = cfg_get(data_cfg, "distractors", None)
+    if distractors is not None:  # only when set, so that the keys of existing datasets stay the same
+        lo, hi = (int(d) for d in distractors)
+        if not 0 <= lo <= hi:
+            raise ValueError(f"data.distractors must be [lo, hi] with 0 <= lo <= hi, got {list(distractors)}")
+        fields["distractors"] = [lo, hi]
     fields["key"] = _hash(fields)
     return fields
 
@@ -208,11 +214,11 @@ def rollout_expert(env, task_index: int, seed: int) -> Attempt:
 
 
 def _make_env(suite: str, *, seed: int, image_size: int, cameras: list[str], max_steps: int,
-              embodiment: str | None):
+              embodiment: str | None, distractors: tuple[int, int] | None = None):
     from otter_exp.envs.episode import TabletopTaskEnv
 
     return TabletopTaskEnv(suite, seed=seed, image_size=image_size, cameras=tuple(cameras),
-                           max_steps=max_steps, embodiment=embodiment)
+                           max_steps=max_steps, embodiment=embodiment, distractors=distractors)
 
 
 EnvFactory = Callable[..., Any]
@@ -280,8 +286,9 @@ class _EnvCache:
         if suite != self.suite:
             self.close()
             f = self.fields
+            extra = {"distractors": tuple(f["distractors"])} if "distractors" in f else {}
             self.env = self.factory(suite, seed=f["seed"], image_size=f["image_size"], cameras=f["cameras"],
-                                    max_steps=f["max_steps"], embodiment=self.override)
+                                    max_steps=f["max_steps"], embodiment=self.override, **extra)
             self.suite = suite
         return self.env
 

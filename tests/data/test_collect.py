@@ -315,3 +315,30 @@ def test_workers_give_the_same_dataset(tmp_path):
         C.collect(cfg, out=tmp_path / "bad", env_factory=fake_factory(fail_every=1), progress=False,
                   workers=2, mp_start="fork", max_attempts=2, **KW)
     assert not (tmp_path / "bad").exists() and not list(tmp_path.glob(".staging-*"))
+
+
+def test_distractors_enter_the_key_only_when_set_and_reach_the_env(tmp_path):
+    k = C.dataset_key(_cfg(), **KW)
+    fields = C.key_fields(_cfg(), **KW)
+    assert "distractors" not in fields  # keys of datasets collected before the option stay the same
+    k0 = C.dataset_key(_cfg(distractors=[0, 0]), **KW)
+    assert k0 != k and k0 != C.dataset_key(_cfg(distractors=[0, 1]), **KW)
+    with pytest.raises(ValueError, match="distractors"):
+        C.dataset_key(_cfg(distractors=[2, 1]), **KW)
+    seen = []
+
+    def factory(suite, **kw):
+        seen.append(kw.get("distractors"))
+        return FakeEnv(suite, **{k_: v for k_, v in kw.items() if k_ != "distractors"})
+
+    C.collect(_cfg(episodes=2, distractors=[0, 0]), out=tmp_path / "d", progress=False, env_factory=factory,
+              workers=1, **KW)
+    assert seen and all(d == (0, 0) for d in seen)
+
+
+def test_real_env_scene_without_object_distractors():
+    from otter_exp.envs.episode import TabletopTaskEnv
+
+    env = TabletopTaskEnv("pnp_train", max_steps=120, render=False, distractors=(0, 0))
+    env.reset(task_index=0, episode_seed=3)
+    assert len(env.layout.objects) == 1  # the target alone (containers are not objects)
