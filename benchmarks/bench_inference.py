@@ -19,22 +19,25 @@ for each context length T and torch thread count asked for.
 Columns: ms/step (median wall time) and Hz of each path, the ratios, our step's median CPU time and
 the naive/ours ratio of CPU times (steadier than wall time on a shared machine), and a breakdown of
 our step measured on the same inputs: the image encoder alone (both cameras in one call computing the
-output the policy reads, as the policy does), the window recompute of the transformer alone, and the
-share of the step spent outside the image encoder (from CPU times: 1 - encoder / step).
+output the policy reads, as the policy does), the window recompute of the transformer alone, "rest":
+our whole step given the frames' features instead of pixels (everything but the image encoder,
+measured directly), and the share of the step spent outside the image encoder, rest / ours (CPU).
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 import torch
 
-from benchmarks.common import compose, load, machine, table, time_call
+from benchmarks.common import compose, load, machine, table
 from otter_exp.models.encoders import build_encoder
 from otter_exp.models.policy import OtterPolicy
 
 INSTRUCTION = "put the red cube in the black bowl"
+BLOCK = 5  # consecutive calls per path in the interleaved timing
 
 
 def build(encoder_option: str, context: int | None = None):
@@ -61,50 +64,65 @@ def observation(cfg, batch: int, gen: torch.Generator) -> dict:
     return obs
 
 
-def repeats_for(fn, seconds: float, lo: int = 3, hi: int = 40) -> int:
-    """How many timed calls fit in ``seconds``, judged from one call (slow paths get fewer)."""
-    t0 = time.perf_counter()
-    fn()
-    one = time.perf_counter() - t0
-    return max(lo, min(hi, int(seconds / max(one, 1e-6))))
-
-
 def bench(encoder_option: str, batch: int, context: int, seconds: float, window: bool) -> dict:
+    """All paths measured interleaved, in blocks of ``BLOCK`` consecutive calls per path (the order
+    rotating), so that load changes during the run hit every path alike while each block runs with
+    warm caches as a policy alone in its loop does (the first call of each block is not counted).
+    Each path keeps its own closed-loop state (``episode_state``), filled to a full, sliding window
+    before timing."""
     cfg, enc, policy = build(encoder_option, context)
     t = cfg.policy.context
     gen = torch.Generator().manual_seed(0)
     frames = [observation(cfg, batch, gen) for _ in range(8)]
-    out = {}
-    paths = [("ours", False), ("naive", "tokens"), ("naive_features", "features")]
-    paths += [("naive_window", "frames")] if window else []
     with torch.inference_mode():
-        for name, naive in paths:
-            policy.reset([INSTRUCTION] * batch, naive=naive)
-            step = iter(range(10**9))
+        feats = []  # the frames' features, as a feature cache would give them
+        for o in frames:
+            f = policy._encode_pixels({c: o[("pixels", c)] for c in policy.cameras}, 1)
+            feats.append({(policy.frame_key, c): f[c] for c in policy.cameras} | {"proprio": o["proprio"]})
+    paths = [("ours", False, frames), ("rest", False, feats), ("naive", "tokens", frames)]
+    paths += [("naive_features", "features", frames)]
+    paths += [("naive_window", "frames", frames)] if window else []
+    states, calls = {}, {}
+    for name, naive, inputs in paths:
+        policy.set_episode_state(None)
+        policy.reset([INSTRUCTION] * batch, naive=naive)
+        for i in range(t + 1):  # fill the context window first: every path runs at full T
+            policy.select_action(inputs[i % len(inputs)])
+        states[name] = policy.episode_state()
 
-            def act(step=step):
-                policy.select_action(frames[next(step) % len(frames)])
+        step = iter(range(10**9))
 
-            for _ in range(t):  # fill the context window first: every path runs at full T
-                act()
-            n = repeats_for(act, seconds)
-            timed = time_call(act, repeats=n, warmup=1)
-            out[name], out[name + "_cpu"] = timed["median_ms"], timed["cpu_median_ms"]
-            if name == "ours":  # the same policy state, for the breakdown
-                ep = policy._episode  # full: the recompute sees no padding
+        def call(name=name, inputs=inputs, step=step):
+            policy.set_episode_state(states[name])
+            policy.select_action(inputs[next(step) % len(inputs)])
+            states[name] = policy.episode_state()
 
-                def window(ep=ep):
-                    policy.transformer(ep.tokens, None, only=ep.n - 1)
-
-                out["transformer"] = time_call(window, repeats=n, warmup=1)["median_ms"]
-        pix = torch.cat([frames[0][("pixels", c)] for c in policy.cameras])  # (C * B, S, S, 3)
-
-        def encode():
-            enc.encode_image(pix, keys=(policy.frame_key,))
-
-        n = repeats_for(encode, seconds)
-        timed = time_call(encode, repeats=n, warmup=1)
-        out["image_enc"], out["image_enc_cpu"] = timed["median_ms"], timed["cpu_median_ms"]
+        calls[name] = call
+    ep = states["ours"][0]  # full: the recompute sees no padding
+    pix = torch.cat([frames[0][("pixels", c)] for c in policy.cameras])  # (C * B, S, S, 3)
+    with torch.inference_mode():
+        calls["transformer"] = lambda: policy.transformer(ep.tokens, None, only=ep.n - 1)
+        calls["image_enc"] = lambda: enc.encode_image(pix, keys=(policy.frame_key,))
+        one = 0.0
+        for fn in calls.values():  # one warm-up call each, timed, sizes the run
+            t0 = time.perf_counter()
+            fn()
+            one += time.perf_counter() - t0
+        n = max(2, min(10, int(seconds * len(calls) / max(one * BLOCK, 1e-6))))  # blocks per path
+        wall = {k: [] for k in calls}
+        cpu = {k: [] for k in calls}
+        names = list(calls)
+        for i in range(n):
+            for k in names[i % len(names) :] + names[: i % len(names)]:
+                for j in range(BLOCK):
+                    c0, t0 = time.thread_time(), time.perf_counter()
+                    calls[k]()
+                    if j:
+                        wall[k].append((time.perf_counter() - t0) * 1e3)
+                        cpu[k].append((time.thread_time() - c0) * 1e3)
+    out = {}
+    for k in calls:
+        out[k], out[k + "_cpu"] = statistics.median(wall[k]), statistics.median(cpu[k])
     return out
 
 
@@ -127,7 +145,8 @@ def row(encoder: str, batch: int, context: int, threads: int, r: dict) -> dict:
         "x window": f"{r['naive_window'] / ours:.1f}" if "naive_window" in r else "-",
         "image enc ms": f"{r['image_enc']:.2f}",
         "transformer ms": f"{r['transformer']:.2f}",
-        "outside enc": f"{max(0.0, 1 - r['image_enc_cpu'] / r['ours_cpu']):.0%}",
+        "rest ms": f"{r['rest']:.2f}",
+        "outside enc": f"{r['rest_cpu'] / r['ours_cpu']:.0%}",
     }
     return out
 

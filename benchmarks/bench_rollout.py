@@ -101,6 +101,11 @@ def _step_envs(envs: list, actions) -> list[dict]:
     return [e.step(a).obs for e, a in zip(envs, actions)]
 
 
+def _close_envs(envs: list) -> None:
+    for e in envs:
+        e.close()
+
+
 def _batch_obs(obs: list[dict], cams) -> dict:
     out = {("pixels", c): torch.from_numpy(np.stack([o["pixels"][c] for o in obs])) for c in cams}
     out["proprio"] = torch.from_numpy(np.stack([o["proprio"] for o in obs])).float()
@@ -144,9 +149,12 @@ def split_rate(cfg, suite: str, n: int, steps: int, halves: bool) -> tuple[float
         if not isinstance(p, list):
             p.result()
     dt = time.perf_counter() - t0
-    for pool in pools:
+    for pool, envs in zip(pools, groups):  # GL contexts are closed by the thread that made them
         if pool:
+            pool.submit(_close_envs, envs).result()
             pool.shutdown()
+        else:
+            _close_envs(envs)
     return n * steps / dt, in_policy / dt
 
 
