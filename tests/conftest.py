@@ -18,20 +18,35 @@ torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
+# The app on its smallest config: real world and model, random encoder weights.
+TINY = ["data=tiny", "train=tiny", "eval=tiny", "tasks=tiny", "encoder.pretrained=none", "device=cpu"]
 
 
-@pytest.fixture
-def compose():
-    """compose(overrides) -> DictConfig of conf/config.yaml with the schemas registered."""
+def compose_config(overrides=(), return_hydra_config=False):
+    """overrides -> DictConfig of conf/config.yaml with the schemas registered, composed as the app does."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
     from otter_exp.config import register_configs
 
     register_configs()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return hydra_compose("config", overrides=list(overrides), return_hydra_config=return_hydra_config)
 
-    def _compose(overrides=(), return_hydra_config=False):
-        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-            return hydra_compose("config", overrides=list(overrides), return_hydra_config=return_hydra_config)
 
-    return _compose
+@pytest.fixture
+def compose():
+    """compose(overrides) -> DictConfig (see ``compose_config``)."""
+    return compose_config
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """One full tiny run (collect, cache, train, eval), made once per session; its data root is shared
+    by the tests that need a trained run (pipeline, analysis)."""
+    from otter_exp import pipeline
+
+    root = tmp_path_factory.mktemp("pipe")
+    cfg = compose_config([*TINY, f"out_dir={root / 'run'}", f"data_root={root / 'data'}"])
+    result = pipeline.run(cfg)
+    return root, cfg, result

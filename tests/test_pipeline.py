@@ -13,32 +13,11 @@ import torch
 
 from otter_exp import pipeline
 from otter_exp.rundir import RunDirError
-from tests.conftest import CONF
+from tests.conftest import CONF, TINY
+from tests.conftest import compose_config as compose
 
-TINY = ["data=tiny", "train=tiny", "eval=tiny", "tasks=tiny", "encoder.pretrained=none", "device=cpu"]
 EPISODE_COLUMNS = ["split", "suite", "task", "task_index", "episode", "seed", "instruction", "score",
                    "success", "length", "wall_s"]
-
-
-def compose(overrides):
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
-    from otter_exp.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return hydra_compose("config", overrides=list(overrides))
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    """One full tiny run (collect, cache, train, eval); its data root is shared by the other tests."""
-    root = tmp_path_factory.mktemp("pipe")
-    torch.set_num_threads(1)
-    cfg = compose([*TINY, f"out_dir={root / 'run'}", f"data_root={root / 'data'}"])
-    result = pipeline.run(cfg)
-    return root, cfg, result
 
 
 def _files(d: Path) -> dict[str, bytes]:
