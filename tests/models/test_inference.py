@@ -59,7 +59,8 @@ def rollout(policy, obs, naive, reset_at=None):
 
 
 @pytest.mark.parametrize(
-    "ablation, ensemble", [("none", "exp"), ("none", "none"), ("dfp", "uniform"), ("no_fl", "exp")]
+    "ablation, ensemble",
+    [("none", "exp"), ("none", "none"), ("dfp", "uniform"), ("no_fl", "exp"), ("dfp_cls", "exp")],
 )
 def test_incremental_actions_equal_the_naive_path(ablation, ensemble):
     policy = make(ablation, ensemble=ensemble, exec_horizon=2)
