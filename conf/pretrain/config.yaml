@@ -13,7 +13,10 @@ corpus:
   image_size: 96
 
 train:
-  p_single: 0.55  # share of single-object captions (multi-positive)
+  p_single: 0.7  # share of single-object captions (multi-positive)
+  p_focus: 0.75  # share of those naming the object the twin changed (its hard negative is in the batch)
+  level_p: [0.55, 0.25, 0.05, 0.15]  # single-object levels: color+shape, shape, color, size+color+shape
+  p_crop: 0.3  # share of twin pairs zoomed on one object (40-72 px square resized to 96 px)
   threads: 1  # one thread: with the 2 cores shared, 2 OpenMP threads ran 5x slower
   seed: 0
   log_every: 20

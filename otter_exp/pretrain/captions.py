@@ -54,10 +54,16 @@ def describe(obj: dict, level: str) -> tuple[str, dict]:
     return f"{obj['color']} {obj['shape']}", {"kind": "object", "color": obj["color"], "shape": obj["shape"]}
 
 
-def single_caption(scene: dict, target: int, rng: np.random.Generator) -> tuple[str, dict]:
+LEVELS = ("color_shape", "shape", "color", "full")
+LEVEL_P = (0.6, 0.17, 0.08, 0.15)  # how often single-object captions name each detail level
+
+
+def single_caption(
+    scene: dict, target: int, rng: np.random.Generator, level_p: tuple[float, ...] = LEVEL_P
+) -> tuple[str, dict]:
     """A phrase naming one object; mostly color + shape, sometimes shape, color or size alone."""
     obj = scene["objects"][target]
-    level = rng.choice(["color_shape", "shape", "color", "full"], p=[0.6, 0.17, 0.08, 0.15])
+    level = rng.choice(LEVELS, p=np.asarray(level_p) / np.sum(level_p))
     d, filt = describe(obj, level)
     if level == "color":
         text = str(rng.choice(COLOR_ONLY_TEMPLATES)).format(c=d)
@@ -121,10 +127,15 @@ def container_caption(scene: dict, vis: list[int], rng: np.random.Generator) -> 
 
 
 def sample_caption(
-    scene: dict, rng: np.random.Generator, focus: int = -1, p_single: float = 0.55
+    scene: dict,
+    rng: np.random.Generator,
+    focus: int = -1,
+    p_single: float = 0.55,
+    p_focus: float = 0.5,
+    level_p: tuple[float, ...] = LEVEL_P,
 ) -> tuple[str, dict]:
     """One caption for a scene record. ``focus`` (an object index, e.g. the one a hard-negative twin
-    changed) is named by half of the single-object captions."""
+    changed) is named by a share ``p_focus`` of the single-object captions."""
     vis = visible_objects(scene)
     if not vis:
         out = container_caption(scene, vis, rng)
@@ -134,8 +145,8 @@ def sample_caption(
         return text, {"filters": [{"kind": "empty"}], "relation": None, "target": -1}
     u = rng.random()
     if u < p_single:
-        target = focus if focus in vis and rng.random() < 0.5 else int(rng.choice(vis))
-        return single_caption(scene, target, rng)
+        target = focus if focus in vis and rng.random() < p_focus else int(rng.choice(vis))
+        return single_caption(scene, target, rng, level_p)
     u = (u - p_single) / (1 - p_single)
     out = None
     if u < 0.45:
@@ -144,7 +155,7 @@ def sample_caption(
         out = relation_caption(scene, vis, rng)
     elif u >= 0.8:
         out = container_caption(scene, vis, rng)
-    return out if out else single_caption(scene, int(rng.choice(vis)), rng)
+    return out if out else single_caption(scene, int(rng.choice(vis)), rng, level_p)
 
 
 def _fits(entity: dict, filt: dict) -> bool:

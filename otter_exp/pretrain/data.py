@@ -3,6 +3,13 @@
 Why batches of twin pairs: both renders of a pair land in the same batch, so a caption naming the
 object that differs between them has a hard negative right next to its positive. Captions are
 sampled afresh each time an image is drawn, so every epoch sees new phrasings.
+
+Why object crops (``p_crop``): in most views an object spans about one patch, too few pixels per
+patch for shape to be learned. A share of the groups is zoomed on one object (a square of
+``crop_px`` pixels around it, resized back to the model's size; the twin gets the same box), so the
+same objects are also seen spanning several patches. The crop's scene record is recomputed from the
+segmentation (visible pixels and centroids in the crop); containers and the drawer, which the
+segmentation does not cover, are dropped from cropped records.
 """
 
 from __future__ import annotations
@@ -11,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
-from otter_exp.pretrain.captions import positive_matrix, sample_caption
+from otter_exp.pretrain.captions import LEVEL_P, MIN_PX, positive_matrix, sample_caption
 from otter_exp.pretrain.corpus import load_records
 
 
@@ -45,10 +53,22 @@ class Corpus:
 class BatchSampler:
     """Endless batches; groups (a scene and its twin) are drawn without replacement per epoch."""
 
-    def __init__(self, corpus: Corpus, batch_size: int, seed: int = 0, p_single: float = 0.55):
+    def __init__(
+        self,
+        corpus: Corpus,
+        batch_size: int,
+        seed: int = 0,
+        p_single: float = 0.55,
+        p_crop: float = 0.0,
+        crop_px: tuple[int, int] = (40, 72),
+        p_focus: float = 0.5,
+        level_p: tuple[float, ...] = LEVEL_P,
+    ):
         if batch_size < 2 or batch_size % 2:
             raise ValueError(f"batch_size={batch_size} must be even and >= 2")
         self.corpus, self.batch_size, self.p_single = corpus, batch_size, p_single
+        self.p_crop, self.crop_px = p_crop, crop_px
+        self.p_focus, self.level_p = p_focus, tuple(level_p)
         self.rng = np.random.default_rng(seed)
         groups: dict[int, list[int]] = {}
         for r in corpus.records:
@@ -68,15 +88,61 @@ class BatchSampler:
             n += len(out[-1])
         return out
 
+    def _crop_box(self, rec: dict) -> tuple[int, int, int] | None:
+        """(top, left, side) of a square around one visible object (the twin's changed one half of
+        the time), or None when nothing is visible enough to zoom on."""
+        vis = [k for k, o in enumerate(rec["objects"]) if o["px"] >= 4 * MIN_PX]
+        if not vis:
+            return None
+        focus = rec.get("changed", -1)
+        k = focus if focus in vis and self.rng.random() < 0.5 else int(self.rng.choice(vis))
+        o, size = rec["objects"][k], self.corpus.image_size
+        side = int(self.rng.integers(self.crop_px[0], self.crop_px[1] + 1))
+        jitter = self.rng.uniform(-0.25, 0.25, size=2) * side
+        top = int(np.clip(round(o["cy"] + jitter[1] - side / 2), 0, size - side))
+        left = int(np.clip(round(o["cx"] + jitter[0] - side / 2), 0, size - side))
+        return top, left, side
+
+    @staticmethod
+    def _crop(image: np.ndarray, seg: np.ndarray, rec: dict, box: tuple[int, int, int]):
+        """Zoom an image (H, W, 3), its seg (H, W) and record onto ``box``, back to H x W."""
+        top, left, side = box
+        size = image.shape[0]
+        img = torch.from_numpy(np.ascontiguousarray(image[top : top + side, left : left + side]))
+        img = F.interpolate(img.permute(2, 0, 1)[None].float(), size=(size, size), mode="bilinear")
+        img = img[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()  # (H, W, 3)
+        rows = (np.arange(size) * side // size) + top
+        cols = (np.arange(size) * side // size) + left
+        sg = seg[np.ix_(rows, cols)]  # nearest, (H, W)
+        objs = []
+        for k, o in enumerate(rec["objects"]):
+            ys, xs = np.nonzero(sg == k)
+            cx, cy = (float(xs.mean()), float(ys.mean())) if len(xs) else (-1.0, -1.0)
+            objs.append({**o, "px": len(xs), "cx": cx, "cy": cy})
+        new = {k: v for k, v in rec.items() if k != "_keys"}
+        new.update(objects=objs, containers=[], drawer=None, crop=[top, left, side])
+        return img, new
+
     def sample(self) -> dict:
         """{"images": uint8 (B, H, W, 3), "captions": list[str], "positive": bool (B, B), "index"}."""
-        idx = np.array([i for g in self._next_groups() for i in g])
+        groups = self._next_groups()
+        idx = np.array([i for g in groups for i in g])
         recs = [self.corpus.records[i] for i in idx]
-        caps = [sample_caption(r, self.rng, r.get("changed", -1), self.p_single) for r in recs]
-        pos = positive_matrix(recs, [q for _, q in caps], own=list(range(len(idx))))
         order = np.argsort(idx)  # memmap reads in increasing order
         images = np.empty((len(idx), *self.corpus.images.shape[1:]), dtype=np.uint8)
         images[order] = self.corpus.images[idx[order]]
+        if self.p_crop > 0:
+            a = 0
+            for g in groups:
+                box = self._crop_box(recs[a]) if self.rng.random() < self.p_crop else None
+                for j in range(a, a + len(g)) if box else ():
+                    images[j], recs[j] = self._crop(images[j], self.corpus.seg[idx[j]], recs[j], box)
+                a += len(g)
+        caps = [
+            sample_caption(r, self.rng, r.get("changed", -1), self.p_single, self.p_focus, self.level_p)
+            for r in recs
+        ]
+        pos = positive_matrix(recs, [q for _, q in caps], own=list(range(len(idx))))
         return {
             "images": torch.from_numpy(images),
             "captions": [t for t, _ in caps],

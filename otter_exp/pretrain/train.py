@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 
 from otter_exp.models.embedded import WordTokenizer, create_embedded
+from otter_exp.pretrain.captions import LEVEL_P
 from otter_exp.pretrain.data import BatchSampler, Corpus
 from otter_exp.pretrain.loss import multi_positive_loss
 from otter_exp.pretrain.readout import preprocess
@@ -35,6 +36,9 @@ class TrainSettings:
     warmup_steps: int = 100
     grad_clip: float = 1.0
     p_single: float = 0.55  # share of single-object captions
+    p_crop: float = 0.0  # share of twin groups zoomed on one object (data.BatchSampler)
+    p_focus: float = 0.5  # share of single-object captions naming the object a twin changed
+    level_p: tuple = LEVEL_P  # single-object caption levels: color+shape, shape, color, size+color+shape
     max_minutes: float | None = None
     threads: int = 2
     seed: int = 0
@@ -106,7 +110,15 @@ def train(
         raise ValueError(f"corpus images are {corpus.image_size} px but {s.model} takes {size} px")
     model.train()
     opt = torch.optim.AdamW(param_groups(model, s.weight_decay), lr=s.lr, betas=(0.9, 0.98), eps=1e-6)
-    sampler = BatchSampler(corpus, s.batch_size, seed=s.seed, p_single=s.p_single)
+    sampler = BatchSampler(
+        corpus,
+        s.batch_size,
+        seed=s.seed,
+        p_single=s.p_single,
+        p_crop=s.p_crop,
+        p_focus=s.p_focus,
+        level_p=tuple(s.level_p),
+    )
     max_scale = math.log(100.0)
     rows, t0, seen = [], time.time(), 0
     writer, fh = None, None

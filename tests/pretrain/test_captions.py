@@ -68,3 +68,17 @@ def test_empty_view_caption_is_not_true_of_every_image():
     text, q = sample_caption(empty, np.random.default_rng(0))
     assert "table" in text
     assert positive_matrix([empty, full], [q]).tolist() == [[True], [False]]
+
+
+def test_focus_and_level_knobs_steer_single_object_captions():
+    scene = {
+        "objects": [
+            {"color": "red", "shape": "cube", "size": "small", "px": 50, "cx": 10.0, "cy": 5.0},
+            {"color": "blue", "shape": "sphere", "size": "large", "px": 50, "cx": 60.0, "cy": 5.0},
+        ],
+        "containers": [],
+        "drawer": None,
+    }
+    rng = np.random.default_rng(2)
+    caps = [sample_caption(scene, rng, 1, p_single=1.0, p_focus=1.0, level_p=(0, 1, 0, 0)) for _ in range(30)]
+    assert all(q["target"] == 1 and q["filters"] == [{"kind": "object", "shape": "sphere"}] for _, q in caps)

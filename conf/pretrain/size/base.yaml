@@ -1,4 +1,5 @@
-# Not trained in the shipping session for lack of CPU time; reproducible with size=base.
+# Not trained in the shipping sessions for lack of CPU time; reproducible with size=base
+# (patch 8, width 192, 6 layers: about 4x the small model's FLOPs per image).
 name: base
 model: otter-emb-base
 steps: 3000

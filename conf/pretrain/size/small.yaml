@@ -1,8 +1,8 @@
 # The project's default embedded encoder (conf/encoder/emb_small.yaml).
 name: small
 model: otter-emb-small
-steps: 3000  # upper bound; max_minutes ends the (clock-scheduled) cosine first on 2 shared cores
+steps: 4000  # upper bound; max_minutes ends the (clock-scheduled) cosine first on 2 shared cores
 batch_size: 128
 lr: 1.0e-3
 weight_decay: 0.1
-max_minutes: 40
+max_minutes: 60
