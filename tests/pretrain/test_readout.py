@@ -20,7 +20,7 @@ def test_out_readout_is_open_clips_token_output(clip):
         clip.visual.output_tokens = False
     ref = torch.nn.functional.normalize(tokens @ clip.visual.proj, dim=-1)
     got = patch_features(clip, x, "out")
-    assert got.shape == (2, 64, 64)
+    assert got.shape == (2, 144, 64)  # 12 x 12 patches of 8 px, embed dim 64
     assert torch.allclose(got, ref, atol=1e-5)
 
 
