@@ -51,6 +51,10 @@ def test_paper_sizes(compose):
     assert cfg.encoder.model == "ViT-L-14" and cfg.policy.n_layers == 8 and cfg.policy.mlp_dim == 768
     base = compose(["policy=base"]).policy
     assert (base.n_layers, base.n_heads, base.mlp_dim) == (4, 8, 512)
+    paper = compose(["scale=paper", "policy=base"]).policy
+    cpu = compose(["policy=base"]).policy  # scale=cpu, the default: pooled widths halved, layers kept
+    assert (paper.vision_pool_width, paper.text_pool_width, paper.proprio_width) == (64, 32, 64)
+    assert (cpu.vision_pool_width, cpu.text_pool_width, cpu.proprio_width) == (32, 16, 32)
 
 
 def test_ablation_switches(compose):

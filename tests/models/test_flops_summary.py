@@ -37,8 +37,8 @@ def test_embedded_and_scratch_counts_need_no_weights():
 
 
 def test_summary_prints_the_paper_count(compose):
-    text = format_summary(compose(["encoder=vitl14", "encoder.pretrained=none", "policy=base"]))
+    text = format_summary(compose(["scale=paper", "encoder.pretrained=none", "policy=base"]))
     assert text.splitlines()[-1] == "trainable_params=11790522"
     assert "10,842,240" in text and "693,248" in text and "169,728" in text
-    large = format_summary(compose(["encoder=vitl14", "policy=large"]))
+    large = format_summary(compose(["scale=paper", "encoder.pretrained=none", "policy=large"]))
     assert large.splitlines()[-1] == "trainable_params=25516986"
