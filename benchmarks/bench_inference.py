@@ -77,7 +77,7 @@ def bench(encoder_option: str, batch: int, context: int, seconds: float, window:
     with torch.inference_mode():
         feats = []  # the frames' features, as a feature cache would give them
         for o in frames:
-            f = policy._encode_pixels({c: o[("pixels", c)] for c in policy.cameras}, 1)
+            f = policy._encode_frames({c: o[("pixels", c)] for c in policy.cameras}, 1)
             feats.append({(policy.frame_key, c): f[c] for c in policy.cameras} | {"proprio": o["proprio"]})
     paths = [("ours", False, frames), ("rest", False, feats), ("naive", "tokens", frames)]
     paths += [("naive_features", "features", frames)]

@@ -224,7 +224,7 @@ class ClosedLoop:
     def _incremental_observe(self, obs: Any, ee: torch.Tensor) -> None:
         ep = self._episode
         text = self._episode_text(obs)
-        frames = {c: f[:, None] for c, f in self._step_frames(obs).items()}  # (B, 1, ...)
+        frames = {c: f[:, None] for c, f in self._frames(obs, 1).items()}  # (B, 1, ...)
         token = self._tokens(frames, text, ep.text_token, ee[:, None])[:, 0]  # (B, W)
         t = self.context
         if ep.tokens is None:
@@ -255,41 +255,6 @@ class ClosedLoop:
             else:  # a full row slides at its next step, which invalidates every cached position
                 ep.cache_len = torch.full_like(ep.n, -1)
         return ep.latest
-
-    def _step_frames(self, obs: Any) -> dict[str, torch.Tensor]:
-        """cam -> features (B, N, D) or (B, D) of one step: cached features as given, raw frames of all
-        same-sized cameras through one encoder call that computes only the output the policy reads
-        (``self._frames(obs, 1)`` with less encoder work and the same values)."""
-        out, raw = {}, {}
-        trainable = self.encoder is not None and self.encoder.vision_trainable
-        for cam in self.cameras:
-            feat = None if trainable else lookup(obs, (self.frame_key, cam))
-            if feat is not None:
-                out[cam] = feat.float()
-                continue
-            pix = lookup(obs, ("pixels", cam))
-            if pix is None:
-                raise KeyError(f"camera {cam!r}: obs must carry ('{self.frame_key}', cam) or ('pixels', cam)")
-            raw[cam] = pix
-        if raw:
-            out.update(self._encode_pixels(raw, 1))
-        return {cam: out[cam] for cam in self.cameras}
-
-    def _encode_pixels(self, raw: dict[str, torch.Tensor], lead: int) -> dict[str, torch.Tensor]:
-        """cam -> pixels (*lead, H, W, 3) -> cam -> features, same-sized cameras in one encoder call
-        that computes the policy's output only (closed loop: no autograd)."""
-        if self.encoder is None:
-            raise ValueError(f"cameras {sorted(raw)}: raw pixels need an encoder")
-        out: dict[str, torch.Tensor] = {}
-        by_shape: dict[tuple, list[str]] = {}
-        for cam, pix in raw.items():
-            by_shape.setdefault((tuple(pix.shape), pix.dtype), []).append(cam)
-        for (shape, _), cams in by_shape.items():
-            flat = torch.cat([raw[c].flatten(0, lead - 1) for c in cams])  # (C * prod(lead), H, W, 3)
-            feat = self.encoder.encode_image(flat, keys=(self.frame_key,))[self.frame_key]
-            for cam, f in zip(cams, feat.chunk(len(cams))):
-                out[cam] = f.reshape(*shape[:lead], *f.shape[1:]).float()
-        return out
 
     def _naive_text(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
         """The instruction, re-encoded (naive paths; features given to reset() are taken as they are)."""

@@ -249,8 +249,8 @@ class OtterPolicy(ClosedLoop, nn.Module):
             by_shape.setdefault((tuple(pix.shape), pix.dtype), []).append(cam)
         for (shape, _), cams in by_shape.items():
             flat = torch.cat([raw[c].flatten(0, lead - 1) for c in cams])  # (C * prod(lead), H, W, 3)
-            with self._grad_ctx("vision"):
-                feat = self.encoder.encode_image(flat)[self.frame_key]
+            with self._grad_ctx("vision"):  # only the output the policy reads (less work, same values)
+                feat = self.encoder.encode_image(flat, keys=(self.frame_key,))[self.frame_key]
             for cam, f in zip(cams, feat.chunk(len(cams))):
                 out[cam] = f.reshape(*shape[:lead], *f.shape[1:]).float()
         return out
