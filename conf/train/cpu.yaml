@@ -1,5 +1,5 @@
 # CPU-sized budget for the default run (2 shared cores). With scale=cpu's narrow policy a step at batch
-# 64 takes ~0.15 s on one thread under load, so 2500 steps take ~6-7 min; collection (~2-3 min), the
+# 64 takes ~0.15-0.3 s on one thread under load, so 1500 steps take ~4-6 min; collection (~2-3 min), the
 # emb cache and evaluation share the rest of the 15 minutes.
 # Two deviations from the paper's recipe (Table 5), both measured here (docs/architecture.md):
 # - lr 1e-3 instead of 3e-4: within a CPU budget of a few thousand steps the policy underfits its own
@@ -7,10 +7,10 @@
 # - no image augmentation: random crops shift a static camera's view by up to ~10% of the image (several
 #   cm on the table) and a hue shift of 0.1 turns one catalog color into its neighbour, removing the
 #   position and color cues a 200-demo policy has to learn from (the narrow policy with augmentation:
-#   loss 0.138, 0/30; without: 0.124, 1/30, same 2500 steps). `train.augment=true` restores it.
+#   loss 0.138, 0/30; without: 0.124, 1/30, both 2500 steps). `train.augment=true` restores it.
 defaults: [{/schema/train@_here_: base}, _self_]
 name: cpu
-steps: 2500
+steps: 1500
 batch_size: 64
 lr: 1.0e-3
 warmup_steps: 100
