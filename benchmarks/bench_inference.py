@@ -32,7 +32,7 @@ import time
 
 import torch
 
-from benchmarks.common import compose, load, machine, table
+from benchmarks.common import compose, load, machine, run_grid
 from otter_exp.models.encoders import build_encoder
 from otter_exp.models.policy import OtterPolicy
 
@@ -162,18 +162,20 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = ap.parse_args(argv)
     default_threads = torch.get_num_threads()
     print(f"machine: {machine()}; {load()}")
-    rows = []
-    for th in map(int, args.threads.split(",")):
+    window = args.window_encoders.split(",")
+
+    def measure(th: int, e: str, t: int, b: int) -> dict:
         torch.set_num_threads(th or default_threads)
-        for e in args.encoders.split(","):
-            for t in map(int, args.contexts.split(",")):
-                for b in map(int, args.batches.split(",")):
-                    r = bench(e, b, t, args.seconds, e in args.window_encoders.split(","))
-                    rows.append(row(e, b, t, torch.get_num_threads(), r))
-                    print(table(rows[-1:], list(rows[-1])), flush=True)
-    print(f"\nall rows ({load()}):")
-    print(table(rows, list(rows[0])))
-    return rows
+        return row(e, b, t, torch.get_num_threads(), bench(e, b, t, args.seconds, e in window))
+
+    points = [
+        (th, e, t, b)
+        for th in map(int, args.threads.split(","))
+        for e in args.encoders.split(",")
+        for t in map(int, args.contexts.split(","))
+        for b in map(int, args.batches.split(","))
+    ]
+    return run_grid(measure, points)
 
 
 if __name__ == "__main__":

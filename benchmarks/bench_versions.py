@@ -27,7 +27,7 @@ from pathlib import Path
 import torch
 
 from benchmarks.bench_inference import INSTRUCTION, build, observation
-from benchmarks.common import REPO, load, machine, table
+from benchmarks.common import REPO, load, machine, run_grid
 
 
 def import_base(ref: str, into: Path):
@@ -101,16 +101,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     print(f"machine: {machine()}; {load()}; base {args.base}")
-    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         base_policy, base_encoders = import_base(args.base, Path(tmp))
-        for t in map(int, args.contexts.split(",")):
-            for b in map(int, args.batches.split(",")):
-                rows.append(compare(base_policy, base_encoders, args.encoder, t, b, args.repeats))
-                print(table(rows[-1:], list(rows[-1])), flush=True)
-    print(f"\nall rows ({load()}):")
-    print(table(rows, list(rows[0])))
-    return rows
+        contexts, batches = map(int, args.contexts.split(",")), list(map(int, args.batches.split(",")))
+        points = [(t, b) for t in contexts for b in batches]
+        return run_grid(
+            lambda t, b: compare(base_policy, base_encoders, args.encoder, t, b, args.repeats), points
+        )
 
 
 if __name__ == "__main__":

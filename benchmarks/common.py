@@ -97,3 +97,15 @@ def table(rows: list[dict], columns: list[str]) -> str:
     widths = [max(len(c), *(len(x[i]) for x in cells)) for i, c in enumerate(columns)]
     line = lambda xs: "  ".join(x.rjust(w) for x, w in zip(xs, widths))
     return "\n".join([line(columns), line(["-" * w for w in widths]), *map(line, cells)])
+
+
+def run_grid(measure: Callable[..., dict], points) -> list[dict]:
+    """Measure each point (a tuple of arguments), printing its row as it lands, then all rows with
+    the load at the end (the machine is shared: rows printed early survive an interrupted run)."""
+    rows = []
+    for point in points:
+        rows.append(measure(*point))
+        print(table(rows[-1:], list(rows[-1])), flush=True)
+    print(f"\nall rows ({load()}):")
+    print(table(rows, list(rows[0])))
+    return rows
