@@ -14,7 +14,9 @@ images as its history, or the public code's training-time forward); run for the 
 ``--window-encoders`` only (at vitb32 one such step encodes 2 x T x batch images). All paths run in
 this process, on the same weights, observations and kernels, for the embedded default and for
 ViT-B/32 (random weights; speed does not depend on the weights), at batch 1 and 8, with 2 cameras,
-for each context length T and torch thread count asked for.
+for each context length T and torch thread count asked for. Unless ``--no-bf16``, a bfloat16 copy of the
+policy (``set_inference_dtype``: encoder and transformer in bf16) runs our path and the naive one,
+interleaved with the rest: "x fp32 cpu" is our float32 step's CPU time over the bf16 one's.
 
 Columns: ms/step (median wall time) and Hz of each path, the ratios, our step's median CPU time and
 the naive/ours ratio of CPU times (steadier than wall time on a shared machine), and a breakdown of
@@ -27,6 +29,7 @@ measured directly), and the share of the step spent outside the image encoder, r
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import time
 
@@ -64,7 +67,9 @@ def observation(cfg, batch: int, gen: torch.Generator) -> dict:
     return obs
 
 
-def bench(encoder_option: str, batch: int, context: int, seconds: float, window: bool) -> dict:
+def bench(
+    encoder_option: str, batch: int, context: int, seconds: float, window: bool, bf16: bool = True
+) -> dict:
     """All paths measured interleaved, in blocks of ``BLOCK`` consecutive calls per path (the order
     rotating), so that load changes during the run hit every path alike while each block runs with
     warm caches as a policy alone in its loop does (the first call of each block is not counted).
@@ -79,23 +84,26 @@ def bench(encoder_option: str, batch: int, context: int, seconds: float, window:
         for o in frames:
             f = policy._encode_frames({c: o[("pixels", c)] for c in policy.cameras}, 1)
             feats.append({(policy.frame_key, c): f[c] for c in policy.cameras} | {"proprio": o["proprio"]})
-    paths = [("ours", False, frames), ("rest", False, feats), ("naive", "tokens", frames)]
-    paths += [("naive_features", "features", frames)]
-    paths += [("naive_window", "frames", frames)] if window else []
+    paths = [("ours", False, frames, policy), ("rest", False, feats, policy)]
+    paths += [("naive", "tokens", frames, policy), ("naive_features", "features", frames, policy)]
+    paths += [("naive_window", "frames", frames, policy)] if window else []
+    if bf16:  # a bfloat16 copy (set_inference_dtype), timed interleaved with the float32 paths
+        low = copy.deepcopy(policy).set_inference_dtype(torch.bfloat16)
+        paths += [("ours_bf16", False, frames, low), ("naive_bf16", "tokens", frames, low)]
     states, calls = {}, {}
-    for name, naive, inputs in paths:
-        policy.set_episode_state(None)
-        policy.reset([INSTRUCTION] * batch, naive=naive)
+    for name, naive, inputs, pol in paths:
+        pol.set_episode_state(None)
+        pol.reset([INSTRUCTION] * batch, naive=naive)
         for i in range(t + 1):  # fill the context window first: every path runs at full T
-            policy.select_action(inputs[i % len(inputs)])
-        states[name] = policy.episode_state()
+            pol.select_action(inputs[i % len(inputs)])
+        states[name] = pol.episode_state()
 
         step = iter(range(10**9))
 
-        def call(name=name, inputs=inputs, step=step):
-            policy.set_episode_state(states[name])
-            policy.select_action(inputs[next(step) % len(inputs)])
-            states[name] = policy.episode_state()
+        def call(name=name, inputs=inputs, step=step, pol=pol):
+            pol.set_episode_state(states[name])
+            pol.select_action(inputs[next(step) % len(inputs)])
+            states[name] = pol.episode_state()
 
         calls[name] = call
     ep = states["ours"][0]  # full: the recompute sees no padding
@@ -148,6 +156,13 @@ def row(encoder: str, batch: int, context: int, threads: int, r: dict) -> dict:
         "rest ms": f"{r['rest']:.2f}",
         "outside enc": f"{r['rest_cpu'] / r['ours_cpu']:.0%}",
     }
+    if "ours_bf16" in r:
+        out |= {
+            "bf16 ms": f"{r['ours_bf16']:.2f}",
+            "bf16 Hz": f"{1e3 / r['ours_bf16']:.0f}",
+            "x fp32 cpu": f"{r['ours_cpu'] / r['ours_bf16_cpu']:.2f}",
+            "bf16 x naive cpu": f"{r['naive_bf16_cpu'] / r['ours_bf16_cpu']:.2f}",
+        }
     return out
 
 
@@ -159,6 +174,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--threads", default="1,0", help="torch thread counts to run (0: torch's default)")
     ap.add_argument("--seconds", type=float, default=3.0, help="time budget per measured path")
     ap.add_argument("--window-encoders", default="emb_small", help="encoders that run naive-window")
+    ap.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 copy's paths")
     args = ap.parse_args(argv)
     default_threads = torch.get_num_threads()
     print(f"machine: {machine()}; {load()}")
@@ -166,7 +182,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
     def measure(th: int, e: str, t: int, b: int) -> dict:
         torch.set_num_threads(th or default_threads)
-        return row(e, b, t, torch.get_num_threads(), bench(e, b, t, args.seconds, e in window))
+        r = bench(e, b, t, args.seconds, e in window, not args.no_bf16)
+        return row(e, b, t, torch.get_num_threads(), r)
 
     points = [
         (th, e, t, b)

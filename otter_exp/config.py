@@ -145,7 +145,7 @@ class OtterConfig:
     stage: str = "all"  # collect | cache | train | eval | all | summary
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
-    precision: str = "fp32"  # fp32 | bf16 (autocast)
+    precision: str = "fp32"  # fp32 | bf16: autocast in training, bf16 encoder + transformer in evaluation
     out_root: str = "runs"
     out_dir: Optional[str] = None  # default: <out_root>/<run name>-<config hash>
     data_root: str = "data_cache"  # shared datasets and feature caches, reused across runs

@@ -323,6 +323,9 @@ def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.dev
     e = cfg.eval
     key = {"weights": _weights_hash(ckpt), "eval": OmegaConf.to_container(e, resolve=True),
            "tasks": OmegaConf.to_container(cfg.tasks, resolve=True), "seed": int(cfg.seed)}
+    if cfg.precision != "fp32":  # in the key only when set: float32 evaluations keep their keys
+        policy.set_inference_dtype(cfg.precision)
+        key["precision"] = cfg.precision
     summary_file = run_dir / EVAL_DIR / SUMMARY
     if products.get("eval").get("key") == stable_hash(key) and summary_file.is_file():
         import pandas as pd

@@ -225,6 +225,23 @@ def test_load_policy_from_a_run_directory_acts(tiny_run):
     assert policy.act(obs).shape == (2, 10)
 
 
+def test_bf16_evaluation_and_loading(tiny_run, tmp_path):
+    """precision=bf16 evaluates with the bf16 encoder and transformer, under its own eval key (a
+    float32 evaluation is not reused for it); load_policy(precision="bf16") gives that policy."""
+    from otter_exp.evaluation.load import load_policy
+
+    root, cfg, _ = tiny_run
+    run = tmp_path / "run"
+    shutil.copytree(root / "run", run)
+    before = json.loads((run / "products.json").read_text())["eval"]["key"]
+    over = [*TINY, f"out_dir={run}", f"data_root={root / 'data'}", "stage=eval", "precision=bf16"]
+    pipeline.run(compose(over))
+    after = json.loads((run / "products.json").read_text())["eval"]
+    assert after["key"] != before and after["episodes"] > 0
+    policy, _, _ = load_policy(run, device="cpu", precision="bf16")
+    assert policy.transformer.ln_f.weight.dtype == torch.bfloat16 and policy.inference_dtype == torch.bfloat16
+
+
 def test_pretrain_episodes_scales_the_mixture_in_proportion(compose):
     cfg = compose(["train.pretrain_data=all", "train.pretrain_episodes=100"])
     full = pipeline.pretrain_data_config(compose(["train.pretrain_data=all", "train.pretrain_episodes=null"]))

@@ -33,8 +33,9 @@ def build_run_policy(cfg: DictConfig, encoder):
     return build_policy(cfg, encoder=encoder)
 
 
-def load_policy(run_dir: str | Path, device: str = "auto", final_only: bool = True):
-    """-> (policy in eval mode on ``device``, the run's config, the checkpoint directory used)."""
+def load_policy(run_dir: str | Path, device: str = "auto", final_only: bool = True, precision: str = "fp32"):
+    """-> (policy in eval mode on ``device``, the run's config, the checkpoint directory used).
+    ``precision="bf16"`` runs its encoder and transformer in bfloat16 (``set_inference_dtype``)."""
     run_dir = Path(run_dir)
     cfg_file = run_dir / "config.yaml"
     if not cfg_file.is_file():
@@ -50,4 +51,7 @@ def load_policy(run_dir: str | Path, device: str = "auto", final_only: bool = Tr
     encoder = build_run_encoder(cfg, dev)
     policy = build_run_policy(cfg, encoder)
     load_checkpoint(ckpt, policy=policy)
-    return policy.to(dev).eval(), cfg, ckpt
+    policy = policy.to(dev).eval()
+    if precision != "fp32":
+        policy.set_inference_dtype(precision)
+    return policy, cfg, ckpt

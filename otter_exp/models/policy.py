@@ -152,6 +152,7 @@ class OtterPolicy(ClosedLoop, nn.Module):
         self.register_buffer("proprio_std", torch.ones(proprio_dim))
         self.ensembler = TemporalEnsembler(p.horizon, p.exec_horizon, p.ensemble, p.ensemble_k)
         self._episode: Episode | None = None
+        self.inference_dtype = torch.float32  # see set_inference_dtype
 
     # ----------------------------------------------------------------- bookkeeping
     @property
@@ -191,6 +192,25 @@ class OtterPolicy(ClosedLoop, nn.Module):
                 out[name] = sum(q.numel() for q in mod.parameters() if q.requires_grad)
         return out
 
+    def set_inference_dtype(self, dtype: torch.dtype | str) -> OtterPolicy:
+        """Run the two heavy parts, the encoder and the causal transformer, in ``dtype`` (bfloat16 or
+        float32 again) for inference; everything else (extraction, pooling, the head, the ensembler's
+        absolute poses in metres) stays float32, and their outputs come back as float32.
+
+        Why: on a CPU with AVX512-BF16 (and on GPUs) bf16 matrix products run ~1.4-1.8x faster and
+        move half the bytes; actions then differ from float32 by bf16 rounding (~1e-3 of a delta,
+        measured in ``tests/models/test_precision.py``). The cast is in place and for inference only:
+        ``forward`` (the training loss) refuses a policy not in float32."""
+        dtype = {"bf16": torch.bfloat16, "fp32": torch.float32}.get(dtype, dtype)
+        if dtype not in (torch.bfloat16, torch.float32):
+            raise ValueError(f"inference dtype {dtype!r}: use torch.bfloat16 ('bf16') or torch.float32")
+        self.transformer.to(dtype)
+        if self.encoder is not None:  # its towers; the pixel normalisation buffers stay float32
+            for tower in self.encoder.children():
+                tower.to(dtype)
+        self.inference_dtype = dtype
+        return self
+
     # ----------------------------------------------------------------- features
     def _grad_ctx(self, part: str):
         trainable = self.encoder is not None and getattr(self.encoder, f"{part}_trainable")
@@ -201,7 +221,7 @@ class OtterPolicy(ClosedLoop, nn.Module):
             raise ValueError("instruction strings need an encoder; pass text features as 'text' instead")
         with self._grad_ctx("text"):
             f_l, mask = self.encoder.encode_text(instructions)
-        return f_l, mask
+        return f_l.float(), mask
 
     def _text(self, batch: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
         """-> (f_l (B, K, D), mask (B, K)) from "text" features or "instruction" strings; None if absent."""
@@ -311,6 +331,11 @@ class OtterPolicy(ClosedLoop, nn.Module):
 
     # ----------------------------------------------------------------- training
     def forward(self, batch: Any) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        if self.inference_dtype != torch.float32:
+            raise RuntimeError(
+                f"the policy was cast to {self.inference_dtype} for inference (set_inference_dtype); "
+                "train a float32 policy (set_inference_dtype(torch.float32) casts it back, with rounding)"
+            )
         pred, step_mask = self._window(batch)  # (B, T, H, A)
         target = lookup(batch, "action_chunk")
         if target is None or target.shape != pred.shape:

@@ -31,7 +31,8 @@ def _onednn_linear_available() -> bool:
 
 
 class PackedLinears:
-    """oneDNN-packed copies of linear weights for grad-free CPU float32 inference.
+    """oneDNN-packed copies of linear weights for grad-free CPU inference (float32, or bfloat16 after
+    ``OtterPolicy.set_inference_dtype``: ~1.4x faster again on a CPU with AVX512-BF16).
 
     ``linear(x, weight, bias, rows)`` equals ``F.linear(x, weight[rows], bias[rows])`` up to float
     rounding. A pack holds a reference to its parameter and is checked against the parameter's storage
@@ -65,8 +66,8 @@ class PackedLinears:
             self.enabled
             and not torch.is_grad_enabled()
             and x.device.type == "cpu"
-            and x.dtype == torch.float32
-            and weight.dtype == torch.float32
+            and x.dtype == weight.dtype
+            and weight.dtype in (torch.float32, torch.bfloat16)
         )
         if not usable:
             return F.linear(x, w, b)
@@ -197,6 +198,8 @@ class CausalTransformer(nn.Module):
         b, n, _ = x.shape
         if n > self.context:
             raise ValueError(f"{n} steps exceed the transformer's context of {self.context}")
+        low = self._low_precision()
+        x = x.to(low) if low else x
         if valid is None:  # every step valid: positions 0..L-1, the causal mask, shared by all rows
             x = x + self.time_embed[:n].to(x.dtype)
             mask = self.causal[None, None, :n, :n]  # (1, 1, L, L)
@@ -217,20 +220,32 @@ class CausalTransformer(nn.Module):
             else:
                 x, kv = blk(x, mask)
             caches.append(kv)
-        return self.ln_f(x), caches
+        out = self.ln_f(x)
+        return (out.float() if low else out), caches
+
+    def _low_precision(self) -> torch.dtype | None:
+        """The weights' dtype when it is not float32 (an inference copy, ``set_inference_dtype``):
+        tokens are cast to it on the way in and outputs back to float32 on the way out, so that the
+        rest of the policy (pooling, the head, the ensembler's absolute poses) stays float32."""
+        dtype = self.ln_f.weight.dtype
+        return None if dtype == torch.float32 else dtype
 
     def empty_cache(self, batch: int, like: torch.Tensor) -> list[KV]:
         """Zeroed per-layer caches of ``context`` slots, dtype and device of ``like``."""
         width = self.ln_f.normalized_shape[0]
         shape = (batch, self.heads, self.context, width // self.heads)
-        return [(like.new_zeros(shape), like.new_zeros(shape)) for _ in self.blocks]
+        dtype = self._low_precision() or like.dtype
+        return [(like.new_zeros(shape, dtype=dtype), like.new_zeros(shape, dtype=dtype)) for _ in self.blocks]
 
     def step(self, x: torch.Tensor, pos: torch.Tensor, caches: list[KV]) -> torch.Tensor:
         """Incremental forward of one token per row. x: (B, W); pos: (B,) its position (< context);
         caches: per-layer (k, v) holding positions 0..pos-1, updated in place. Returns (B, W)."""
         if int(pos.max()) >= self.context:
             raise ValueError(f"position {int(pos.max())} is outside the context of {self.context}")
+        low = self._low_precision()
+        x = x.to(low) if low else x
         h = (x + self.time_embed[pos].to(x.dtype))[:, None]  # (B, 1, W)
         for blk, cache in zip(self.blocks, caches):
             h = blk.step(h, pos, cache)
-        return self.ln_f(h[:, 0])  # (B, W)
+        out = self.ln_f(h[:, 0])  # (B, W)
+        return out.float() if low else out
