@@ -1,21 +1,22 @@
 """Rollout throughput: batched evaluation with the policy acting, against raw physics + render.
 
     python -m benchmarks.bench_rollout [--envs 1,8] [--steps 40] [--encoder emb_small] [--threads 1]
+        [--groups 1,2] [--precision bf16] [--overlap]
 
 Raw: the same number of plain ``TabletopTaskEnv`` episode loops (physics, both cameras rendered, no
 TorchRL, no policy) stepped with a hold-still action, once before and once after the policy loops
-(the ratios use their mean, as the machine's load drifts between loops). Ours: the evaluator's
-path, a TorchRL SerialEnv of the same envs rolled out with ``env.rollout`` and the policy's
-``select_action`` (text encoded once per episode, each frame once, incremental transformer). Both
-report env-steps/s summed over the envs, the ratio of the two (the target: >= 70% at 8 envs), and
-the share of the evaluation's wall time spent inside the policy's ``select_action``.
+(the ratios use their mean, as the machine's load drifts between loops). Ours: the evaluator's own
+path (``evaluator.EnvGroups`` + ``rollout.run_wave``: TorchRL SerialEnvs rolled out with
+``env.rollout`` and the policy's ``select_action``), for each ``eval.groups`` value asked for: with 1
+group the envs and the policy take turns in this thread; with 2 each half of the envs is created,
+stepped and rendered by its own worker thread while the policy acts for the other half (MuJoCo and
+torch release the GIL; the policy keeps one closed-loop state per group). Each reports env-steps/s
+summed over the envs, its ratio to raw (the target: >= 70% at 8 envs), and the share of its wall time
+spent inside the policy's ``select_action``.
 
-With ``--overlap`` two more loops run on the same envs, without TorchRL: "plain", the policy and the
-envs in turn in one thread (the evaluator's order of work, without its TensorDict plumbing), and
-"overlap", the envs split in two halves, each owned (created, reset, stepped and rendered) by its own
-worker thread, so that one half's physics and rendering run while the policy acts for the other half
-(MuJoCo and torch release the GIL; the policy keeps one closed-loop state per half through
-``episode_state`` / ``set_episode_state``). The raw loop uses one thread; "overlap" can use two cores.
+With ``--overlap`` two more loops run on the same envs, without TorchRL (the reference the evaluator's
+groups were modelled on): "plain", the policy and the envs in turn in one thread, and "overlap", two
+halves in worker threads, as above.
 
 The encoder runs with random weights by default (``--pretrained none``): speed does not depend on the
 weights. Peak RSS of the process is printed at the end.
@@ -29,12 +30,12 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
-from tensordict import TensorDict
 
 from benchmarks.common import compose, load, machine, peak_rss_mb, table
 from otter_exp.envs import make_batched_env
 from otter_exp.envs.episode import TabletopTaskEnv
-from otter_exp.evaluation.rollout import SEED_KEY, TASK_KEY, PolicyActor
+from otter_exp.evaluation.evaluator import EnvGroups
+from otter_exp.evaluation.rollout import EpisodeSpec
 from otter_exp.models.build import build_policy
 from otter_exp.models.encoders import build_encoder
 
@@ -55,37 +56,52 @@ def raw_rate(suite: str, n: int, steps: int, image_size: int, cameras) -> float:
     return n * steps / (time.perf_counter() - t0)
 
 
-class TimedActor:
-    """Wraps the evaluator's actor and adds up the wall time spent in it (the policy's share)."""
+class TimedPolicy:
+    """The policy, adding up the wall time spent in ``select_action`` (the policy's share)."""
 
-    def __init__(self, actor):
-        self.actor, self.seconds = actor, 0.0
+    def __init__(self, policy):
+        self.policy, self.seconds = policy, 0.0
 
-    def __call__(self, td):
+    def __getattr__(self, name):
+        return getattr(self.policy, name)
+
+    def select_action(self, obs):
         t0 = time.perf_counter()
-        out = self.actor(td)
+        out = self.policy.select_action(obs)
         self.seconds += time.perf_counter() - t0
         return out
 
 
-def policy_rate(cfg, suite: str, n: int, steps: int) -> tuple[float, float]:
-    """-> (env-steps/s of the evaluation with the policy acting, share of its time in the policy)."""
+def _policy(cfg):
+    """The config's policy in eval mode, in bf16 when ``precision=bf16`` (as the evaluator does)."""
     enc = build_encoder(cfg.encoder, cfg.ablation).eval()
     policy = build_policy(cfg, encoder=enc).eval()
+    return policy.set_inference_dtype(cfg.precision) if cfg.precision != "fp32" else policy
+
+
+def policy_rate(cfg, suite: str, n: int, steps: int, groups: int) -> tuple[float, float]:
+    """-> (env-steps/s of the evaluator's path with the policy acting, share of its wall time spent in
+    the policy). The evaluator's own ``EnvGroups`` and ``run_wave``: ``groups`` batched envs (each in
+    its own thread when > 1), reset to n episodes that cannot end within ``steps``; the rate counts
+    from the end of the reset to the last step (``run_wave``'s per-episode wall time)."""
+    policy = TimedPolicy(_policy(cfg))
     cams = sorted(cfg.data.cameras)
-    env = make_batched_env(
-        suite, n, image_size=int(cfg.encoder.image_size), cameras=tuple(cams), max_steps=10**6
-    )
-    reset = TensorDict({TASK_KEY: torch.arange(n) % 10, SEED_KEY: torch.arange(n)}, batch_size=[n])
-    td = env.reset(reset)
-    policy.reset([str(s) for s in td.get("instruction").tolist()])
-    actor = TimedActor(PolicyActor(policy, cams, torch.device("cpu")))
-    with torch.inference_mode():
-        t0 = time.perf_counter()
-        env.rollout(steps, actor, auto_reset=False, tensordict=td, break_when_any_done=False)
-        dt = time.perf_counter() - t0
-    env.close()
-    return n * steps / dt, actor.seconds / dt
+    size = int(cfg.encoder.image_size)
+
+    def make(suite: str, k: int):
+        return make_batched_env(suite, k, image_size=size, cameras=tuple(cams), max_steps=10**6)
+
+    envs = EnvGroups(make, suite, n, groups, policy)
+    try:
+        specs = [EpisodeSpec("bench", suite, i % 10, 0, i) for i in range(n)]
+        with torch.inference_mode():
+            rows, _ = envs.run_wave(specs, cameras=cams, max_steps=steps, device=torch.device("cpu"))
+    finally:
+        envs.close()
+    if any(r["length"] != steps for r in rows):
+        raise RuntimeError("an episode ended early: the rate would count fewer steps")
+    dt = max(r["wall_s"] for r in rows)
+    return n * steps / dt, policy.seconds / dt
 
 
 def _make_envs(suite: str, first: int, n: int, image_size: int, cameras) -> tuple[list, list[dict]]:
@@ -116,8 +132,7 @@ def split_rate(cfg, suite: str, n: int, steps: int, halves: bool) -> tuple[float
     """-> (env-steps/s, share of wall time in the policy) of the loop without TorchRL: envs and policy
     in turn in this thread (halves=False), or two halves of the envs, each in its own worker thread,
     stepping while the policy acts for the other half (halves=True)."""
-    enc = build_encoder(cfg.encoder, cfg.ablation).eval()
-    policy = build_policy(cfg, encoder=enc).eval()
+    policy = _policy(cfg)
     cams, size = tuple(sorted(cfg.data.cameras)), int(cfg.encoder.image_size)
     sizes = [n // 2, n - n // 2] if halves and n > 1 else [n]
     pools = [ThreadPoolExecutor(max_workers=1) for _ in sizes] if halves else [None] * len(sizes)
@@ -168,17 +183,19 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--context", type=int, default=0, help="policy.context (0: the config's)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--overlap", action="store_true", help="also the plain and the overlapped loops")
+    ap.add_argument("--precision", default="fp32", help="fp32 | bf16 (encoder and transformer in bf16)")
+    ap.add_argument("--groups", default="1,2", help="eval.groups values to run the evaluator's path with")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    over = [f"encoder={args.encoder}", f"encoder.pretrained={args.pretrained}"]
+    over = [f"encoder={args.encoder}", f"encoder.pretrained={args.pretrained}", f"precision={args.precision}"]
     cfg = compose(over + ([f"policy.context={args.context}"] if args.context else []))
-    print(f"machine: {machine()}; {load()}; T={cfg.policy.context}")
+    print(f"machine: {machine()}; {load()}; T={cfg.policy.context}; {cfg.precision}")
     rows = []
     for n in map(int, args.envs.split(",")):
         size, cams = int(cfg.encoder.image_size), tuple(sorted(cfg.data.cameras))
         raw_before = raw_rate(args.suite, n, args.steps, size, cams)
-        ours, share = policy_rate(cfg, args.suite, n, args.steps)
+        ours = {g: policy_rate(cfg, args.suite, n, args.steps, g) for g in map(int, args.groups.split(","))}
         if args.overlap:
             plain, plain_share = split_rate(cfg, args.suite, n, args.steps, halves=False)
             over, over_share = split_rate(cfg, args.suite, n, args.steps, halves=True)
@@ -188,10 +205,10 @@ def main(argv: list[str] | None = None) -> dict:
             "envs": n,
             "raw before/after": f"{raw_before:.1f}/{raw_after:.1f}",
             "raw physics+render steps/s": f"{raw:.1f}",
-            "eval with policy steps/s": f"{ours:.1f}",
-            "ratio": f"{ours / raw:.0%}",
-            "time in policy": f"{share:.0%}",
         }
+        for g, (rate, share) in ours.items():
+            row |= {f"eval groups={g} steps/s": f"{rate:.1f}", f"ratio g={g}": f"{rate / raw:.0%}",
+                    f"in policy g={g}": f"{share:.0%}"}
         if args.overlap:
             row.update(
                 {

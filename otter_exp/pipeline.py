@@ -342,7 +342,7 @@ def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.dev
         policy, plan, make_env=make_env or _make_env_factory(cfg), out_dir=run_dir, eval_key=key,
         num_envs=int(e.num_envs), cameras=sorted(cfg.data.cameras), max_steps=int(cfg.tasks.max_steps),
         device=device, video_format=e.video_format, fps=float(cfg.tasks.control_hz),
-        show_progress=interactive(), log=_log)
+        show_progress=interactive(), log=_log, groups=int(e.groups))
     products.set("eval", {"key": stable_hash(key), "episodes": len(episodes),
                           "seconds": round(time.perf_counter() - t0, 1)})
     return episodes, summary

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import json
 import re
+import threading
 import zlib
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +22,7 @@ import pandas as pd
 import torch
 
 from otter_exp.evaluation.metrics import EPISODE_COLUMNS, summarize
-from otter_exp.evaluation.rollout import EpisodeSpec, run_wave
+from otter_exp.evaluation.rollout import EpisodeSpec, PolicyShare, run_wave
 from otter_exp.evaluation.video import side_by_side, write_video
 from otter_exp.rundir import atomic_write_text
 from otter_exp.training.csvlog import progress
@@ -36,6 +38,68 @@ _EVAL_TAG = zlib.crc32(b"otter-exp-eval")
 def eval_seed(seed: int, suite: str, task_index: int, episode: int) -> int:
     ss = np.random.SeedSequence([_EVAL_TAG, seed, zlib.crc32(suite.encode()), task_index, episode])
     return int(ss.generate_state(1)[0] % (2**31 - 1))
+
+
+class EnvGroups:
+    """``n`` envs of one suite as ``groups`` batched envs (near-equal sizes). With one group the env
+    lives in this thread and the policy acts directly, as ``run_wave`` alone does. With more, each
+    group's env is created, reset, stepped, rendered and closed by the group's own worker thread (GL
+    contexts belong to the thread that made them) and the policy acts for it through a
+    ``PolicyShare``: while it computes one group's actions the other groups' worlds step. Measured
+    here (``benchmarks/bench_rollout.py --overlap``): 8 envs at 58% of raw physics+render in one
+    thread, 77-97% in two groups (docs/performance.md)."""
+
+    def __init__(self, make_env, suite: str, n: int, groups: int, policy):
+        g = max(1, min(groups, n))
+        self.sizes = [n // g + (j < n % g) for j in range(g)]
+        self.pools = [ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"eval-group{j}")
+                      for j in range(g)] if g > 1 else []
+        self.envs: list = []
+        try:
+            if self.pools:
+                made = [pool.submit(make_env, suite, k) for pool, k in zip(self.pools, self.sizes)]
+                errors = [f.exception() for f in made]  # waits for every group: none left half-made
+                self.envs = [None if e else f.result() for f, e in zip(made, errors)]  # one per pool
+                for e in errors:
+                    if e is not None:
+                        raise e
+            else:
+                self.envs = [make_env(suite, n)]
+        except BaseException:
+            self.close()
+            raise
+        lock = threading.Lock()
+        self.policies = [PolicyShare(policy, lock) for _ in self.sizes] if self.pools else [policy]
+
+    def run_wave(self, specs: list[EpisodeSpec], **kw) -> tuple[list[dict], dict[int, dict]]:
+        """``run_wave`` over all groups at once: rows in ``specs`` order, videos keyed by row."""
+        if not self.pools:
+            return run_wave(self.envs[0], self.policies[0], specs, **kw)
+        starts = [sum(self.sizes[:j]) for j in range(len(self.sizes))]
+        futures = [pool.submit(run_wave, env, pol, specs[a:a + k], **kw)
+                   for pool, env, pol, a, k in zip(self.pools, self.envs, self.policies, starts, self.sizes)]
+        rows, videos = [], {}
+        for a, f in zip(starts, futures):
+            r, v = f.result()
+            rows += r
+            videos |= {a + j: frames for j, frames in v.items()}
+        return rows, videos
+
+    def close(self) -> None:
+        """Close every env in the thread that made it, then stop the threads."""
+        def close(env) -> None:
+            if env is not None and not getattr(env, "is_closed", False):  # a never-started env is closed
+                env.close()
+
+        try:
+            for j, env in enumerate(self.envs):
+                if self.pools:
+                    self.pools[j].submit(close, env).result()
+                else:
+                    close(env)
+        finally:
+            for pool in self.pools:
+                pool.shutdown()
 
 
 def plan_episodes(splits: dict[str, list[tuple[str, int]]], *, episodes_per_task: int, seed: int,
@@ -72,8 +136,14 @@ def evaluate(
     fps: float = 10.0,
     show_progress: bool = True,
     log=print,
+    groups: int = 1,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Run ``plan``; ``make_env(suite, n)`` builds a batched env of n sub-envs -> (episodes, summary)."""
+    """Run ``plan``; ``make_env(suite, n)`` builds a batched env of n sub-envs -> (episodes, summary).
+    ``groups`` > 1 splits the ``num_envs`` envs into that many batched envs, each created, stepped and
+    closed by its own worker thread, so that their physics and rendering overlap the policy's step
+    (``EnvGroups``); the episodes are the same, the policy's batches smaller."""
+    if groups < 1:
+        raise ValueError(f"eval.groups={groups} must be >= 1")
     out = Path(out_dir) / EVAL_DIR
     out.mkdir(parents=True, exist_ok=True)
     partial = out / PARTIAL
@@ -96,14 +166,13 @@ def evaluate(
         by_suite.setdefault(s.suite, []).append(s)
     for suite, specs in by_suite.items():
         n = min(num_envs, len(specs))
-        env = make_env(suite, n)
+        envs = EnvGroups(make_env, suite, n, groups, policy)
         try:
             for i in range(0, len(specs), n):
                 wave = specs[i:i + n]
                 real = len(wave)
                 wave = wave + [wave[-1]] * (n - real)  # pad the last wave; the extra rows are dropped
-                rows, videos = run_wave(env, policy, wave, cameras=cameras, max_steps=max_steps,
-                                        device=device)
+                rows, videos = envs.run_wave(wave, cameras=cameras, max_steps=max_steps, device=device)
                 rows = rows[:real]
                 for j, frames in videos.items():
                     if j < real:
@@ -120,7 +189,7 @@ def evaluate(
                     log(f"eval: {suite} {min(i + n, len(specs))}/{len(specs)} episodes, "
                         f"success so far {df['success'].mean():.2f} in this wave")
         finally:
-            env.close()
+            envs.close()
     bar.close()
 
     episodes = pd.read_csv(partial, keep_default_na=False)

@@ -5,6 +5,8 @@ then ``env.rollout(..., break_when_all_done=True)`` steps them together, and Tor
 stop stepping (and rendering) the sub-envs whose episode ended. The policy acts through
 ``select_action`` on the whole batch, so its temporal ensembling and receding horizon are the ones
 used in deployment; it is reset with the wave's instructions (text encoded once per episode).
+With several env groups (``evaluator.evaluate(groups=...)``) each group runs its own waves in its own
+thread through a ``PolicyShare``.
 """
 
 from __future__ import annotations
@@ -44,6 +46,33 @@ class PolicyActor:
         action = self.policy.select_action(obs)  # (B, 10)
         td["action"] = action.to(td.device if td.device is not None else "cpu", torch.float32)
         return td
+
+
+class PolicyShare:
+    """One policy acting for one group of environments, from the group's own thread.
+
+    Groups step their physics and rendering in worker threads (MuJoCo and torch release the GIL), so
+    one group's world advances while the policy acts for another. The policy is not thread-safe: each
+    call takes the shared lock and swaps this group's closed-loop state in and out
+    (``episode_state`` / ``set_episode_state``), so every group sees the policy as if it were alone."""
+
+    def __init__(self, policy, lock):
+        self.policy, self.lock = policy, lock
+        self.state = None  # None: a fresh closed-loop state at the first call
+
+    def _call(self, method: str, *args, **kwargs):
+        with self.lock:
+            self.policy.set_episode_state(self.state)
+            try:
+                return getattr(self.policy, method)(*args, **kwargs)
+            finally:
+                self.state = self.policy.episode_state()
+
+    def reset(self, *args, **kwargs) -> None:
+        self._call("reset", *args, **kwargs)
+
+    def select_action(self, obs) -> torch.Tensor:
+        return self._call("select_action", obs)
 
 
 def _strings(x) -> list[str]:

@@ -1,3 +1,5 @@
+import itertools
+
 import pandas as pd
 import pytest
 import torch
@@ -12,9 +14,9 @@ SUMMARY_COLUMNS = {"split", "task", "level", "n", "success_mean", "success_stder
                    "success_ci95_high", "score_mean", "score_stderr", "length_mean"}
 
 
-def _run(tmp_path, plan, make_env=None, key=None, num_envs=3):
+def _run(tmp_path, plan, make_env=None, key=None, num_envs=3, groups=1, policy=None):
     torch.manual_seed(0)
-    pol = FakePolicy(FakeEncoder(), ["primary", "wrist"], exec_horizon=2)
+    pol = policy or FakePolicy(FakeEncoder(), ["primary", "wrist"], exec_horizon=2)
     built = []
 
     def make(suite, n):
@@ -24,8 +26,77 @@ def _run(tmp_path, plan, make_env=None, key=None, num_envs=3):
 
     eps, summ = evaluate(pol, plan, make_env=make, out_dir=tmp_path, eval_key=key or {"k": 1},
                          num_envs=num_envs, cameras=["primary", "wrist"], max_steps=8,
-                         device=torch.device("cpu"), show_progress=False, log=lambda *_: None)
+                         device=torch.device("cpu"), show_progress=False, log=lambda *_: None, groups=groups)
     return eps, summ, built
+
+
+class ThreadRecordingPolicy(FakePolicy):
+    """FakePolicy that notes which thread called it and checks that calls never overlap."""
+
+    def __init__(self):
+        super().__init__(FakeEncoder(), ["primary", "wrist"], exec_horizon=2)
+        self.threads, self.busy, self.batches = set(), False, []
+
+    def select_action(self, obs):
+        import threading
+        import time
+
+        assert not self.busy, "two env groups inside the policy at once"
+        self.busy = True
+        try:
+            self.threads.add(threading.current_thread().name)
+            self.batches.append(obs["proprio"].shape[0])
+            time.sleep(0.001)  # give another group the chance to (wrongly) enter
+            return super().select_action(obs)
+        finally:
+            self.busy = False
+
+
+def test_env_groups_give_the_same_episodes_from_their_own_threads(tmp_path):
+    plan = plan_episodes({"train": [("suiteA", 3)], "unseen": [("suiteB", 2)]}, episodes_per_task=2, seed=3,
+                         videos_per_task=1)
+    one, summ1, _ = _run(tmp_path / "one", plan, num_envs=4, groups=1)
+    pol = ThreadRecordingPolicy()
+    two, summ2, built = _run(tmp_path / "two", plan, num_envs=4, groups=2, policy=pol)
+    cols = [c for c in one.columns if c != "wall_s"]
+    pd.testing.assert_frame_equal(one[cols].reset_index(drop=True), two[cols].reset_index(drop=True))
+    pd.testing.assert_frame_equal(summ1, summ2)
+    assert {t.split("_")[0] for t in pol.threads} == {"eval-group0", "eval-group1"}
+    assert max(pol.batches) == 2  # each group acts on its half of the 4 envs
+    assert [env.batch_size[0] for env in built] == [2, 2, 2, 2] and all(env.is_closed for env in built)
+    videos = sorted(p.name for p in (tmp_path / "two" / "eval" / "videos").glob("*.gif"))
+    assert videos == sorted(p.name for p in (tmp_path / "one" / "eval" / "videos").glob("*.gif"))
+    assert len(videos) == 5
+
+
+def test_env_groups_refuse_bad_counts_and_close_what_was_made(tmp_path):
+    plan = plan_episodes({"train": [("suiteA", 2)]}, episodes_per_task=1, seed=0, videos_per_task=0)
+    with pytest.raises(ValueError, match="groups"):
+        _run(tmp_path, plan, groups=0)
+    made, calls = [], itertools.count()  # next() is atomic: the two groups call from two threads
+
+    def second_fails(n):
+        if next(calls) == 1:
+            raise RuntimeError("no GL context")
+        made.append(make_fake_batched(n))
+        return made[-1]
+
+    with pytest.raises(RuntimeError, match="no GL context"):
+        _run(tmp_path / "x", plan, make_env=second_fails, num_envs=2, groups=2)
+    assert len(made) == 1 and made[0].is_closed
+    started = []
+
+    def started_then_fails(n):
+        if next(calls) == 3:
+            raise RuntimeError("no GL context")
+        env = make_fake_batched(n)
+        env.reset()  # started: it holds resources that must be released
+        started.append(env)
+        return env
+
+    with pytest.raises(RuntimeError, match="no GL context"):
+        _run(tmp_path / "y", plan, make_env=started_then_fails, num_envs=2, groups=2)
+    assert len(started) == 1 and started[0].is_closed
 
 
 def test_batched_rollouts_write_episode_and_summary_csvs(tmp_path):

@@ -99,6 +99,12 @@ class FakePolicy(nn.Module):
         self._text = self.encoder.encode_text(list(instructions))
         self._plan, self._i = None, 0
 
+    def episode_state(self):
+        return getattr(self, "_text", None), self._plan, getattr(self, "_i", 0)
+
+    def set_episode_state(self, state=None) -> None:
+        self._text, self._plan, self._i = state if state is not None else (None, None, 0)
+
     @torch.no_grad()
     def select_action(self, obs) -> torch.Tensor:
         from tensordict import TensorDict
