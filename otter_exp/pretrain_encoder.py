@@ -39,16 +39,23 @@ def main(cfg: DictConfig) -> None:
         lr=z.lr,
         weight_decay=z.weight_decay,
         max_minutes=z.max_minutes,
-        **cfg.train,
+        **OmegaConf.to_container(cfg.train, resolve=True),  # plain lists: the manifest is JSON
     )
     run = Path(cfg.run_dir)
-    run.mkdir(parents=True, exist_ok=True)
-    (run / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    model, summary = train(corpus, settings, log_path=run / "train_log.csv")
-    weights = save_fp16(model, run / f"{z.model}.safetensors")
-    keys = ("n", "seed", "image_size", "held_out_combos", "images_per_second", "world_hash")
-    corpus_info = {k: meta.get(k, "unrecorded") for k in keys}
-    (run / "summary.json").write_text(json.dumps({"train": summary, "corpus": corpus_info}, indent=1))
+    weights = run / f"{z.model}.safetensors"
+    if cfg.reship:  # a finished run whose shipping or evaluation failed: no retraining
+        done = json.loads((run / "summary.json").read_text())
+        summary, corpus_info = done["train"], done["corpus"]
+        if summary["steps_planned"] != z.steps or not weights.is_file():
+            raise ValueError(f"{run} holds no finished run of these settings ({z.steps} steps)")
+    else:
+        run.mkdir(parents=True, exist_ok=True)
+        (run / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+        model, summary = train(corpus, settings, log_path=run / "train_log.csv")
+        weights = save_fp16(model, weights)
+        keys = ("n", "seed", "image_size", "held_out_combos", "images_per_second", "world_hash")
+        corpus_info = {k: meta.get(k, "unrecorded") for k in keys}
+        (run / "summary.json").write_text(json.dumps({"train": summary, "corpus": corpus_info}, indent=1))
     print(json.dumps(summary))
     if cfg.ship:
         settings_d = {k: getattr(settings, k) for k in settings.__dataclass_fields__}

@@ -28,6 +28,7 @@ eval_root: data_cache/pretrain/eval  # held-out point / probe renders (fixed see
 run_dir: data_cache/pretrain/runs/${size.name}
 ship: true  # copy the weights into otter_exp/assets and record their sha256
 evaluate: true  # write otter_exp/assets/metrics/<model>.json|md
+reship: false  # true: ship + evaluate the finished run in run_dir again, without training
 
 hydra:
   output_subdir: null
