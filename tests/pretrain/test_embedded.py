@@ -33,13 +33,39 @@ def test_default_encoder_yaml_matches_the_shipped_model():
     assert y.feature_dim == cfg["embed_dim"] and y.readout in ("attn", "value", "out")
 
 
-def test_shipped_weights_reproduce_recorded_zero_shot(tmp_path):
-    clip, tok = embedded.load_embedded(DEFAULT)
+SHIPPED = sorted(embedded.read_manifest())  # every model with weights in otter_exp/assets
+
+
+@pytest.fixture(scope="module")
+def probe_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("probe")  # rendered once, shared by the models
+
+
+@pytest.mark.parametrize("model", SHIPPED)
+def test_shipped_weights_reproduce_recorded_zero_shot(model, probe_dir):
+    clip, tok = embedded.load_embedded({**DEFAULT, "name": model, "model": model})
     assert isinstance(clip, open_clip.CLIP) and not clip.training
-    metrics = json.loads((embedded.ASSETS / "metrics" / "otter-emb-small.json").read_text())
-    got = probe_small_accuracy(clip, tok, tmp_path)
+    metrics = json.loads((embedded.ASSETS / "metrics" / f"{model}.json").read_text())
+    got = probe_small_accuracy(clip, tok, probe_dir)
     for task in ("color", "shape"):
         assert abs(got[task] - metrics["probe_small"][task]) <= TOLERANCE, (task, got, metrics["probe_small"])
+
+
+@pytest.mark.parametrize("model", SHIPPED)
+def test_shipped_weights_are_small_fp16_and_match_their_encoder_yaml(model):
+    from omegaconf import OmegaConf
+    from safetensors import safe_open
+
+    entry = embedded.read_manifest()[model]
+    path = embedded.ASSETS / entry["file"]
+    assert entry["dtype"] == "float16" and path.stat().st_size == entry["bytes"] < 16 * 2**20
+    with safe_open(str(path), framework="pt") as f:
+        floats = [f.get_tensor(k).dtype for k in f.keys() if f.get_tensor(k).is_floating_point()]
+    assert floats and all(d == torch.float16 for d in floats)
+    size = model.removeprefix("otter-emb-")
+    y = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "encoder" / f"emb_{size}.yaml")
+    embedded.register_model_configs()
+    assert y.model == model and y.feature_dim == open_clip.get_model_config(model)["embed_dim"]
 
 
 @pytest.fixture()
