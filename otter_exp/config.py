@@ -129,7 +129,7 @@ class EvalConfig:
     num_envs: int = 8
     parallel: bool = False  # SerialEnv by default: Mesa already uses both cores
     # env groups, each stepped by its own thread while the policy acts for another (1: one batch, in
-    # turn with the policy). 8 envs on 2 cores: 58% of raw physics+render with 1, 77-97% with 2.
+    # turn with the policy). 8 envs on 2 cores: 57-65% of raw physics+render with 1, 78-85% with 2.
     groups: int = 2
     videos_per_task: int = 1
     video_format: str = "gif"

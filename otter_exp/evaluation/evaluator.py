@@ -46,8 +46,8 @@ class EnvGroups:
     group's env is created, reset, stepped, rendered and closed by the group's own worker thread (GL
     contexts belong to the thread that made them) and the policy acts for it through a
     ``PolicyShare``: while it computes one group's actions the other groups' worlds step. Measured
-    here (``benchmarks/bench_rollout.py --overlap``): 8 envs at 58% of raw physics+render in one
-    thread, 77-97% in two groups (docs/performance.md)."""
+    here (``benchmarks/bench_rollout.py --groups 1,2``, 2 cores): 8 envs at 57-65% of raw
+    physics+render with one group, 78-85% with two (docs/performance.md)."""
 
     def __init__(self, make_env, suite: str, n: int, groups: int, policy):
         g = max(1, min(groups, n))

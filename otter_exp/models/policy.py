@@ -197,10 +197,11 @@ class OtterPolicy(ClosedLoop, nn.Module):
         float32 again) for inference; everything else (extraction, pooling, the head, the ensembler's
         absolute poses in metres) stays float32, and their outputs come back as float32.
 
-        Why: on a CPU with AVX512-BF16 (and on GPUs) bf16 matrix products run ~1.4-1.8x faster and
-        move half the bytes; actions then differ from float32 by bf16 rounding (~1e-3 of a delta,
-        measured in ``tests/models/test_precision.py``). The cast is in place and for inference only:
-        ``forward`` (the training loss) refuses a policy not in float32."""
+        Why: on a CPU with AVX512-BF16 (and on GPUs) bf16 matrix products run faster (1.3-1.8x for
+        the step's GEMMs here, 1.07-1.28x for the whole step) and move half the bytes; actions then
+        differ from float32 by bf16 rounding (<= 0.5 mm in position on a trained run,
+        docs/performance.md; ``tests/models/test_precision.py`` bounds it). The cast is in place and
+        for inference only: ``forward`` (the training loss) refuses a policy not in float32."""
         dtype = {"bf16": torch.bfloat16, "fp32": torch.float32}.get(dtype, dtype)
         if dtype not in (torch.bfloat16, torch.float32):
             raise ValueError(f"inference dtype {dtype!r}: use torch.bfloat16 ('bf16') or torch.float32")
