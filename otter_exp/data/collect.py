@@ -127,6 +127,14 @@ def key_fields(data_cfg: Any, image_size: int, cameras: list[str], max_steps: in
         "env_version": env_version(),
         "tasks_version": tasks_version(mixture),
     }
+    post = cfg_get(data_cfg, "post_success_steps", 0)
+    if int(post) < 0:
+        raise ValueError(f"data.post_success_steps must be >= 0, got {post}")
+    noise = float(cfg_get(data_cfg, "dart_noise", 0.0))
+    if not noise >= 0.0:  # also refuses NaN
+        raise ValueError(f"data.dart_noise must be >= 0 (metres), got {noise}")
+    fields["post_success_steps"] = int(post)
+    fields["dart_noise"] = noise
     distractors = cfg_get(data_cfg, "distractors", None)
     if distractors is not None:  # only when set, so that the keys of existing datasets stay the same
         lo, hi = (int(d) for d in distractors)
@@ -165,28 +173,80 @@ class Attempt:
     reason: str
 
 
-def rollout_expert(env, task_index: int, seed: int) -> Attempt:
+class DartNoise:
+    """DART-style perturbation of the executed position (Laskey et al., 2017), one draw per episode.
+
+    Why: a clean expert is always centred on its path, so the demos never show how to come back from
+    an off-centre pose. Here the *executed* target is offset by a temporally correlated (AR(1)) xyz
+    error whose scale is drawn per episode from U(0, scale), while the recorded label stays the
+    expert's own target, which it computes from the perturbed state: the demos then show the error
+    and its correction. ``scale == 0`` executes the expert's actions unchanged.
+    """
+
+    RHO = 0.8  # step-to-step correlation of the offset (0.5 s time constant at 10 Hz)
+    Z_SHARE = 0.5  # vertical offsets are smaller: a low target would push the fingers into the table
+
+    def __init__(self, scale: float, seed: int):
+        if not scale >= 0.0:
+            raise ValueError(f"DART noise scale must be >= 0 (metres), got {scale}")
+        self.rng = np.random.default_rng([int(seed), 7919])
+        self.sigma = float(scale) * float(self.rng.uniform(0.0, 1.0)) if scale > 0 else 0.0
+        self.offset = np.zeros(3)
+
+    def perturb(self, ee: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """The action that drives to ``target`` moved by the current offset (10,), float32."""
+        from otter_exp import geometry
+
+        if self.sigma == 0.0:
+            return geometry.delta_action(ee, target).astype(np.float32)
+        innov = self.rng.normal(0.0, self.sigma, 3) * np.array([1.0, 1.0, self.Z_SHARE])
+        self.offset = self.RHO * self.offset + np.sqrt(1 - self.RHO**2) * innov
+        moved = np.asarray(target, dtype=np.float64).copy()
+        moved[:3] += self.offset
+        return geometry.delta_action(ee, moved).astype(np.float32)
+
+
+def rollout_expert(env, task_index: int, seed: int, *, post_success_steps: int = 0,
+                   dart_noise: float = 0.0) -> Attempt:
     """Run the privileged expert for one episode of ``env`` (a TabletopTaskEnv) until it ends.
 
     Step t stores the observation before action t, the action and its absolute target; the final
-    observation (after the last action) is not stored.
+    observation (after the last action) is not stored. After the scorer reports success the expert
+    keeps acting (holding the release, retreating) for ``post_success_steps`` more recorded steps:
+    without them no frame after the gripper opens is ever supervised. ``success_step`` is the index
+    of the step whose action completed the task. ``dart_noise`` perturbs the executed actions
+    (``DartNoise``); the recorded actions and targets stay the expert's labels.
     """
     obs = env.reset(task_index, seed)
+    noise = DartNoise(dart_noise, seed)
     cams = list(env.cameras)
     pixels: dict[str, list[np.ndarray]] = {c: [] for c in cams}
     proprio, actions, targets = [], [], []
-    res = None
-    for _ in range(env.max_steps):
+    states = []  # the privileged task state per step (envs.state), when the env observes one
+    res, first, success_step = None, None, -1
+    for t in range(env.max_steps + post_success_steps):
         action, target = env.expert_action()
         for c in cams:
             pixels[c].append(obs["pixels"][c])
         proprio.append(obs["proprio"])
+        if "state" in obs:
+            states.append(obs["state"])
         actions.append(action)
         targets.append(target)
-        res = env.step(action)
+        executed = noise.perturb(obs["proprio"].astype(np.float64), target) if noise.sigma else action
+        res = env.step(executed)
         obs = res.obs
-        if res.terminated or res.truncated:
+        if first is None:
+            if res.terminated or res.truncated:
+                first = res
+                if not res.success:
+                    break
+                success_step = t
+        elif getattr(env, "reason", ""):  # physics failed after success: the later frames are not usable
+            return Attempt({"task": env.task.name}, False, f"after success: {env.reason}")
+        if first is not None and t - success_step >= post_success_steps:
             break
+    res = first if first is not None else res
     success = bool(res is not None and res.success)
     if success:
         reason = ""
@@ -208,8 +268,11 @@ def rollout_expert(env, task_index: int, seed: int) -> Attempt:
         "instruction": env.instruction,
         "score": float(res.score) if res is not None else 0.0,
         "success": success,
+        "success_step": int(success_step),
         "seed": int(seed),
     }
+    if states:
+        ep["state"] = np.stack(states).astype(np.float32)  # (T, S)
     return Attempt(ep, success, reason)
 
 
@@ -264,7 +327,9 @@ def demo_episode(env, fields: Mapping[str, Any], suite: str, i: int, max_attempt
     expert succeeds. Depends only on (fields, suite, i), so any worker may run it."""
     failures = []
     for attempt in range(max_attempts):
-        out = rollout_expert(env, i % len(env.suite), episode_seed(fields["seed"], suite, i, attempt))
+        out = rollout_expert(env, i % len(env.suite), episode_seed(fields["seed"], suite, i, attempt),
+                             post_success_steps=int(fields.get("post_success_steps", 0)),
+                             dart_noise=float(fields.get("dart_noise", 0.0)))
         if out.success:
             out.episode["attempts"] = attempt + 1
             return EpisodeResult(out.episode, failures)
@@ -462,6 +527,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=None, help="collection seed (default 0, or the --data file's)")
     p.add_argument("--embodiment", default=None,
                    help="default | alt | mixed (each task its own); default: the --data file's, else default")
+    p.add_argument("--post-success-steps", type=int, default=None,
+                   help="steps recorded after success (default: the --data file's, else 10)")
+    p.add_argument("--dart-noise", type=float, default=None,
+                   help="DART noise scale in metres (default: the --data file's, else 0)")
     p.add_argument("--include-unseen", action="store_true", help="allow robot-unseen attributes (on purpose)")
     p.add_argument("--name", default=None, help="dataset name (default: the suite names)")
     p.add_argument("--out", required=True,
@@ -532,6 +601,9 @@ def _main(argv: list[str] | None) -> int:
         cfg["seed"] = a.seed or 0
     if a.embodiment is not None or "embodiment" not in cfg:
         cfg["embodiment"] = a.embodiment or "default"
+    for key, val, default in (("post_success_steps", a.post_success_steps, 10),
+                              ("dart_noise", a.dart_noise, 0.0)):
+        cfg[key] = val if val is not None else cfg.get(key, default)
     cfg["include_unseen"] = bool(a.include_unseen or cfg.get("include_unseen", False))
     max_steps = a.max_steps or cfg.get("max_steps") or 120
     cams = [c for c in a.cameras.split(",") if c]

@@ -5,7 +5,10 @@ starts and lengths) with two things it does not give us directly: padding at bot
 explicit masks, and a sampler whose whole state is one ``torch.Generator`` (so a resumed run draws the
 same windows as an uninterrupted one). Every frame of the dataset is equally likely to end a window;
 context steps before the episode's first frame repeat that frame and are masked out (``step_mask``),
-chunk targets past the episode's last frame repeat it and are masked out (``chunk_mask``).
+chunk targets past the episode's last frame repeat it and, with ``past_end="mask"``, are masked out
+(``chunk_mask``); with ``past_end="pad"`` they are supervised: "stay at the last target". Why both:
+masking never teaches what to do once the episode's last pose is reached (measured: a privileged-state
+policy then hovers with the object in hand, 1/20 placed), padding teaches it to stay (20/20).
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ class Windows:
 class WindowSampler:
     """Draws windows from episodes given by their first dataset row and length."""
 
-    def __init__(self, starts, lengths, context: int, horizon: int):
+    PAST_END = ("pad", "mask")
+
+    def __init__(self, starts, lengths, context: int, horizon: int, past_end: str = "mask"):
         self.starts = torch.tensor(list(starts), dtype=torch.long)  # (E,)
         self.lengths = torch.tensor(list(lengths), dtype=torch.long)  # (E,)
         if self.starts.shape != self.lengths.shape or self.starts.dim() != 1 or len(self.starts) == 0:
@@ -38,7 +43,9 @@ class WindowSampler:
             raise ValueError("WindowSampler: every episode needs at least one step")
         if context < 1 or horizon < 1:
             raise ValueError(f"WindowSampler: context={context} and horizon={horizon} must be >= 1")
-        self.context, self.horizon = context, horizon
+        if past_end not in self.PAST_END:
+            raise ValueError(f"past_end={past_end!r} (train.chunk_pad): use {' or '.join(self.PAST_END)}")
+        self.context, self.horizon, self.past_end = context, horizon, past_end
         # Cumulative lengths map a uniform draw over all frames to (episode, step).
         self._cum = torch.cumsum(self.lengths, 0)  # (E,)
         self.num_frames = int(self._cum[-1])
@@ -57,7 +64,9 @@ class WindowSampler:
         step_mask = ctx >= 0
         ctx = ctx.clamp(min=0)
         ahead = ctx[:, :, None] + torch.arange(self.horizon)[None, None, :]  # (B, T, H)
-        chunk_mask = ahead < length[:, None, None]
+        chunk_mask = ahead < length[:, None, None]  # (B, T, H)
+        if self.past_end == "pad":
+            chunk_mask = torch.ones_like(chunk_mask)
         ahead = torch.minimum(ahead, length[:, None, None] - 1)
         return Windows(
             frames=start[:, None] + ctx,

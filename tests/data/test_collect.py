@@ -342,3 +342,80 @@ def test_real_env_scene_without_object_distractors():
     env = TabletopTaskEnv("pnp_train", max_steps=120, render=False, distractors=(0, 0))
     env.reset(task_index=0, episode_seed=3)
     assert len(env.layout.objects) == 1  # the target alone (containers are not objects)
+
+
+def test_post_success_frames_are_recorded_after_the_success_step(tmp_path):
+    short = C.collect(_cfg(episodes=3, post_success_steps=0), out=tmp_path / "a",
+                      env_factory=fake_factory(), progress=False, **KW)
+    longer = C.collect(_cfg(episodes=3, post_success_steps=3), out=tmp_path / "b",
+                       env_factory=fake_factory(), progress=False, **KW)
+    a, b = short.episodes, longer.episodes
+    assert (b["length"] - a["length"]).tolist() == [3, 3, 3]
+    assert (a["success_step"] == a["length"] - 1).all()  # without them a demo ends where it succeeded
+    assert (b["success_step"] == a["success_step"]).all()
+    assert (b["length"] - 1 - b["success_step"] == 3).all()
+    assert short.manifest["post_success_steps"] == 0 and longer.manifest["post_success_steps"] == 3
+
+
+def test_dataset_without_post_success_frames_is_refused_naming_the_setting(tmp_path):
+    from otter_exp.data.dataset import DatasetMismatchError
+
+    C.collect(_cfg(episodes=2, post_success_steps=0), out=tmp_path / "d", env_factory=fake_factory(),
+              progress=False, **KW)
+    want = C.key_fields(_cfg(episodes=2, post_success_steps=10), **KW)
+    with pytest.raises(DatasetMismatchError, match="data.post_success_steps"):
+        DemoDataset.open(tmp_path / "d", expect=want)
+
+
+def test_dart_noise_perturbs_what_runs_not_the_labels(tmp_path):
+    clean = C.collect(_cfg(episodes=4, post_success_steps=0), out=tmp_path / "a",
+                      env_factory=fake_factory(), progress=False, **KW)
+    noisy = C.collect(_cfg(episodes=4, post_success_steps=0, dart_noise=0.05), out=tmp_path / "b",
+                      env_factory=fake_factory(), progress=False, **KW)
+
+    def reached_error(ds):  # how far the next pose is from the recorded target (the fake ee is exact)
+        errs = []
+        for sl in ds.episode_slices():
+            p, t = ds.td["proprio"][sl], ds.td["target"][sl]
+            errs.append((p[1:, :3] - t[:-1, :3]).norm(dim=-1))
+        return torch.cat(errs)
+
+    assert reached_error(clean).max() < 1e-5  # clean: every executed action is the label
+    assert reached_error(noisy).mean() > 1e-3  # noisy: the executed position was moved
+    # The labels stay consistent with the state they were computed from: action = delta(ee, target).
+    td = noisy.td
+    torch.testing.assert_close(geometry.delta_action(td["proprio"].double(), td["target"].double()),
+                               td["action"].double(), atol=1e-5, rtol=0)
+    assert noisy.manifest["dart_noise"] == 0.05
+
+
+def test_dart_noise_scale_is_drawn_per_episode_and_checked():
+    assert C.DartNoise(0.0, 3).sigma == 0.0
+    sigmas = [C.DartNoise(0.02, s).sigma for s in range(50)]
+    assert all(0.0 <= s <= 0.02 for s in sigmas) and len(set(sigmas)) == 50
+    assert C.DartNoise(0.02, 7).sigma == C.DartNoise(0.02, 7).sigma  # reproducible per layout seed
+    ee = np.array([0, 0, 0.2, 1, 0, 0, 0, 1, 0, 1.0])
+    tgt = ee.copy()
+    tgt[:3] += 0.01
+    assert np.allclose(C.DartNoise(0.0, 1).perturb(ee, tgt), geometry.delta_action(ee, tgt), atol=1e-6)
+    with pytest.raises(ValueError, match="data.dart_noise"):
+        C.key_fields(_cfg(dart_noise=-0.01), **KW)
+    with pytest.raises(ValueError, match="data.post_success_steps"):
+        C.key_fields(_cfg(post_success_steps=-1), **KW)
+    with pytest.raises(ValueError, match=">= 0"):
+        C.DartNoise(-1.0, 0)
+
+
+def test_real_expert_releases_and_retreats_after_success():
+    from otter_exp.envs.episode import TabletopTaskEnv
+
+    env = TabletopTaskEnv("pnp_train", seed=0, image_size=16, max_steps=200)
+    try:
+        att = C.rollout_expert(env, 0, C.episode_seed(0, "pnp_train", 0, 0), post_success_steps=10)
+    finally:
+        env.close()
+    ep = att.episode
+    s = ep["success_step"]
+    assert att.success and len(ep["proprio"]) == s + 11
+    assert (ep["target"][s:, 9] < 0.5).all()  # the release is held in every recorded frame after it
+    assert ep["proprio"][-1, 2] > ep["proprio"][s, 2] + 0.03  # and the gripper moves up, away

@@ -48,3 +48,17 @@ def test_bad_episode_table_fails_clearly():
 
     with pytest.raises(ValueError, match="at least one step"):
         WindowSampler([0], [0], 2, 2)
+
+
+def test_pad_mode_supervises_targets_past_the_end_with_the_last_one():
+    import pytest
+
+    mask = WindowSampler(starts=[0, 5], lengths=[5, 3], context=3, horizon=4)
+    pad = WindowSampler(starts=[0, 5], lengths=[5, 3], context=3, horizon=4, past_end="pad")
+    at = torch.tensor([0, 6, 4])
+    wm, wp = mask.windows_at(at), pad.windows_at(at)
+    assert torch.equal(wm.chunk_frames, wp.chunk_frames)  # the same (clamped) targets ...
+    assert wp.chunk_mask.all() and not wm.chunk_mask.all()  # ... all of them in the loss
+    assert wp.chunk_frames[1, 2].tolist() == [6, 7, 7, 7]  # past row 7: "stay at the last target"
+    with pytest.raises(ValueError, match="train.chunk_pad"):
+        WindowSampler([0], [3], 2, 2, past_end="repeat")
