@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 @hydra.main(version_base="1.3", config_path="../conf/pretrain", config_name="config")
 def main(cfg: DictConfig) -> None:
-    from otter_exp.pretrain.corpus import generate, world_hash
+    from otter_exp.pretrain.corpus import CORPUS_VERSION, generate, world_hash
     from otter_exp.pretrain.data import Corpus
     from otter_exp.pretrain.evaluate import evaluate, write_metrics
     from otter_exp.pretrain.train import TrainSettings, train
@@ -24,9 +24,16 @@ def main(cfg: DictConfig) -> None:
 
     c = cfg.corpus
     meta_path = Path(c.path) / "meta.json"
-    stale = meta_path.exists() and json.loads(meta_path.read_text()).get("world_hash") != world_hash()
+    old = json.loads(meta_path.read_text()) if meta_path.exists() else None
+    stale = old is not None and old.get("world_hash") != world_hash()
     if stale:  # the world renders differently now: the encoder must learn from what the robot sees
         print(f"{c.path} was rendered from another version of the world's scene; rendering it again")
+    elif old is not None and old.get("corpus_version", 1) < CORPUS_VERSION:
+        stale = True  # the dense objective needs containers, drawer and gripper segmented
+        print(
+            f"{c.path} is corpus version {old.get('corpus_version', 1)} (objects-only segmentation); "
+            "rendering it again"
+        )
     if stale or not (Path(c.path) / "scenes.jsonl").exists():
         generate(c.path, c.n, "train", seed=c.seed, size=c.image_size, workers=c.workers)
     corpus = Corpus(c.path)

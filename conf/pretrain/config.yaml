@@ -23,6 +23,15 @@ train:
   min_lr_ratio: 0.02
   grad_clip: 1.0
   warmup_steps: 50
+  # The dense objective (docs/encoder.md, "Dense alignment"): each patch of the readout against the
+  # entity texts covering it, and Eq. 4's softmax mass of entity texts and instruction tokens on
+  # their patches. Needs a corpus of version 2 (containers, drawer, gripper segmented).
+  dense: true
+  readout: attn  # the readout the dense objective trains: X_attn, the paper's (ClearCLIP)
+  dense_weight: 1.0
+  mass_weight: 1.0
+  token_weight: 1.0
+  background_weight: 0.25
 
 eval_root: data_cache/pretrain/eval  # held-out point / probe renders (fixed seeds 1, 2)
 run_dir: data_cache/pretrain/runs/${size.name}

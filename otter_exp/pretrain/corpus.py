@@ -10,9 +10,10 @@ comes from breadth, as for CLIP. Scenes are rendered in pairs that differ in one
 color ("twins"): a caption naming that object is a hard negative for the other image.
 
 Layout on disk (all under ``--out``): ``images.npy`` uint8 (N, H, W, 3) and ``seg.npy`` int8 (N, H, W)
-(placed-object index, -1 elsewhere) as .npy memmaps, ``scenes.jsonl`` (one record per image, see
-captions.py) and ``meta.json`` (arguments, split, render throughput). Every image's content depends
-only on (seed, split, index), not on the number of workers.
+as .npy memmaps (codes: placed-object index 0..4, container ``CONTAINER_SEG + j``, drawer cabinet
+``DRAWER_SEG``, gripper ``GRIPPER_SEG``, -1 elsewhere: table, walls, floor), ``scenes.jsonl`` (one
+record per image, see captions.py) and ``meta.json`` (arguments, split, render throughput). Every
+image's content depends only on (seed, split, index), not on the number of workers.
 """
 
 from __future__ import annotations
@@ -39,6 +40,11 @@ PRETRAIN_HELD_OUT: tuple[tuple[str, str], ...] = (
 SPLITS = ("train", "point", "probe")
 WORK_X, WORK_Y = (-0.2, 0.2), (-0.26, 0.26)  # object placement area on the table (m)
 CONDITIONS = ("none", "color", "shape")  # point split: what a distractor shares with the target
+# Segmentation codes beyond the object indices. Why: the dense objective (pretrain/dense.py) needs
+# to know which patches show a container, the drawer or the gripper, not only the objects.
+CONTAINER_SEG, DRAWER_SEG, GRIPPER_SEG = 10, 20, 30
+CORPUS_VERSION = 2  # 2: containers, drawer and gripper segmented; older corpora are rendered again
+MIN_ENTITY_PX = 6  # a container / drawer with fewer visible pixels counts as not in view
 
 
 def robot_seen(color: str, shape: str, split: catalog.Split = catalog.DEFAULT_SPLIT) -> bool:
@@ -288,6 +294,7 @@ def _render(scene, layout: dict, cam: dict, size: int) -> tuple[np.ndarray, np.n
         camera = cam["kind"]
     else:
         camera = CameraPose(tuple(cam["lookat"]), cam["distance"], cam["azimuth"], cam["elevation"])
+    _label_fixtures(scene)
     rgb, seg = scene.render(camera, size=size, segmentation=True)  # (H, W, 3) uint8, (H, W) int32
     ys, xs = np.mgrid[0:size, 0:size]
     objects = []
@@ -307,23 +314,52 @@ def _render(scene, layout: dict, cam: dict, size: int) -> tuple[np.ndarray, np.n
             }
         )
     containers = []
-    for c in layout["containers"]:
-        h = catalog.CONTAINERS[c["kind"]]["height"]
-        _, _, vis = project(scene, cam, (*c["xy"], h / 2), size)
-        containers.append({"kind": c["kind"], "color": c["color"], "visible": bool(vis)})
+    for j, c in enumerate(layout["containers"]):
+        px, cx, cy = _region(seg, CONTAINER_SEG + j)
+        rec_c = {"kind": c["kind"], "color": c["color"], "visible": px >= MIN_ENTITY_PX}
+        containers.append({**rec_c, "px": px, "cx": cx, "cy": cy})
     drawer_rec = None
     if layout["drawer"]:
-        _, _, vis = project(scene, cam, (*layout["drawer"]["xy"], 0.07), size)
-        drawer_rec = {"visible": bool(vis), "opening": round(layout["drawer"]["opening"], 3)}
+        px, cx, cy = _region(seg, DRAWER_SEG)
+        drawer_rec = {
+            "visible": px >= MIN_ENTITY_PX,
+            "opening": round(layout["drawer"]["opening"], 3),
+            "px": px,
+            "cx": cx,
+            "cy": cy,
+        }
+    gpx, gcx, gcy = _region(seg, GRIPPER_SEG)
     cam_rec = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cam.items()}
     rec = {
         "objects": objects,
         "containers": containers,
         "drawer": drawer_rec,
+        "gripper": {"px": gpx, "cx": gcx, "cy": gcy},
         "camera": cam_rec,
         "condition": layout["condition"],
     }
     return rgb, seg.astype(np.int8), rec
+
+
+def _label_fixtures(scene) -> None:
+    """Give the placed containers, the drawer cabinet and the gripper their own segmentation codes.
+
+    Why here and not in the world: the robot env needs object indices only; the corpus labels the
+    rest through the scene's geom -> index table, which ``place`` resets for every scene."""
+    table = scene._geom_to_object  # (ngeom,) int32, -1 where no object
+    for j, slot in enumerate(scene.container_slots):
+        table[slot["geoms"]] = CONTAINER_SEG + j
+    if scene.drawer is not None:
+        table[scene._cabinet["geoms"]] = DRAWER_SEG
+    table[sorted(scene.gripper_geoms)] = GRIPPER_SEG
+
+
+def _region(seg: np.ndarray, code: int) -> tuple[int, float, float]:
+    """(visible pixels, centroid x, centroid y) of one segmentation code; (0, -1, -1) if absent."""
+    ys, xs = np.nonzero(seg == code)
+    if not len(xs):
+        return 0, -1.0, -1.0
+    return int(len(xs)), round(float(xs.mean()), 2), round(float(ys.mean()), 2)
 
 
 def _point_ok(rec: dict) -> bool:
@@ -443,6 +479,13 @@ def generate(
         "workers": workers,
         "held_out_combos": [list(c) for c in PRETRAIN_HELD_OUT] if split == "train" else [],
         "world_hash": world_hash(),
+        "corpus_version": CORPUS_VERSION,
+        "seg_codes": {
+            "object": "0..4",
+            "container": CONTAINER_SEG,
+            "drawer": DRAWER_SEG,
+            "gripper": GRIPPER_SEG,
+        },
         "render_seconds": round(elapsed, 1),
         "images_per_second": round(n / elapsed, 1),
     }

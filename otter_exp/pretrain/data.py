@@ -8,12 +8,16 @@ Why object crops (``p_crop``): in most views an object spans about one patch, to
 patch for shape to be learned. A share of the groups is zoomed on one object (a square of
 ``crop_px`` pixels around it, resized back to the model's size; the twin gets the same box), so the
 same objects are also seen spanning several patches. The crop's scene record is recomputed from the
-segmentation (visible pixels and centroids in the crop); containers and the drawer, which the
-segmentation does not cover, are dropped from cropped records.
+segmentation (visible pixels and centroids in the crop), containers, drawer and gripper included.
+
+Why the segmentation travels with the batch (``grid`` set): the dense objective (dense_targets.py,
+loss.py) supervises every patch with the entity that covers it, and the tokens of a real
+instruction with the patches Eq. 4 should select.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +25,8 @@ import torch
 import torch.nn.functional as F
 
 from otter_exp.pretrain.captions import LEVEL_P, MIN_PX, positive_matrix, sample_caption
-from otter_exp.pretrain.corpus import load_records
+from otter_exp.pretrain.corpus import CONTAINER_SEG, CORPUS_VERSION, DRAWER_SEG, GRIPPER_SEG, load_records
+from otter_exp.pretrain.dense_targets import build_targets
 
 
 class Corpus:
@@ -41,6 +46,17 @@ class Corpus:
         self.records = load_records(path)
         if len(self.records) != len(self.images):
             raise ValueError(f"{path}: {len(self.records)} records for {len(self.images)} images")
+        meta = path / "meta.json"
+        self.version = json.loads(meta.read_text()).get("corpus_version", 1) if meta.exists() else 1
+
+    def require_dense(self) -> None:
+        """Refuse a corpus whose segmentation covers objects only (rendered before version 2)."""
+        if self.version < CORPUS_VERSION:
+            raise ValueError(
+                f"{self.path} is corpus version {self.version}: its segmentation lacks containers, "
+                f"drawer and gripper; render it again with `python -m otter_exp.pretrain.corpus "
+                f"--out {self.path} ...` (or delete it and rerun pretrain_encoder)"
+            )
 
     def __len__(self) -> int:
         return len(self.images)
@@ -63,12 +79,17 @@ class BatchSampler:
         crop_px: tuple[int, int] = (40, 72),
         p_focus: float = 0.5,
         level_p: tuple[float, ...] = LEVEL_P,
+        grid: int | None = None,
+        words=None,
     ):
         if batch_size < 2 or batch_size % 2:
             raise ValueError(f"batch_size={batch_size} must be even and >= 2")
         self.corpus, self.batch_size, self.p_single = corpus, batch_size, p_single
         self.p_crop, self.crop_px = p_crop, crop_px
         self.p_focus, self.level_p = p_focus, tuple(level_p)
+        self.grid, self.words = grid, words or (lambda t: t.lower().split())
+        if grid is not None:
+            corpus.require_dense()
         self.rng = np.random.default_rng(seed)
         groups: dict[int, list[int]] = {}
         for r in corpus.records:
@@ -119,33 +140,56 @@ class BatchSampler:
             ys, xs = np.nonzero(sg == k)
             cx, cy = (float(xs.mean()), float(ys.mean())) if len(xs) else (-1.0, -1.0)
             objs.append({**o, "px": len(xs), "cx": cx, "cy": cy})
+
+        def region(code: int) -> dict:
+            ys, xs = np.nonzero(sg == code)
+            cx, cy = (float(xs.mean()), float(ys.mean())) if len(xs) else (-1.0, -1.0)
+            return {"px": len(xs), "cx": cx, "cy": cy}
+
+        conts = []
+        for j, c in enumerate(rec.get("containers", [])):
+            r = region(CONTAINER_SEG + j)
+            conts.append({**c, **r, "visible": bool(c.get("visible")) and r["px"] >= MIN_PX})
+        drawer = rec.get("drawer")
+        if drawer:
+            r = region(DRAWER_SEG)
+            drawer = {**drawer, **r, "visible": bool(drawer.get("visible")) and r["px"] >= MIN_PX}
         new = {k: v for k, v in rec.items() if k != "_keys"}
-        new.update(objects=objs, containers=[], drawer=None, crop=[top, left, side])
-        return img, new
+        new.update(objects=objs, containers=conts, drawer=drawer, crop=[top, left, side])
+        if "gripper" in rec:
+            new["gripper"] = region(GRIPPER_SEG)
+        return img, new, sg
 
     def sample(self) -> dict:
-        """{"images": uint8 (B, H, W, 3), "captions": list[str], "positive": bool (B, B), "index"}."""
+        """{"images": uint8 (B, H, W, 3), "captions": list[str], "positive": bool (B, B), "index"},
+        and with ``grid`` set "dense": the DenseTargets of the batch."""
         groups = self._next_groups()
         idx = np.array([i for g in groups for i in g])
         recs = [self.corpus.records[i] for i in idx]
         order = np.argsort(idx)  # memmap reads in increasing order
         images = np.empty((len(idx), *self.corpus.images.shape[1:]), dtype=np.uint8)
         images[order] = self.corpus.images[idx[order]]
+        segs = np.empty((len(idx), *self.corpus.seg.shape[1:]), dtype=np.int8)  # (B, H, W)
+        segs[order] = self.corpus.seg[idx[order]]
         if self.p_crop > 0:
             a = 0
             for g in groups:
                 box = self._crop_box(recs[a]) if self.rng.random() < self.p_crop else None
                 for j in range(a, a + len(g)) if box else ():
-                    images[j], recs[j] = self._crop(images[j], self.corpus.seg[idx[j]], recs[j], box)
+                    images[j], recs[j], segs[j] = self._crop(images[j], segs[j], recs[j], box)
                 a += len(g)
         caps = [
             sample_caption(r, self.rng, r.get("changed", -1), self.p_single, self.p_focus, self.level_p)
             for r in recs
         ]
         pos = positive_matrix(recs, [q for _, q in caps], own=list(range(len(idx))))
-        return {
+        out = {
             "images": torch.from_numpy(images),
             "captions": [t for t, _ in caps],
             "positive": torch.from_numpy(pos),
             "index": idx,
         }
+        if self.grid is not None:
+            focus = [r.get("changed", -1) for r in recs]
+            out["dense"] = build_targets(segs, recs, self.grid, self.rng, self.words, focus)
+        return out

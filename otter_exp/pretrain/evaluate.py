@@ -6,7 +6,9 @@
 - retrieval (scene caption <-> image, R@1 / R@5) on multi-object renders;
 - pointing: the top patch of f_l f_v^T lies on the named object, per readout (attn | value | out),
   for the trained and the same architecture untrained, with no distractor, a same-color or a
-  same-shape distractor.
+  same-shape distractor, with the sentence embedding of "the {color} {shape}";
+- the same per token of the real instruction templates, as Eq. 4 reads them (object words,
+  container words, EOT), and Eq. 4's softmax-weighted centre error in pixels (grounding.py).
 
 Why the split: "robot-seen" objects are those the robot data may show (catalog.Split); the rest
 appear only in pretraining, and OTTER's claim rests on them. Pretraining held-out color-shape
@@ -26,8 +28,9 @@ import torch
 from otter_exp.envs import catalog
 from otter_exp.models.embedded import ASSETS, WordTokenizer, create_embedded, read_manifest
 from otter_exp.pretrain.captions import MIN_PX
-from otter_exp.pretrain.corpus import PRETRAIN_HELD_OUT, generate, robot_seen
+from otter_exp.pretrain.corpus import CORPUS_VERSION, PRETRAIN_HELD_OUT, generate, robot_seen
 from otter_exp.pretrain.data import Corpus
+from otter_exp.pretrain.grounding import markdown_rows, token_grounding
 from otter_exp.pretrain.readout import READOUTS, patch_features, preprocess
 
 HIT_COVERAGE = 0.125  # a patch is "on" the object if the object covers >= 1/8 of it (or most of it)
@@ -188,11 +191,19 @@ def ensure_eval_sets(
     """Render the held-out point and probe sets if they are not there (fixed seeds 1 and 2)."""
     root = Path(root)
     point, probe = root / "point", root / "probe"
-    if not (point / "scenes.jsonl").exists():
+    if not _current(point):
         generate(point, n_point, "point", seed=1, size=size)
-    if not (probe / "scenes.jsonl").exists():
+    if not _current(probe):
         generate(probe, n_probe, "probe", seed=2, size=size)
     return point, probe
+
+
+def _current(path: Path) -> bool:
+    """A rendered set of the current corpus version (containers segmented) exists at ``path``."""
+    meta = path / "meta.json"
+    if not (path / "scenes.jsonl").exists() or not meta.exists():
+        return False
+    return json.loads(meta.read_text()).get("corpus_version", 1) >= CORPUS_VERSION
 
 
 def probe_small_accuracy(clip, tok: WordTokenizer, workdir: str | Path) -> dict:
@@ -230,6 +241,8 @@ def evaluate(model: str, weights: str, eval_root: str | Path, seed: int = 0) -> 
         "retrieval": retrieval(clip, tok, pc),
         "pointing": pointing(clip, tok, pc),
         "pointing_untrained": pointing(untrained, tok, pc),
+        "pointing_tokens": token_grounding(clip, tok, pc),
+        "pointing_tokens_untrained": token_grounding(untrained, tok, pc),
         "zero_shot_untrained": zero_shot(untrained, tok, qc),
         "probe_small": probe_small_accuracy(clip, tok, eval_root),
         "inference_images_per_s": {ro: inference_speed(clip, ro) for ro in READOUTS},
@@ -276,6 +289,36 @@ def markdown(m: dict) -> str:
                     f"| {name} | {ro} | {cond} | {cell('robot_seen')} | {cell('robot_unseen')} | "
                     f"{cell('pretrain_held_out')} | {ch:.3f} |"
                 )
+    if "pointing_tokens" in m:
+        cols = [f"{c} ({s})" for c in ("none", "same color", "same shape") for s in ("seen", "unseen")]
+        lines += [
+            "",
+            "## Pointing per instruction token (as Eq. 4 reads it)",
+            "",
+            "Top patch of the token's f_l f_v^T on the named object (container for cont_* roles); "
+            "sentence = EOT of 'the {color} {shape}'; best_* = the best token over all scenes. "
+            "Cells: accuracy (n).",
+            "",
+            "| weights | readout | token | " + " | ".join(cols) + " | held-out combos |",
+            "|---|---|---|" + "---|" * (len(cols) + 1),
+        ]
+        lines += markdown_rows(m, "pointing_tokens", "trained")
+        lines += markdown_rows(m, "pointing_tokens_untrained", "untrained")
+        lines += [
+            "",
+            "## Eq. 4 centre error (softmax-weighted patch centre to the object's centroid, px)",
+            "",
+            "| weights | readout | token | 1/tau | median | mean | n |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, key in (("trained", "pointing_tokens"), ("untrained", "pointing_tokens_untrained")):
+            for ro, roles in m[key]["centre_px"].items():
+                for role, by in roles.items():
+                    for sc, v in by.items():
+                        lines.append(
+                            f"| {name} | {ro} | {role} | {float(sc):.1f} | {v['median']:.1f} | "
+                            f"{v['mean']:.1f} | {v['n']} |"
+                        )
     lines += [
         "",
         "## Retrieval (scene caption <-> image)",

@@ -30,3 +30,54 @@ def multi_positive_loss(
     i2t = torch.logsumexp(logits, 1) - torch.logsumexp(pos_logits, 1)  # (B,)
     t2i = torch.logsumexp(logits, 0) - torch.logsumexp(pos_logits, 0)  # (C,)
     return 0.5 * (i2t.mean() + t2i.mean())
+
+
+def patch_entity_loss(
+    patches: torch.Tensor,
+    entity_emb: torch.Tensor,
+    cover: torch.Tensor,
+    logit_scale: torch.Tensor,
+    background_weight: float = 0.25,
+) -> torch.Tensor:
+    """Cross-entropy of every patch against the batch's entity texts, with soft targets.
+
+    patches (B, N, D) and entity_emb (C, D) L2-normalised; cover (B, N, C) the fraction of each patch
+    each entity text covers (``entity_emb[0]`` is the table). A patch's target is its coverage
+    normalised to sum 1; patches that only show the table count ``background_weight`` (they are
+    most of the image). Every other entity text in the batch is a negative, among them the twin's
+    changed object and distractors sharing a color or shape. Scalar loss.
+    """
+    if cover.shape != (*patches.shape[:2], entity_emb.shape[0]):
+        raise ValueError(
+            f"cover {tuple(cover.shape)} does not match patches {tuple(patches.shape[:2])} x "
+            f"{entity_emb.shape[0]} entity texts"
+        )
+    mass = cover.sum(-1)  # (B, N) covered by some captioned entity (specks are not)
+    keep = mass > 0
+    if not keep.any():
+        raise ValueError("no patch is covered by any entity text")
+    target = cover / mass.clamp_min(1e-9)[..., None]  # (B, N, C)
+    logits = logit_scale.exp() * patches @ entity_emb.T  # (B, N, C)
+    ce = -(target * logits.log_softmax(-1)).sum(-1)  # (B, N)
+    weight = torch.where(target[..., 0] > 0.999, background_weight, 1.0) * keep  # (B, N)
+    return (ce * weight).sum() / weight.sum()
+
+
+def patch_mass_loss(
+    queries: torch.Tensor, patches: torch.Tensor, on: torch.Tensor, logit_scale: torch.Tensor
+) -> torch.Tensor:
+    """-log of Eq. 4's softmax mass on the patches a text feature should select.
+
+    queries (M, D) text features (a sentence embedding or one token of an instruction), patches
+    (M, N, D) the patches of each query's image, both L2-normalised; on (M, N) bool the entity's
+    patches. softmax_n(scale * q . p_n) is Eq. 4's selection; the loss is -log of its mass on
+    ``on``, averaged over queries. Scalar loss."""
+    if patches.shape[:2] != on.shape or queries.shape[0] != on.shape[0]:
+        raise ValueError(
+            f"queries {tuple(queries.shape)}, patches {tuple(patches.shape)}, on {tuple(on.shape)}"
+        )
+    if not on.any(1).all():
+        raise ValueError("every query needs at least one target patch")
+    logits = logit_scale.exp() * torch.einsum("md,mnd->mn", queries, patches)  # (M, N)
+    pos = logits.masked_fill(~on, torch.finfo(logits.dtype).min)
+    return (torch.logsumexp(logits, 1) - torch.logsumexp(pos, 1)).mean()

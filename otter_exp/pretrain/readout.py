@@ -53,6 +53,39 @@ def patch_features(
     return F.normalize(feats, dim=-1) if normalize else feats
 
 
+def image_and_patches(clip, images: torch.Tensor, readout: str = "attn") -> tuple[torch.Tensor, torch.Tensor]:
+    """One pass of the vision tower for both losses: (image embedding (B, D), patches (B, N, D)), both
+    L2-normalised; the same values as ``encode_image(normalize=True)`` and ``patch_features``.
+
+    Why: the dense objective trains the patch readout while the global loss trains the pooled
+    embedding; sharing the pass costs one tower run instead of two."""
+    if readout not in READOUTS:
+        raise ValueError(f"readout {readout!r} is not one of {', '.join(READOUTS)}")
+    v = clip.visual
+    if getattr(v.transformer, "batch_first", True) is not True:
+        raise ValueError("image_and_patches expects a batch-first vision transformer")
+    x = v._embeds(images)  # (B, 1 + N, W)
+    blocks = v.transformer.resblocks
+    for blk in blocks[:-1]:
+        x = blk(x)
+    last = blocks[-1]
+    y = last.ln_1(x)
+    attn = last.ls_1(last.attn(y, y, y, need_weights=False)[0])  # X_attn (B, 1 + N, W)
+    out = x + attn
+    out = out + last.ls_2(last.mlp(last.ln_2(out)))  # X_out (B, 1 + N, W)
+    pooled, _ = v._pool(out)  # (B, W)
+    if readout == "attn":
+        feats = attn
+    elif readout == "value":
+        feats = _value_path(last.attn, y)
+    else:
+        feats = out
+    feats = v.ln_post(feats[:, 1:])  # (B, N, W)
+    if v.proj is not None:
+        pooled, feats = pooled @ v.proj, feats @ v.proj  # (B, D), (B, N, D)
+    return F.normalize(pooled, dim=-1), F.normalize(feats, dim=-1)
+
+
 def text_features(clip, tokens: torch.Tensor, normalize: bool = True) -> torch.Tensor:
     """Pooled (EOT) text features (B, D), open_clip's own encode_text."""
     return clip.encode_text(tokens, normalize=normalize)

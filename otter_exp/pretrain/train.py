@@ -2,7 +2,10 @@
 
 Why these choices: AdamW with decoupled weight decay on matrices only, linear warmup and a cosine
 decay, a learnable logit scale clipped at 100 (CLIP's recipe); the multi-positive loss of loss.py on
-batches of twin pairs (data.py). A wall-clock cap (``max_minutes``) stops a run early on a busy
+batches of twin pairs (data.py); with ``dense`` on, the dense objective of loss.py next to it (each
+patch against the entity texts covering it, and Eq. 4's softmax mass of entity texts and of
+instruction tokens on their patches), the stand-in for the dense alignment web-scale CLIP acquires
+implicitly (docs/encoder.md). A wall-clock cap (``max_minutes``) stops a run early on a busy
 machine; the log records where it stopped.
 """
 
@@ -19,10 +22,11 @@ from pathlib import Path
 import torch
 
 from otter_exp.models.embedded import WordTokenizer, create_embedded
+from otter_exp.models.encoders import text_features
 from otter_exp.pretrain.captions import LEVEL_P
 from otter_exp.pretrain.data import BatchSampler, Corpus
-from otter_exp.pretrain.loss import multi_positive_loss
-from otter_exp.pretrain.readout import preprocess
+from otter_exp.pretrain.loss import multi_positive_loss, patch_entity_loss, patch_mass_loss
+from otter_exp.pretrain.readout import READOUTS, image_and_patches, preprocess
 
 
 @dataclass
@@ -40,6 +44,12 @@ class TrainSettings:
     p_focus: float = 0.5  # share of single-object captions naming the object a twin changed
     level_p: tuple = LEVEL_P  # single-object caption levels: color+shape, shape, color, size+color+shape
     max_minutes: float | None = None
+    dense: bool = False  # the dense objective (patch -> entity CE, Eq. 4 mass of entities and tokens)
+    readout: str = "attn"  # the patch readout the dense objective trains (the paper's X_attn)
+    dense_weight: float = 1.0  # patch -> entity cross-entropy
+    mass_weight: float = 1.0  # Eq. 4 mass of each entity text on its patches
+    token_weight: float = 1.0  # Eq. 4 mass of instruction tokens (object, container, EOT) on theirs
+    background_weight: float = 0.25  # weight of table-only patches in the cross-entropy
     threads: int = 2
     seed: int = 0
     log_every: int = 20
@@ -79,6 +89,38 @@ def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
     return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
 
 
+class DenseScales(torch.nn.Module):
+    """The dense objective's own learnable temperatures (log 1/tau, CLIP's parametrisation): one for
+    the patch -> entity cross-entropy, one for Eq. 4's softmax mass. Not shipped: the policy learns
+    its own Eq. 4 temperature."""
+
+    def __init__(self, init: float = 1 / 0.07):
+        super().__init__()
+        self.ce = torch.nn.Parameter(torch.tensor(math.log(init)))
+        self.mass = torch.nn.Parameter(torch.tensor(math.log(init)))
+
+
+def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales, s: TrainSettings) -> dict:
+    """The three dense terms for one batch; patches (B, N, D) the readout being trained."""
+    d = batch["dense"]
+    ent = model.encode_text(batch["entity_tokens"], normalize=True)  # (C, D)
+    out = {"ce": patch_entity_loss(patches, ent, d.cover, scales.ce, s.background_weight)}
+    zero = patches.sum() * 0
+    out["mass"] = (
+        patch_mass_loss(ent[d.ent_text], patches[d.ent_image], d.ent_on, scales.mass)
+        if len(d.ent_text)
+        else zero
+    )
+    if len(d.tok_pos):
+        tokens = batch["instruction_tokens"]  # (B, L)
+        f_l, _ = text_features(model, tokens, tokens.shape[1])  # (B, L, D)
+        q = f_l[d.tok_image, d.tok_pos]  # (T, D)
+        out["tok"] = patch_mass_loss(q, patches[d.tok_image], d.tok_on, scales.mass)
+    else:
+        out["tok"] = zero
+    return out
+
+
 def _prefetch(sampler: BatchSampler, tokenizer: WordTokenizer, n: int):
     """Batches prepared in a thread while the model trains on the previous one."""
     q: queue.Queue = queue.Queue(maxsize=2)
@@ -87,6 +129,9 @@ def _prefetch(sampler: BatchSampler, tokenizer: WordTokenizer, n: int):
         for _ in range(n):
             b = sampler.sample()
             b["tokens"] = tokenizer(b["captions"])  # (B, L)
+            if "dense" in b:
+                b["entity_tokens"] = tokenizer(b["dense"].texts)  # (C, L)
+                b["instruction_tokens"] = tokenizer(b["dense"].instructions)  # (B, L)
             q.put(b)
 
     threading.Thread(target=work, daemon=True).start()
@@ -108,8 +153,15 @@ def train(
     size = model.visual.image_size[0]
     if corpus.image_size != size:
         raise ValueError(f"corpus images are {corpus.image_size} px but {s.model} takes {size} px")
+    if s.readout not in READOUTS:
+        raise ValueError(f"readout {s.readout!r} is not one of {', '.join(READOUTS)}")
     model.train()
-    opt = torch.optim.AdamW(param_groups(model, s.weight_decay), lr=s.lr, betas=(0.9, 0.98), eps=1e-6)
+    scales = DenseScales()
+    groups = param_groups(model, s.weight_decay)
+    if s.dense:
+        groups[1]["params"] += list(scales.parameters())
+    opt = torch.optim.AdamW(groups, lr=s.lr, betas=(0.9, 0.98), eps=1e-6)
+    grid = model.visual.grid_size[0] if s.dense else None
     sampler = BatchSampler(
         corpus,
         s.batch_size,
@@ -118,6 +170,8 @@ def train(
         p_crop=s.p_crop,
         p_focus=s.p_focus,
         level_p=tuple(s.level_p),
+        grid=grid,
+        words=tokenizer.words,
     )
     max_scale = math.log(100.0)
     rows, t0, seen = [], time.time(), 0
@@ -126,40 +180,61 @@ def train(
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
         fh = open(log_path, "w", newline="")
         writer = csv.writer(fh)
-        writer.writerow(["step", "loss", "i2t_acc", "logit_scale", "lr", "images_per_s", "minutes", "epoch"])
+        writer.writerow(
+            ["step", "loss", "i2t_acc", "logit_scale", "lr", "images_per_s", "minutes", "epoch"]
+            + ["dense_ce", "dense_mass", "dense_tok", "ce_scale", "mass_scale"]
+        )
     step, stopped = 0, "steps"
-    ema = None
+    ema, dense_ema = None, {}
     for step, batch in enumerate(_prefetch(sampler, tokenizer, s.steps)):
         lr = lr_at(step, s, (time.time() - t0) / 60)
         for g in opt.param_groups:
             g["lr"] = lr
         x = preprocess(batch["images"], model)  # (B, 3, H, W)
-        img = model.encode_image(x, normalize=True)  # (B, D)
+        if s.dense:
+            img, patches = image_and_patches(model, x, s.readout)  # (B, D), (B, N, D)
+        else:
+            img = model.encode_image(x, normalize=True)  # (B, D)
         txt = model.encode_text(batch["tokens"], normalize=True)  # (B, D)
         pos = batch["positive"]
         loss = multi_positive_loss(img, txt, model.logit_scale, pos)
+        global_loss = loss.detach()
+        if s.dense:
+            dl = dense_losses(model, patches, batch, scales, s)
+            loss = loss + s.dense_weight * dl["ce"] + s.mass_weight * dl["mass"] + s.token_weight * dl["tok"]
+            for k, v in dl.items():
+                dense_ema[k] = v.item() if k not in dense_ema else 0.95 * dense_ema[k] + 0.05 * v.item()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), s.grad_clip)
         opt.step()
         with torch.no_grad():
             model.logit_scale.clamp_(0, max_scale)
+            scales.ce.clamp_(0, max_scale)
+            scales.mass.clamp_(0, max_scale)
             pred = (img @ txt.T).argmax(1)
             acc = pos[torch.arange(len(pred)), pred].float().mean().item()
         seen += len(x)
-        ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+        ema = global_loss.item() if ema is None else 0.95 * ema + 0.05 * global_loss.item()
         minutes = (time.time() - t0) / 60
         if step % s.log_every == 0 or step == s.steps - 1:
-            row = [
-                step,
-                round(loss.item(), 4),
-                round(acc, 3),
-                round(model.logit_scale.exp().item(), 2),
-                f"{lr:.2e}",
-                round(seen / (minutes * 60 + 1e-9), 1),
-                round(minutes, 2),
-                sampler.epoch,
-            ]
+            row = (
+                [
+                    step,
+                    round(global_loss.item(), 4),
+                    round(acc, 3),
+                    round(model.logit_scale.exp().item(), 2),
+                    f"{lr:.2e}",
+                    round(seen / (minutes * 60 + 1e-9), 1),
+                    round(minutes, 2),
+                    sampler.epoch,
+                ]
+                + [round(dl[k].item(), 4) if s.dense else "" for k in ("ce", "mass", "tok")]
+                + [
+                    round(scales.ce.exp().item(), 2) if s.dense else "",
+                    round(scales.mass.exp().item(), 2) if s.dense else "",
+                ]
+            )
             rows.append(row)
             if writer:
                 writer.writerow(row)
@@ -182,4 +257,10 @@ def train(
         "final_loss_ema": round(ema, 4),
         "logit_scale": round(model.logit_scale.exp().item(), 2),
     }
+    if s.dense:
+        summary["final_dense_ema"] = {k: round(v, 4) for k, v in dense_ema.items()}
+        summary["dense_scales"] = {
+            "ce": round(scales.ce.exp().item(), 2),
+            "mass": round(scales.mass.exp().item(), 2),
+        }
     return model, summary

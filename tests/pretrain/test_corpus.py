@@ -45,3 +45,20 @@ def test_bad_arguments_fail_clearly(tmp_path):
         generate(tmp_path / "x", 5, "train", progress=False)
     with pytest.raises(ValueError, match="split"):
         generate(tmp_path / "x", 4, "nope", progress=False)
+
+
+def test_containers_drawer_and_gripper_are_segmented(train_corpus):
+    import json
+
+    import numpy as np
+
+    from otter_exp.pretrain.corpus import CONTAINER_SEG, CORPUS_VERSION, GRIPPER_SEG, load_records
+
+    seg = np.load(train_corpus / "seg.npy")
+    recs = load_records(train_corpus)
+    assert json.loads((train_corpus / "meta.json").read_text())["corpus_version"] == CORPUS_VERSION
+    for s, r in zip(seg, recs):
+        for j, c in enumerate(r["containers"]):
+            assert c["px"] == int((s == CONTAINER_SEG + j).sum())
+        assert r["gripper"]["px"] == int((s == GRIPPER_SEG).sum())
+    assert any(c["px"] > 0 for r in recs for c in r["containers"])

@@ -44,3 +44,13 @@ def test_value_and_attn_readouts(clip):
     assert torch.allclose(patch_features(clip, x, "value", normalize=False), ref_value, atol=1e-5)
     with pytest.raises(ValueError, match="readout"):
         patch_features(clip, x, "cls")
+
+
+@pytest.mark.parametrize("readout", ["attn", "value", "out"])
+def test_one_pass_gives_open_clips_embedding_and_the_readout(clip, readout):
+    from otter_exp.pretrain.readout import image_and_patches
+
+    x = torch.randn(2, 3, 96, 96)
+    img, patches = image_and_patches(clip, x, readout)
+    assert torch.allclose(img, clip.encode_image(x, normalize=True), atol=1e-5)
+    assert torch.allclose(patches, patch_features(clip, x, readout), atol=1e-5)
