@@ -3,8 +3,10 @@
     python -m analysis.tables runs/sweeps/single_primitive [--columns split|suite] [--metric score|success]
 
 Writes ``table.md`` and ``table.tex`` (and ``runs.csv``, the per-run status) into ``<root>/analysis`` or
-``--out``. Runs that failed or never finished are listed under the table with their reasons; they are
-never averaged away. Runs of different configurations (outside the row keys) are refused.
+``--out``. ``table.md`` also holds, per row, why its episodes ended (``failure_table``: the share of
+each end reason, the share that lifted the target and the mean xy distance of the first grasp to the
+target), so a reader sees why a row fails; ``failures.csv`` holds the same numbers. Runs that failed
+or never finished are listed under the table with their reasons; they are never averaged away. Runs of different configurations (outside the row keys) are refused.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import pandas as pd
 
 from analysis.runs import ROW_KEYS, SCALING_KEYS, Runs, check_comparable, load_runs
 from analysis.stats import aggregate, fmt_pct
+from otter_exp.evaluation.metrics import REASONS, failure_stats, reason_column
 
 # Paper names of the table rows (sweep variants).
 ROW_NAMES = {
@@ -30,6 +33,7 @@ ROW_NAMES = {
     "otter_l_pre": "OTTER-Pre-L",
     "dfp_cls": "DFP-OTTER (CLS)",
     "xattn": "OTTER (xattn)",
+    "oracle_state": "Oracle state (upper bound)",
     "none": "OTTER",
 }
 
@@ -51,8 +55,31 @@ def build_table(runs: Runs, columns: str = "split", metric: str = "score") -> pd
     for col in order:
         out[col] = [fmt_pct(m, s) for m, s in zip(table["mean"][col], table["stderr"][col])]
     out = out.join(seeds).join(trials)
+    out = out.loc[_order(out.index)]
+    out.index = [ROW_NAMES.get(k, k) for k in out.index]
+    out.index.name = "method"
+    return out
+
+
+def _order(index) -> list:
     rank = {k: i for i, k in enumerate(ROW_NAMES)}
-    out = out.loc[sorted(out.index, key=lambda k: (rank.get(k, 99), k))]
+    return sorted(index, key=lambda k: (rank.get(k, 99), k))
+
+
+def failure_table(runs: Runs) -> pd.DataFrame:
+    """Per row: episodes, the share of each end reason that occurs, the lifted share and the mean
+    first-grasp xy distance (cm); "-" where the runs recorded no reasons (older evaluations)."""
+    eps = runs.episodes
+    rows = {label: failure_stats(g) | {"episodes": len(g)} for label, g in eps.groupby("label", sort=True)}
+    seen = [r for r in REASONS if any(v[reason_column(r)] > 0 for v in rows.values())]
+    out = pd.DataFrame(index=_order(rows))
+    out["episodes"] = [rows[k]["episodes"] for k in out.index]
+    pct = lambda x: "-" if pd.isna(x) else f"{100 * x:.0f}%"
+    for r in seen:
+        out[r] = [pct(rows[k][reason_column(r)]) for k in out.index]
+    out["lifted"] = [pct(rows[k]["lifted_mean"]) for k in out.index]
+    cm = lambda x: "-" if pd.isna(x) else f"{100 * x:.1f}"
+    out["first grasp xy (cm)"] = [cm(rows[k]["grasp_xy_mean"]) for k in out.index]
     out.index = [ROW_NAMES.get(k, k) for k in out.index]
     out.index.name = "method"
     return out
@@ -64,11 +91,20 @@ def failures(runs: Runs) -> pd.DataFrame:
     return bad[["run_dir", "label", "state", "error"]] if not bad.empty else bad
 
 
-def to_markdown(table: pd.DataFrame, failed: pd.DataFrame, title: str) -> str:
+def _md_rows(table: pd.DataFrame) -> list[str]:
     cols = [table.index.name, *table.columns]
-    lines = [f"### {title}", "", "| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
     for name, row in table.iterrows():
         lines.append("| " + " | ".join([str(name), *map(str, row.values)]) + " |")
+    return lines
+
+
+def to_markdown(table: pd.DataFrame, failed: pd.DataFrame, title: str,
+                reasons: pd.DataFrame | None = None) -> str:
+    lines = [f"### {title}", "", *_md_rows(table)]
+    if reasons is not None and not reasons.empty:
+        lines += ["", "Why episodes ended (share of episodes; first grasp: mean xy distance of the gripper "
+                  "to the target when it first closed):", "", *_md_rows(reasons)]
     if not failed.empty:
         lines += ["", f"**{len(failed)} run(s) not counted** (failed or unfinished):", ""]
         for _, r in failed.iterrows():
@@ -109,14 +145,16 @@ def main(argv: list[str] | None = None) -> Path:
             if not df.empty:
                 df["label"] = df["label"].astype(str) + " / " + df["encoder.name"].astype(str)
     table = build_table(runs, args.columns, args.metric)
+    reasons = failure_table(runs)
     failed = failures(runs)
     out = Path(args.out) if args.out else Path(args.root) / "analysis"
     out.mkdir(parents=True, exist_ok=True)
     title = f"{Path(args.root).name}: {args.metric} (mean ± s.e. over trials and seeds)"
-    (out / "table.md").write_text(to_markdown(table, failed, title))
+    (out / "table.md").write_text(to_markdown(table, failed, title, reasons))
+    reasons.to_csv(out / "failures.csv")
     (out / "table.tex").write_text(to_latex(table, title))
     runs.runs[["run_dir", "label", "state", "error"]].to_csv(out / "runs.csv", index=False)
-    print(to_markdown(table, failed, title))
+    print(to_markdown(table, failed, title, reasons))
     return out
 
 

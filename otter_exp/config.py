@@ -62,6 +62,10 @@ class AblationConfig:
     use_fl: bool = True  # pooled text token f'_l
     vision: str = "clip"  # clip | scratch_vit (no_clip_vision)
     finetune_encoder: bool = False  # finetune_clip
+    # What the step token is made of besides f'_l and f_e: "vision" (the camera tokens) or
+    # "oracle_state" (the env's privileged object and container state, envs.state): the upper bound
+    # that tells perception failures from control failures.
+    step_input: str = "vision"
 
 
 @dataclass
@@ -195,6 +199,7 @@ def validate(cfg: Any) -> None:
         ("policy", "ensemble"): ("exp", "uniform", "none"),
         ("ablation", "fusion"): ("otter", "dfp", "dfp_cls", "xattn"),
         ("ablation", "vision"): ("clip", "scratch_vit"),
+        ("ablation", "step_input"): ("vision", "oracle_state"),
         ("eval", "video_format"): ("gif", "mp4"),
     }
     for path, allowed in choices.items():
@@ -212,3 +217,7 @@ def validate(cfg: Any) -> None:
         raise ValueError("policy.context and policy.horizon must be >= 1")
     if not cfg.data.cameras:
         raise ValueError("data.cameras must name at least one camera")
+    a = cfg.ablation
+    if a.step_input == "oracle_state" and (a.vision != "clip" or a.finetune_encoder):
+        raise ValueError("ablation.step_input=oracle_state reads no images: it cannot train an encoder "
+                         f"(ablation.vision={a.vision!r}, ablation.finetune_encoder={a.finetune_encoder})")

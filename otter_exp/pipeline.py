@@ -119,6 +119,7 @@ def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo, data_cf
         D.barrier(dist)
         if not dist.is_main:
             ds = DemoDataset.open(C.dataset_dir(cfg.data_root, data_cfg, fields["key"]), expect=fields)
+    _check_dataset_state(cfg, ds, name)
     products.require_same(name, "content_hash", ds.manifest["content_hash"], "dataset content")
     products.set(name, {"path": str(ds.path), "key": fields["key"], "episodes": ds.n_episodes,
                         "content_hash": ds.manifest["content_hash"], "steps": len(ds)})
@@ -137,6 +138,10 @@ def stage_cache(cfg: DictConfig, encoder, ds, products: Products, dist: D.DistIn
     """Frozen encoders: the fp16 feature cache with K augmented views. Trainable encoders: None."""
     from otter_exp.data.cache import build_cache
 
+    if _oracle(cfg):
+        _log(f"{name}: skipped (ablation.step_input=oracle_state reads the privileged state, no images)")
+        products.set(name, {"path": None, "reason": "oracle_state"})
+        return None
     if encoder.trainable:
         _log(f"{name}: skipped (the encoder trains, batches carry pixels)")
         products.set(name, {"path": None, "reason": "trainable encoder"})
@@ -166,10 +171,14 @@ def chunk_stats(ds, horizon: int) -> dict:
     w = sampler.windows_at(torch.arange(sampler.num_frames))
     proprio, target = ds.td["proprio"].clone(), ds.td["target"].clone()
     chunks = action_chunks(proprio, target, w)[w.chunk_mask]  # (M, 10) valid targets only
-    return {
+    stats = {
         "action": {"mean": chunks.mean(0).tolist(), "std": chunks.std(0).tolist()},
         "proprio": {"mean": proprio.mean(0).tolist(), "std": proprio.std(0).tolist()},
     }
+    if getattr(ds, "state_dim", 0):
+        state = ds.td["state"].clone()  # (N, S)
+        stats["state"] = {"mean": state.mean(0).tolist(), "std": state.std(0).tolist()}
+    return stats
 
 
 def build_policy(cfg: DictConfig, encoder):
@@ -221,13 +230,14 @@ def _fit(cfg, train_cfg, policy, encoder, ds, cache, out_dir: Path, dist: D.Dist
         with torch.no_grad():
             f_l, mask = encoder.encode_text(instr)
         text, text_instr = (f_l.detach().cpu(), mask.cpu()), instr
-    aug = _augment_params(cfg)
+    aug = None if _oracle(cfg) else _augment_params(cfg)
     source = BatchSource(
         ds, context=int(cfg.policy.context), horizon=int(cfg.policy.horizon),
         batch_size=int(train_cfg.batch_size) // world, cameras=sorted(cfg.data.cameras), text=text,
         text_instructions=text_instr, cache=cache,
         augment=Augment(aug) if cache is None and aug is not None else None,
         text_features=not getattr(encoder, "text_trainable", False),
+        state=_oracle(cfg),
     )
     res = train(policy, source, train_cfg, out_dir, seed=int(cfg.seed), dist=dist, device=device,
                 precision=cfg.precision, on_step=on_step, log=_log)
@@ -349,9 +359,38 @@ def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.dev
 
 
 def print_summary(cfg: DictConfig) -> None:
+    from otter_exp.envs.state import STATE_DIM
     from otter_exp.models.summary import format_summary
 
-    _log(format_summary(cfg))
+    _log(format_summary(cfg, state_dim=STATE_DIM))
+
+
+def _oracle(cfg: DictConfig) -> bool:
+    return cfg.ablation.get("step_input", "vision") == "oracle_state"
+
+
+def check_oracle(cfg: DictConfig) -> None:
+    """oracle_state runs on suites whose privileged state is defined only (before any work starts)."""
+    if not _oracle(cfg):
+        return
+    from otter_exp.envs.state import check_oracle_suites
+
+    suites = {"data.mixture": [m.suite for m in cfg.data.mixture],
+              "tasks.train_suites": list(cfg.tasks.train_suites),
+              "tasks.unseen_suites": list(cfg.tasks.unseen_suites)}
+    if cfg.train.get("pretrain_data"):
+        suites["train.pretrain_data"] = [m.suite for m in pretrain_data_config(cfg).mixture]
+    try:
+        check_oracle_suites(suites)
+    except ValueError as e:
+        raise PipelineError(str(e)) from None
+
+
+def _check_dataset_state(cfg: DictConfig, ds, name: str) -> None:
+    if _oracle(cfg) and not getattr(ds, "state_dim", 0):
+        raise PipelineError(f"ablation.step_input=oracle_state: the {name} dataset {ds.path} was recorded "
+                            "without the privileged state (an older dataset or extra.dataset); let the "
+                            "pipeline recollect it (drop extra.dataset) or use another ablation")
 
 
 # ------------------------------------------------------------------------------------------ run
@@ -364,6 +403,7 @@ def run(cfg: DictConfig, *, on_step=None, make_env=None) -> float | None:
     benchmarks; the command line never sets them.
     """
     validate(cfg)
+    check_oracle(cfg)
     if cfg.stage == "summary":
         print_summary(cfg)
         return None
@@ -448,16 +488,21 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
 
 
 def _results(cfg, encoder, policy, summary, run_dir: Path, products: Products) -> float | None:
-    from otter_exp.evaluation.metrics import format_table
+    from otter_exp.evaluation.metrics import REASONS, format_table, reason_column
 
     split = summary[summary["level"] == "split"].set_index("split")
     res = {
         "success": {s: float(split.loc[s, "success_mean"]) for s in split.index},
         "success_stderr": {s: float(split.loc[s, "success_stderr"]) for s in split.index},
         "score": {s: float(split.loc[s, "score_mean"]) for s in split.index},
-        "gflops_per_image": encoder.flops_per_image() / 1e9,
+        "gflops_per_image": 0.0 if _oracle(cfg) else encoder.flops_per_image() / 1e9,  # oracle: no images
         "trainable_params": sum(p.numel() for p in policy.parameters() if p.requires_grad),
         "train": products.get("train").get("final_metrics", {}),
+        # why episodes ended: share per reason, and the first grasp's mean xy distance to the target (m)
+        "end_reasons": {s: {r: float(split.loc[s, reason_column(r)]) for r in REASONS
+                            if reason_column(r) in split.columns} for s in split.index},
+        "grasp_xy_mean": {s: float(split.loc[s, "grasp_xy_mean"]) for s in split.index
+                          if "grasp_xy_mean" in split.columns},
     }
     atomic_write_text(run_dir / RESULTS, json.dumps(res, indent=1))
     _log(f"\nresults ({run_dir}):\n" + format_table(summary))

@@ -10,7 +10,9 @@ Layout of one dataset directory::
 
 Per-step keys of ``td`` (N steps over all episodes, episodes stored back to back):
 ``("pixels", cam)`` uint8 (N, H, W, 3) per camera; ``proprio``, ``action``, ``target`` float32 (N, 10);
-``episode``, ``step``, ``task_id`` int64 (N,). ``action`` is the env action (delta of the target in the
+``episode``, ``step``, ``task_id`` int64 (N,); ``state`` float32 (N, S) when the episodes carry the
+env's privileged state (``manifest["state_dim"]`` = S, 0 or absent: none; an older dataset loads
+without it, and the oracle-state policy refuses it). ``action`` is the env action (delta of the target in the
 current ee frame, absolute gripper); ``target`` is the absolute target pose + gripper of that same
 action, so that a window sampler can label an H-step chunk relative to the *current* pose as
 ``geometry.delta_action(proprio[t], target[t + i])``.
@@ -54,6 +56,7 @@ STAGING_PREFIX = ".staging-"
 VEC_DIM = 10
 VEC_KEYS = ("proprio", "action", "target")  # float32 (N, 10)
 INDEX_KEYS = ("episode", "step", "task_id")  # int64 (N,)
+STATE_KEY = "state"  # float32 (N, S), optional: the privileged task state (envs.state)
 STAT_KEYS = VEC_KEYS
 EPISODE_COLUMNS = (
     "episode", "task", "task_id", "suite", "instruction", "start", "length", "score", "success",
@@ -80,9 +83,10 @@ class DatasetMismatchError(DatasetError):
         super().__init__(f"dataset {path} does not match ({', '.join(self.fields)}):\n" + "\n".join(lines))
 
 
-def step_keys(cameras: Iterable[str]) -> list[tuple[str, ...] | str]:
-    """Every per-step key of a dataset with these cameras, in storage order."""
-    return [("pixels", c) for c in sorted(cameras)] + list(VEC_KEYS) + list(INDEX_KEYS)
+def step_keys(cameras: Iterable[str], state_dim: int = 0) -> list[tuple[str, ...] | str]:
+    """Every per-step key of a dataset with these cameras (and a state of this width), in storage order."""
+    state = [STATE_KEY] if state_dim else []
+    return [("pixels", c) for c in sorted(cameras)] + list(VEC_KEYS) + state + list(INDEX_KEYS)
 
 
 def _key_file(root: Path, key: tuple[str, ...] | str) -> Path:
@@ -181,7 +185,7 @@ class DatasetWriter:
             raise ValueError(f"image_size must be positive, got {image_size}")
         self.meta = dict(meta or {})
         reserved = {"format_version", "complete", "content_hash", "n_episodes", "n_steps", "cameras",
-                    "image_size", "tasks"}
+                    "image_size", "tasks", "state_dim"}
         clash = reserved & set(self.meta)
         if clash:
             raise ValueError(f"meta may not set writer-owned manifest fields: {sorted(clash)}")
@@ -189,6 +193,7 @@ class DatasetWriter:
         # across datasets of the same suites, new names are appended in order of appearance.
         self.tasks: list[str] = list(dict.fromkeys(tasks or []))
         self.keys = step_keys(self.cameras)
+        self.state_dim: int | None = None  # set by the first episode (0: the episodes carry no state)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.staging = self.path.parent / f"{STAGING_PREFIX}{self.path.name}-{uuid.uuid4().hex[:8]}"
         self.staging.mkdir()
@@ -246,6 +251,15 @@ class DatasetWriter:
             target = geometry.absolute_target(proprio.astype(np.float64), action.astype(np.float64))
             target = target.astype(np.float32)
         out = {"proprio": proprio, "action": action, "target": target}
+        state = ep.get(STATE_KEY)
+        dim = 0 if state is None else int(np.shape(state)[-1])
+        if self.state_dim is not None and dim != self.state_dim:
+            raise ValueError(f"episode state has width {dim}, earlier episodes {self.state_dim}")
+        if state is not None:
+            state = _as_numpy(state).astype(np.float32)
+            if state.shape != (t, dim):
+                raise ValueError(f"state must be ({t}, S), got {state.shape}")
+            out[STATE_KEY] = state
         for name, arr in out.items():
             if not np.isfinite(arr).all():
                 raise ValueError(f"{name} of task {ep['task']!r} contains NaN or inf")
@@ -266,6 +280,8 @@ class DatasetWriter:
         if self._done:
             raise RuntimeError("writer already finalized or aborted")
         arrays = self._check_episode(ep)
+        if self.state_dim is None:
+            self._open_state(arrays[STATE_KEY].shape[1] if STATE_KEY in arrays else 0)
         t = arrays["proprio"].shape[0]
         e = self.n_episodes
         tid = self._task_id(str(ep["task"]))
@@ -286,6 +302,15 @@ class DatasetWriter:
         })
         self.n_steps += t
         return e
+
+    def _open_state(self, dim: int) -> None:
+        """The first episode decides whether the dataset stores a state (and its width)."""
+        self.state_dim = dim
+        if dim:
+            self.keys = step_keys(self.cameras, dim)
+            f = _key_file(self.staging / TD_DIR, STATE_KEY)
+            self._files[STATE_KEY] = open(f, "wb")
+            self._hash[STATE_KEY] = hashlib.blake2b(digest_size=16)
 
     def abort(self) -> None:
         """Close files and remove the staging directory. Safe to call twice."""
@@ -309,6 +334,8 @@ class DatasetWriter:
         shapes = {_key_name(("pixels", c)): ((n, s, s, 3), torch.uint8) for c in self.cameras}
         shapes.update({k: ((n, VEC_DIM), torch.float32) for k in VEC_KEYS})
         shapes.update({k: ((n,), torch.int64) for k in INDEX_KEYS})
+        if self.state_dim:
+            shapes[STATE_KEY] = ((n, self.state_dim), torch.float32)
         td_root = self.staging / TD_DIR
         leaves = {}
         for k in self.keys:
@@ -331,6 +358,7 @@ class DatasetWriter:
             "n_steps": n,
             "image_size": s,
             "cameras": self.cameras,
+            "state_dim": int(self.state_dim or 0),
             "tasks": self.tasks,
             "expert_success_kept": int(table["success"].sum()),
             "attempts": int(table["attempts"].sum()),
@@ -407,9 +435,12 @@ def _private_map(leaf: MemoryMappedTensor) -> MemoryMappedTensor:
 def _check_files(path: Path, manifest: Mapping[str, Any]) -> None:
     """Every key's file exists with exactly the bytes the manifest's step count implies."""
     n, s = int(manifest["n_steps"]), int(manifest["image_size"])
-    for k in step_keys(manifest["cameras"]):
+    dim = int(manifest.get("state_dim", 0))
+    for k in step_keys(manifest["cameras"], dim):
         name = _key_name(k)
         per_step = s * s * 3 if name.startswith("pixels/") else (VEC_DIM * 4 if name in VEC_KEYS else 8)
+        if name == STATE_KEY:
+            per_step = dim * 4
         f = _key_file(path / TD_DIR, k)
         size = f.stat().st_size if f.is_file() else -1
         if size != n * per_step:
@@ -450,7 +481,7 @@ class DemoDataset:
         n = manifest["n_steps"]
         if tuple(loaded.batch_size) != (n,):
             raise DatasetError(f"{path}: td has batch size {tuple(loaded.batch_size)}, manifest says {n}")
-        want_keys = {_key_name(k) for k in step_keys(manifest["cameras"])}
+        want_keys = {_key_name(k) for k in step_keys(manifest["cameras"], manifest.get("state_dim", 0))}
         have_keys = {_key_name(k) for k in loaded.keys(include_nested=True, leaves_only=True)}
         if want_keys != have_keys:
             raise DatasetError(f"{path}: td keys {sorted(have_keys)} differ from {sorted(want_keys)}")
@@ -480,6 +511,11 @@ class DemoDataset:
         return list(self.manifest["cameras"])
 
     @property
+    def state_dim(self) -> int:
+        """Width of the stored privileged state (0: the dataset has none)."""
+        return int(self.manifest.get("state_dim", 0))
+
+    @property
     def tasks(self) -> list[str]:
         """Task names; ``td["task_id"]`` indexes this list."""
         return list(self.manifest["tasks"])
@@ -501,7 +537,7 @@ class DemoDataset:
     def verify(self, chunk_bytes: int = 1 << 24) -> None:
         """Recompute the content hash from the files; raise DatasetError if the data changed."""
         digests = {}
-        for k in step_keys(self.cameras):
+        for k in step_keys(self.cameras, self.state_dim):
             h = hashlib.blake2b(digest_size=16)
             with open(_key_file(self.path / TD_DIR, k), "rb") as f:
                 while buf := f.read(chunk_bytes):

@@ -8,6 +8,11 @@ Control at ``control_hz`` (10 Hz): an action is ``geometry.delta_action(ee, targ
 it back into the absolute target with the current ee pose, clips the position to the workspace and
 the step length to MAX_STEP_M, and drives the mocap weld and fingers for one control period.
 Physics divergence or a MuJoCo warning ends the episode as a failure with ``reason`` set.
+
+Each observation also carries ``state``, the privileged task state of ``envs.state`` (float32
+(STATE_DIM,), zeros for primitives it does not describe), for the oracle-state policy. When an episode
+ends, ``end_reason`` says why (one of ``scoring.END_REASONS``); ``scorer.lift_step`` and
+``scorer.grasp_xy`` say when the target was first lifted and how far the first grasp was from it.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from otter_exp.envs.experts import Expert
 from otter_exp.envs.layouts import Layout, sample_layout
 from otter_exp.envs.scene import CAMERAS, TabletopScene
 from otter_exp.envs.scoring import Scorer
+from otter_exp.envs.state import privileged_state
 from otter_exp.envs.tasks import Suite, Task, get_suite
 
 WORKSPACE_LO = np.array([-0.4, -0.4, 0.02])
@@ -91,6 +97,7 @@ class TabletopTaskEnv:
         self.scorer: Scorer | None = None
         self.expert: Expert | None = None
         self.reason = ""
+        self.end_reason = ""  # why the episode ended (scoring.END_REASONS), "" while it runs
 
     def seed(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
@@ -112,6 +119,7 @@ class TabletopTaskEnv:
         self.instruction = self.task.phrasings[int(pick)]
         self.reason = self.scene.step(self.substeps)  # let contacts settle before the first frame
         self.steps = 0
+        self.end_reason = ""
         self.scorer = Scorer(self.task, self.layout, self.scene)
         self.expert = Expert(self.scene, self.task, self.layout, self.episode_seed)
         return self.observe()
@@ -132,6 +140,7 @@ class TabletopTaskEnv:
             pos = np.clip(pos, WORKSPACE_LO, WORKSPACE_HI)
             rot = geometry.rot6d_to_matrix(target[3:9])
             scene.set_gripper_target(pos, rot, float(target[9]))
+            self.scorer.note_command(float(target[9]))
             self.reason = scene.step(self.substeps)
         self.steps += 1
         prev = self.scorer.status.score
@@ -145,12 +154,13 @@ class TabletopTaskEnv:
                     self.steps,
                     self.reason,
                 )
-            st.score, st.success, st.done = 0.0, False, True
-            st.reason = self.reason
+            st = self.scorer.fail(self.reason)
         else:
             st = self.scorer.update()
         terminated = bool(st.done)
         truncated = bool(not terminated and self.steps >= self.max_steps)
+        if not self.end_reason and (terminated or truncated):
+            self.end_reason = self.scorer.end_reason(truncated)
         return StepResult(
             self.observe(),
             float(st.score - prev),
@@ -171,7 +181,9 @@ class TabletopTaskEnv:
         proprio = self.scene.gripper_pose10()
         if not np.isfinite(proprio).all():
             proprio = np.zeros(10, np.float32)
-        return {"pixels": pixels, "proprio": proprio, "instruction": self.instruction, "task": self.task.name}
+        state = privileged_state(self.scene, self.layout, self.task.primitive)
+        return {"pixels": pixels, "proprio": proprio, "state": state, "instruction": self.instruction,
+                "task": self.task.name}
 
     def expert_action(self) -> tuple[np.ndarray, np.ndarray]:
         """(action (10,), absolute target (10,)) float32 of the privileged expert for this step."""

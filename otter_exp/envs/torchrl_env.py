@@ -10,6 +10,12 @@ Keys (batch dims omitted)::
     "episode_seed"    int64 ()       its layout seed
     "score"           float32 (1,)   the paper's score so far (0, 0.5, 1)
     "success"         bool (1,)
+    "state"           float32 (STATE_DIM,)  privileged task state (envs.state; the oracle-state policy)
+    "end_reason"      int64 ()       why the episode ended: an index into scoring.END_REASONS, -1 while
+                      it runs
+    "lift_step"       int64 ()       first step the pnp target was lifted (-1: not yet)
+    "grasp_xy"        float32 ()     xy distance (m) gripper-target at the first closing command (NaN:
+                      none yet)
     "expert_action", "expert_target"  float32 (10,)  only with expert=True: the privileged expert's
                       action for the current frame and its absolute target pose
     "action"          float32 (10,)  geometry.delta_action(ee, absolute target), absolute gripper
@@ -30,8 +36,9 @@ Choosing episodes (deterministic evaluation), in order of precedence:
 4. otherwise both are drawn from the env's generator, seeded by ``seed`` / ``set_seed``.
 The episode actually run is reported under "task_index" and "episode_seed".
 
-Why an episode ended (placed, picked a distractor, physics diverged, ...) is ``env.last_reason``;
-divergence is also logged as a warning. It is not a key: every NonTensor key costs ~2 ms a step.
+The scorer's own words for why an episode ended (placed, picked up a distractor, physics diverged,
+...) are ``env.last_reason``; divergence is also logged as a warning. It is not a key: every NonTensor
+key costs ~2 ms a step; the categorised reason travels as the integer "end_reason" instead.
 
 Demos: build with ``expert=True`` and roll out ``expert_policy`` (it copies "expert_action" into
 "action"); the matching absolute targets are in "expert_target".
@@ -50,6 +57,8 @@ from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
 from otter_exp.envs.catalog import DEFAULT_SPLIT, Split
 from otter_exp.envs.episode import TabletopTaskEnv
 from otter_exp.envs.scene import CAMERAS
+from otter_exp.envs.scoring import END_REASONS
+from otter_exp.envs.state import STATE_DIM
 
 TASK_KEY, SEED_KEY = "reset_task_index", "reset_episode_seed"
 ACTION_LOW = np.array([-0.2] * 3 + [-1.0] * 6 + [0.0], dtype=np.float32)
@@ -115,6 +124,10 @@ class TabletopEnv(EnvBase):
             "episode_seed": Unbounded(shape=(), dtype=torch.int64, device=self.device),
             "score": Unbounded(shape=(1,), dtype=torch.float32, device=self.device),
             "success": Bounded(0, 1, shape=(1,), dtype=torch.bool, device=self.device),
+            "state": Unbounded(shape=(STATE_DIM,), dtype=torch.float32, device=self.device),
+            "end_reason": Unbounded(shape=(), dtype=torch.int64, device=self.device),
+            "lift_step": Unbounded(shape=(), dtype=torch.int64, device=self.device),
+            "grasp_xy": Unbounded(shape=(), dtype=torch.float32, device=self.device),
             # Reset requests travel as observations (always -1 in outputs) so that ParallelEnv's
             # shared buffers carry them to the workers.
             TASK_KEY: Unbounded(shape=(), dtype=torch.int64, device=self.device),
@@ -182,6 +195,7 @@ class TabletopEnv(EnvBase):
 
     def _obs_td(self, obs: dict, score: float, success: bool, reason: str) -> TensorDict:
         dev = self.device
+        scorer = self.core.scorer
         data = {
             "pixels": {c: torch.from_numpy(obs["pixels"][c]).to(dev) for c in self.cameras},
             "proprio": torch.from_numpy(obs["proprio"]).to(dev),
@@ -191,6 +205,11 @@ class TabletopEnv(EnvBase):
             "episode_seed": torch.tensor(self.core.episode_seed, dtype=torch.int64, device=dev),
             "score": torch.tensor([score], dtype=torch.float32, device=dev),
             "success": torch.tensor([success], device=dev),
+            "state": torch.from_numpy(obs["state"]).to(dev),
+            "end_reason": torch.tensor(_reason_index(self.core.end_reason), dtype=torch.int64, device=dev),
+            "lift_step": torch.tensor(scorer.lift_step if scorer else -1, dtype=torch.int64, device=dev),
+            "grasp_xy": torch.tensor(scorer.grasp_xy if scorer else float("nan"), dtype=torch.float32,
+                                     device=dev),
             TASK_KEY: torch.tensor(-1, dtype=torch.int64, device=dev),
             SEED_KEY: torch.tensor(-1, dtype=torch.int64, device=dev),
         }
@@ -235,6 +254,10 @@ class TabletopEnv(EnvBase):
     def close(self, *, raise_if_closed: bool = True) -> None:
         self.core.close()
         super().close(raise_if_closed=raise_if_closed)
+
+
+def _reason_index(reason: str) -> int:
+    return END_REASONS.index(reason) if reason else -1
 
 
 def expert_policy(td: TensorDictBase) -> TensorDictBase:

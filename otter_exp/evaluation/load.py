@@ -27,10 +27,11 @@ def build_run_encoder(cfg: DictConfig, device: torch.device | str = "cpu"):
 
 def build_run_policy(cfg: DictConfig, encoder):
     """The run's policy with its initial weights (seeded: the same on every rank and every rerun)."""
+    from otter_exp.envs.state import STATE_DIM
     from otter_exp.models.build import build_policy
 
     torch.manual_seed(int(cfg.seed))
-    return build_policy(cfg, encoder=encoder)
+    return build_policy(cfg, encoder=encoder, state_dim=STATE_DIM)
 
 
 def load_policy(run_dir: str | Path, device: str = "auto", final_only: bool = True, precision: str = "fp32"):

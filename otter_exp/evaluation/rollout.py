@@ -2,7 +2,10 @@
 
 Episodes run in waves of ``num_envs``: each wave resets every sub-env to a chosen (task, layout seed),
 then ``env.rollout(..., break_when_all_done=True)`` steps them together, and TorchRL's partial steps
-stop stepping (and rendering) the sub-envs whose episode ended. The policy acts through
+stop stepping (and rendering) the sub-envs whose episode ended. Each row records why its episode
+ended (``end_reason``, the world's ``scoring.END_REASONS``), the first step the target was lifted
+(``lift_step``, -1: never) and the first grasp's xy distance to the target (``grasp_xy``, metres;
+NaN: the gripper never closed). The policy acts through
 ``select_action`` on the whole batch, so its temporal ensembling and receding horizon are the ones
 used in deployment; it is reset with the wave's instructions (text encoded once per episode).
 With several env groups (``evaluator.evaluate(groups=...)``) each group runs its own waves in its own
@@ -37,12 +40,16 @@ class PolicyActor:
 
     def __init__(self, policy, cameras: list[str], device: torch.device):
         self.policy, self.cameras, self.device = policy, sorted(cameras), device
+        inner = getattr(policy, "policy", policy)  # a PolicyShare wraps the policy
+        self.state = bool(getattr(inner, "oracle", False))
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
         # a plain dict with tuple keys (the policy's ``lookup`` reads both): no TensorDict per step
         obs = {"proprio": td["proprio"].to(self.device)}
         for cam in self.cameras:
             obs["pixels", cam] = td["pixels", cam].to(self.device)  # (B, H, W, 3) uint8
+        if self.state:
+            obs["state"] = td["state"].to(self.device)  # (B, S) privileged state (oracle_state)
         action = self.policy.select_action(obs)  # (B, 10)
         td["action"] = action.to(td.device if td.device is not None else "cpu", torch.float32)
         return td
@@ -89,6 +96,13 @@ def _first_done(done: torch.Tensor) -> torch.Tensor:
     return idx.min(1).values.clamp(max=t - 1)
 
 
+def _end_reason(code: int) -> str:
+    """The world's integer end reason (an index into its END_REASONS) as the word."""
+    from otter_exp.envs.scoring import END_REASONS
+
+    return END_REASONS[code] if 0 <= code < len(END_REASONS) else ""
+
+
 def run_wave(
     env, policy, specs: list[EpisodeSpec], *, cameras: list[str], max_steps: int, device: torch.device
 ) -> tuple[list[dict], dict[int, dict[str, np.ndarray]]]:
@@ -124,6 +138,11 @@ def run_wave(
     last = _first_done(done)  # (B,)
     score = traj["next", "score"].reshape(b, -1).float() if ("next", "score") in traj.keys(True) else None
     success = traj["next", "success"].reshape(b, -1).bool()
+    keys = traj.keys(True)
+    # Why each episode ended, when the world reports it (test envs may not): (B, T) per key.
+    reason = traj["next", "end_reason"].reshape(b, -1) if ("next", "end_reason") in keys else None
+    lift = traj["next", "lift_step"].reshape(b, -1) if ("next", "lift_step") in keys else None
+    grasp = traj["next", "grasp_xy"].reshape(b, -1).float() if ("next", "grasp_xy") in keys else None
     rows, videos = [], {}
     for i, s in enumerate(specs):
         n = int(last[i]) + 1
@@ -140,6 +159,10 @@ def run_wave(
             "success": bool(success[i, n - 1]),
             "length": n,
             "wall_s": round(wall, 4),
+            "end_reason": _end_reason(int(reason[i, n - 1])) if reason is not None else "",
+            "lifted": bool(lift is not None and int(lift[i, n - 1]) >= 0),
+            "lift_step": int(lift[i, n - 1]) if lift is not None else -1,
+            "grasp_xy": round(float(grasp[i, n - 1]), 5) if grasp is not None else float("nan"),
         }
         rows.append(row)
         if s.video:

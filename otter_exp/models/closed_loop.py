@@ -285,7 +285,8 @@ class ClosedLoop:
             ep.tokens = push(ep.tokens, token, ep.n)
             ep.n = (ep.n + 1).clamp(max=t)
             return
-        raw = {c: lookup(obs, ("pixels", c)) for c in self.cameras} if ep.naive == "frames" else {}
+        frames_kept = ep.naive == "frames" and not self.oracle  # the oracle has no frames to keep
+        raw = {c: lookup(obs, ("pixels", c)) for c in self.cameras} if frames_kept else {}
         frames = raw if raw and all(v is not None for v in raw.values()) else self._frames(obs, 1)
         for cam, f in frames.items():
             if cam not in ep.frames:

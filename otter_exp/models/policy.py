@@ -7,12 +7,16 @@ cross-attention f_l -> f_v + PE in place of Eq. 4); ``use_fe`` / ``use_fl`` drop
 the pooled text token f'_l; ``vision=scratch_vit`` and ``finetune_encoder`` make the encoder trainable.
 The step token is the concatenation [camera tokens in ``cameras`` order, f'_l, f_e], so its width
 (704 in the paper: 2 x 256 + 128 + 64) follows from which parts are present.
+``step_input="oracle_state"`` replaces the camera tokens by an MLP embedding of the env's privileged
+state (``"state"`` (B, T, S), normalised by its stats) of the same width, and keeps f'_l and f_e, the
+transformer and the head: the oracle row, an upper bound that separates perception from control.
 
 API (LeRobot style)
 -------------------
 ``OtterPolicy(policy_cfg, ablation_cfg, feature_dim, cameras, grid=(h, w), encoder=None,
-proprio_dim=10, action_dim=10)``. ``encoder`` (an ``encoders.Encoder``) is needed only to turn raw
-pixels or instruction strings into features; it is required when it is trainable.
+proprio_dim=10, action_dim=10, state_dim=0)`` (oracle_state needs ``state_dim`` > 0). ``encoder`` (an
+``encoders.Encoder``) is needed only to turn raw pixels or instruction strings into features; it is
+required when it is trainable.
 
 ``forward(batch) -> (loss, info)``, batch a dict or TensorDict (nested keys as tuples) with
 - per camera, EITHER cached features ``("patches", cam)`` (B, T, N, D) float/fp16 (``("cls", cam)``
@@ -20,13 +24,15 @@ pixels or instruction strings into features; it is required when it is trainable
   trainable (finetune_clip, no_clip_vision);
 - ``"text"`` (B, K, D) with optional ``"text_mask"`` (B, K) bool (True = real token), OR
   ``"instruction"`` (B strings), encoded by the policy's encoder;
+- oracle_state instead of any camera input: ``"state"`` (B, T, S) float;
 - ``"proprio"`` (B, T, 10) raw ee pose; ``"action_chunk"`` (B, T, H, 10) raw delta targets;
 - optional ``"chunk_mask"`` (B, T, H) bool (False: target past the episode's end) and ``"step_mask"``
   (B, T) bool (False: padded context step; padding may sit on either side, positions count valid
   steps only). loss = L1 in normalised action space (gripper included) over valid entries; info holds
   0-d detached tensors: loss, l1_pos, l1_rot, l1_grip and tau/<cam> (otter fusion).
 Normalisation: ``set_stats({"action": {"mean", "std"}, "proprio": {"mean", "std"}})`` (each (10,),
-array-like) fills buffers that are saved with the checkpoint; std is clamped to >= 1e-3.
+array-like; oracle_state also needs ``"state"``, each (S,)) fills buffers that are saved with the
+checkpoint; std is clamped to >= 1e-3.
 
 ``predict_action_chunk(obs) -> (B, H, 10)``: stateless; obs has the forward keys (targets not needed)
 with a time axis (B, T', ...) or without one (a single step); returns the un-normalised deltas, relative
@@ -89,9 +95,13 @@ class OtterPolicy(ClosedLoop, nn.Module):
         encoder: nn.Module | None = None,
         proprio_dim: int = 10,
         action_dim: int = 10,
+        state_dim: int = 0,
     ):
         super().__init__()
         p, a = policy_cfg, ablation_cfg
+        self.oracle = getattr(a, "step_input", "vision") == "oracle_state"
+        if self.oracle and state_dim < 1:
+            raise ValueError("ablation.step_input=oracle_state needs state_dim >= 1 (the env's state width)")
         if a.fusion not in FUSIONS:
             raise ValueError(f"ablation.fusion={a.fusion!r}: use one of {', '.join(FUSIONS)}")
         cameras = list(cameras)
@@ -117,6 +127,7 @@ class OtterPolicy(ClosedLoop, nn.Module):
         self.cameras, self.grid, self.feature_dim = cameras, tuple(grid), feature_dim
         self.horizon, self.context, self.action_dim = p.horizon, p.context, action_dim
         self.proprio_dim = proprio_dim
+        self.state_dim = int(state_dim) if self.oracle else 0
         self.encoder = encoder
         d = feature_dim
 
@@ -125,7 +136,9 @@ class OtterPolicy(ClosedLoop, nn.Module):
                 d, width, p.pool_readouts, p.pool_heads, p.pool_blocks, p.pool_mlp, p.dropout
             )
 
-        if self.fusion == "otter":
+        if self.oracle:  # no images: neither extraction nor camera pooling
+            self.extract = None
+        elif self.fusion == "otter":
             self.extract = nn.ModuleDict(
                 {c: TextAwareExtraction(d, self.grid, p.tau_init, p.pos_embed) for c in cameras}
             )
@@ -135,12 +148,22 @@ class OtterPolicy(ClosedLoop, nn.Module):
             )
         else:
             self.extract = None
-        if self.fusion == "dfp":
+        if self.fusion == "dfp" and not self.oracle:
             self.register_buffer("patch_pos", sincos_pos_embed(d, self.grid, p.pos_embed), persistent=False)
-        self.vision_pool = nn.ModuleDict({c: pooler(p.vision_pool_width) for c in cameras})
+        pools = {} if self.oracle else {c: pooler(p.vision_pool_width) for c in cameras}
+        self.vision_pool = nn.ModuleDict(pools)
+        self.state_embed = None
+        if self.oracle:  # as wide as the camera tokens it stands in for
+            state_width = len(cameras) * p.pool_readouts * p.vision_pool_width
+            self.state_embed = nn.Sequential(
+                nn.Linear(self.state_dim, p.pool_mlp), nn.GELU(), nn.Linear(p.pool_mlp, state_width)
+            )
+            self.register_buffer("state_mean", torch.zeros(self.state_dim))
+            self.register_buffer("state_std", torch.ones(self.state_dim))
         self.text_pool = pooler(p.text_pool_width) if self.use_fl else None
         self.proprio_embed = nn.Linear(proprio_dim, p.proprio_width) if self.use_fe else None
         width = sum(m.out_dim for m in self.vision_pool.values())
+        width += self.state_embed[-1].out_features if self.oracle else 0
         width += self.text_pool.out_dim if self.use_fl else 0
         width += p.proprio_width if self.use_fe else 0
         self.token_width = width
@@ -157,14 +180,14 @@ class OtterPolicy(ClosedLoop, nn.Module):
     # ----------------------------------------------------------------- bookkeeping
     @property
     def needs_text(self) -> bool:
-        return self.use_fl or self.fusion in ("otter", "xattn")
+        return self.use_fl or (self.fusion in ("otter", "xattn") and not self.oracle)
 
     @property
     def frame_key(self) -> str:
         return "cls" if self.fusion == "dfp_cls" else "patches"
 
     def set_stats(self, stats: Mapping[str, Mapping[str, Any]]) -> None:
-        for name in ("action", "proprio"):
+        for name in ("action", "proprio") + (("state",) if self.oracle else ()):
             if name not in stats or "mean" not in stats[name] or "std" not in stats[name]:
                 raise KeyError(f"stats must hold {name!r} with 'mean' and 'std' (LeRobot layout)")
             mean = torch.as_tensor(stats[name]["mean"], dtype=torch.float32).flatten()
@@ -181,6 +204,7 @@ class OtterPolicy(ClosedLoop, nn.Module):
             "transformer": self.transformer,
             "action_head": self.head,
             "proprio": self.proprio_embed,
+            "state_embedding": self.state_embed,
             "vision_pooling": self.vision_pool,
             "text_pooling": self.text_pool,
             "temperatures" if self.fusion == "otter" else "xattn_fusion": self.extract,
@@ -239,7 +263,15 @@ class OtterPolicy(ClosedLoop, nn.Module):
 
     def _frames(self, batch: Any, lead: int) -> dict[str, torch.Tensor]:
         """cam -> features (*lead, N, D) or (*lead, D) for dfp_cls; ``lead`` leading axes (1 or 2).
-        Cached features are used as given; raw frames of all cameras go through the encoder in one call."""
+        Cached features are used as given; raw frames of all cameras go through the encoder in one call.
+        oracle_state: {"state": (*lead, S)} instead."""
+        if self.oracle:
+            state = lookup(batch, "state")
+            if state is None or state.dim() != lead + 1 or state.shape[-1] != self.state_dim:
+                got = None if state is None else tuple(state.shape)
+                raise ValueError(f"oracle_state: the batch must carry 'state' (*lead, {self.state_dim}) with "
+                                 f"{lead} leading axes, got {got}")
+            return {"state": state.float()}
         out, raw = {}, {}
         trainable = self.encoder is not None and self.encoder.vision_trainable
         for cam in self.cameras:
@@ -288,16 +320,18 @@ class OtterPolicy(ClosedLoop, nn.Module):
         text_token: torch.Tensor | None,
         proprio: torch.Tensor,
     ) -> torch.Tensor:
-        """frames: cam -> (B, T, N, D) or (B, T, D); text: (B, K, D), (B, K); text_token: (B, tw);
-        proprio: (B, T, 10) raw -> step tokens (B, T, W)."""
+        """frames: cam -> (B, T, N, D) or (B, T, D) (oracle: "state" -> (B, T, S)); text: (B, K, D),
+        (B, K); text_token: (B, tw); proprio: (B, T, 10) raw -> step tokens (B, T, W)."""
         b, t = proprio.shape[:2]
         parts = []
+        if self.oracle:
+            parts.append(self.state_embed((frames["state"] - self.state_mean) / self.state_std))  # (B, T, sw)
         if self.extract is not None:
             f_l, mask = text
             k = f_l.shape[1]
             f_l = f_l[:, None].expand(b, t, *f_l.shape[1:]).reshape(b * t, k, -1)  # (B*T, K, D)
             mask = mask[:, None].expand(b, t, k).reshape(b * t, k)  # (B*T, K)
-        for cam in self.cameras:
+        for cam in [] if self.oracle else self.cameras:
             feat = frames[cam].flatten(0, 1)  # (B*T, N, D) or (B*T, D)
             if self.fusion == "dfp_cls":
                 tok = self.vision_pool[cam](feat[:, None])  # one-token set
@@ -356,7 +390,7 @@ class OtterPolicy(ClosedLoop, nn.Module):
             "l1_rot": err[..., 3:9].sum().detach() / (count * 6),
             "l1_grip": err[..., 9:].sum().detach() / count,
         }
-        if self.fusion == "otter":
+        if self.fusion == "otter" and self.extract is not None:
             for cam, ext in self.extract.items():
                 info[f"tau/{cam}"] = ext.tau.detach()
         return loss, info
@@ -407,6 +441,8 @@ class OtterPolicy(ClosedLoop, nn.Module):
             action_dim=self.action_dim,
             token_width=self.token_width,
         )
+        if self.oracle:  # only then: checkpoints of the other rows keep their architecture record
+            arch.update(step_input="oracle_state", state_dim=self.state_dim)
         return arch
 
     def _saved_names(self) -> list[str]:
@@ -466,6 +502,9 @@ def _add_time_axis(obs: Any, policy: OtterPolicy) -> dict:
         val = lookup(obs, key)
         if val is not None:
             out[key] = val
+    state = lookup(obs, "state")
+    if state is not None:
+        out["state"] = state[:, None]  # (B, 1, S)
     for cam in policy.cameras:
         for kind in ("patches", "cls", "pixels"):
             val = lookup(obs, (kind, cam))

@@ -19,6 +19,7 @@ LABELS = {
     "transformer": "causal transformer",
     "action_head": "action head",
     "proprio": "proprio encoder (f_e)",
+    "state_embedding": "state embedding (oracle_state)",
     "vision_pooling": "vision pooling (all cameras)",
     "text_pooling": "text pooling (f'_l)",
     "temperatures": "temperatures (one per camera)",
@@ -27,13 +28,14 @@ LABELS = {
 }
 
 
-def format_summary(cfg: Any) -> str:
+def format_summary(cfg: Any, state_dim: int = 0) -> str:
+    """The table; ``state_dim`` is the env's privileged-state width (needed by oracle_state)."""
     cfg = copy.deepcopy(cfg)
     if encoder_is_trainable(cfg.ablation):
         if OmegaConf.is_config(cfg):
             OmegaConf.set_readonly(cfg, False)
         cfg.encoder.pretrained = "none"
-    policy = build_policy(cfg, with_encoder=False)
+    policy = build_policy(cfg, with_encoder=False, state_dim=state_dim)
     parts = policy.parameter_breakdown()
     total = sum(parts.values())
     try:

@@ -2,8 +2,9 @@
 
 One class serves every variant. With a frozen encoder it reads one of the K augmented views of each
 frame from the feature cache; when the encoder trains (``finetune_clip``, ``no_clip_vision``) it reads
-pixels and augments them here, before the encoder. All randomness comes from the generator passed to
-``next``, which the trainer checkpoints.
+pixels and augments them here, before the encoder. The oracle-state row (``state=True``) reads the
+dataset's privileged state (B, T, S) instead of any image input. All randomness comes from the
+generator passed to ``next``, which the trainer checkpoints.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ class BatchSource:
         cache: FeatureCache | None = None,
         augment: Augment | None = None,
         text_features: bool = True,
+        state: bool = False,
     ):
         missing = sorted(set(cameras) - set(dataset.cameras))
         if missing:
@@ -45,6 +47,12 @@ class BatchSource:
         # Small per-step arrays live in RAM; pixels stay on disk.
         self.proprio = dataset.td["proprio"].clone()  # (N, 10)
         self.target = dataset.td["target"].clone()  # (N, 10)
+        self.state = None
+        if state:
+            if not getattr(dataset, "state_dim", 0):
+                raise ValueError(f"ablation.step_input=oracle_state: dataset {dataset.path} was recorded "
+                                 "without the privileged state; recollect it")
+            self.state = dataset.td["state"].clone()  # (N, S)
         self.text, self.text_mask = text  # (U, L, D), (U, L)
         pos = {s: i for i, s in enumerate(text_instructions)}
         ep_instr = eps["instruction"].astype(str).tolist()
@@ -76,7 +84,9 @@ class BatchSource:
             out["text_mask"] = self.text_mask[ti]  # (B, L)
         else:  # the text tower trains: the policy encodes the instruction strings itself
             out["instruction"] = NonTensorStack(*[self.instructions[int(e)] for e in w.episode])
-        if self.cache is not None:
+        if self.state is not None:  # oracle_state: no image input at all
+            out["state"] = self.state[w.frames]  # (B, T, S)
+        elif self.cache is not None:
             views = torch.randint(0, self.cache.views, w.frames.shape, generator=gen)  # (B, T)
             feats = self.cache.gather(w.frames, views)
             for cam in self.cameras:
