@@ -67,7 +67,11 @@ def test_targets_on_a_rendered_corpus(train_corpus):
     c = Corpus(train_corpus)
     segs = np.asarray(c.seg[:8])
     d = build_targets(segs, c.records[:8], 12, np.random.default_rng(1))
-    assert d.cover.shape == (8, 144, len(d.texts)) and (d.cover >= 0).all() and (d.cover.sum(-1) <= 1 + 1e-5).all()
+    assert (
+        d.cover.shape == (8, 144, len(d.texts))
+        and (d.cover >= 0).all()
+        and (d.cover.sum(-1) <= 1 + 1e-5).all()
+    )
     with pytest.raises(ValueError, match="one record per image"):
         build_targets(segs, c.records[:7], 12, np.random.default_rng(1))
     with pytest.raises(ValueError, match="grid"):
