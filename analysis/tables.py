@@ -6,7 +6,8 @@ Writes ``table.md`` and ``table.tex`` (and ``runs.csv``, the per-run status) int
 ``--out``. ``table.md`` also holds, per row, why its episodes ended (``failure_table``: the share of
 each end reason, the share that lifted the target and the mean xy distance of the first grasp to the
 target), so a reader sees why a row fails; ``failures.csv`` holds the same numbers. Runs that failed
-or never finished are listed under the table with their reasons; they are never averaged away. Runs of different configurations (outside the row keys) are refused.
+or never finished are listed under the table with their reasons; they are never averaged away. Runs
+of different configurations (outside the row keys) are refused.
 """
 
 from __future__ import annotations
