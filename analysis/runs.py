@@ -43,7 +43,7 @@ def run_label(cfg: dict) -> str:
     if cfg.get("variant"):
         return str(cfg["variant"])
     label = cfg["ablation"]["name"]
-    if cfg["policy"]["name"] != "base":
+    if cfg["policy"]["name"] not in ("base", "base_narrow"):  # the paper's and the CPU default
         label += f"+{cfg['policy']['name']}"
     return label
 

@@ -2,13 +2,13 @@
 defaults:
   - otter_schema
   - encoder: emb_small
-  - policy: base
+  - policy: base_narrow  # the CPU-scale OTTER; policy=base / large: the paper's models
   - ablation: none
   - data: pnp
   - tasks: pnp
   - train: cpu
   - eval: cpu
-  - scale: cpu  # scale=paper: ViT-L/14, the paper's budgets and T=12
+  - scale: cpu  # budgets and context; scale=paper: ViT-L/14, policy=base, the paper's budgets, T=12
   - _self_
   - override hydra/job_logging: stdout
 

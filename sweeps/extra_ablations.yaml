@@ -1,5 +1,6 @@
 # The appendix's two extra ablations (paper Table 6): CLIP's CLS token and learned cross-attention.
 #   python -m otter_exp --config-dir sweeps --config-name extra_ablations --multirun [scale=paper]
+# No row changes the policy size, so one file serves both scales (base_narrow at CPU scale, base at paper).
 defaults:
   - config
   - _self_

@@ -1,5 +1,6 @@
 # Multi-primitive table (paper Table 2): all four primitives, evaluated on their unseen suites.
-#   python -m otter_exp --config-dir sweeps --config-name multi_primitive --multirun [scale=paper hydra/launcher=slurm]
+#   python -m otter_exp --config-dir sweeps --config-name multi_primitive --multirun
+# CPU scale: OTTER-L rows are large_narrow; the paper-scale table is multi_primitive_paper.
 defaults:
   - config
   - override data: all
@@ -11,5 +12,5 @@ hydra:
   searchpath: [file://conf]
   sweeper:
     params:
-      +variant: otter,otter_l,otter_pre,otter_l_pre
+      +variant: otter,otter_l_narrow,otter_pre,otter_l_pre_narrow
       seed: 0,1,2

@@ -19,6 +19,17 @@ def test_cfg_job_prints_composed_config():
     assert out.returncode == 0, out.stderr
     assert "model: ViT-L-14" in out.stdout
     assert "n_layers: 8" in out.stdout
+    # Table 4's OTTER-L at the default scale: the pooled widths are the paper's, not the CPU default's.
+    for line in ("name: large", "mlp_dim: 768", "pool_mlp: 512", "vision_pool_width: 64",
+                 "text_pool_width: 32", "proprio_width: 64"):
+        assert f"  {line}\n" in out.stdout, line
+
+
+def test_summary_prints_the_paper_counts_without_a_scale():
+    for policy, count in (("base", 11790522), ("large", 25516986)):
+        out = run_cli("stage=summary", "encoder=vitl14", "encoder.pretrained=none", f"policy={policy}")
+        assert out.returncode == 0, out.stderr
+        assert f"trainable_params={count}" in out.stdout
 
 
 def test_unknown_option_names_available_ones():

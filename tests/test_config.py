@@ -46,15 +46,33 @@ def test_required_groups_and_options():
     }
 
 
-def test_paper_sizes(compose):
+def widths(p):
+    return (p.vision_pool_width, p.text_pool_width, p.proprio_width, p.pool_mlp)
+
+
+def test_paper_sizes_at_every_scale(compose):
+    """policy=base / large are Table 4's models whatever the scale; scale moves context and budgets."""
     cfg = compose(["encoder=vitl14", "policy=large"])
     assert cfg.encoder.model == "ViT-L-14" and cfg.policy.n_layers == 8 and cfg.policy.mlp_dim == 768
-    base = compose(["policy=base"]).policy
-    assert (base.n_layers, base.n_heads, base.mlp_dim) == (4, 8, 512)
-    paper = compose(["scale=paper", "policy=base"]).policy
-    cpu = compose(["policy=base"]).policy  # scale=cpu, the default: pooled widths halved, layers kept
-    assert (paper.vision_pool_width, paper.text_pool_width, paper.proprio_width) == (64, 32, 64)
-    assert (cpu.vision_pool_width, cpu.text_pool_width, cpu.proprio_width) == (32, 16, 32)
+    assert widths(cfg.policy) == (64, 32, 64, 512)
+    for scale, context in (("cpu", 4), ("paper", 12)):
+        base = compose([f"scale={scale}", "policy=base"]).policy
+        large = compose([f"scale={scale}", "policy=large"]).policy
+        assert (base.name, base.n_layers, base.n_heads, base.mlp_dim) == ("base", 4, 8, 512)
+        assert (large.name, large.n_layers, large.n_heads, large.mlp_dim) == ("large", 8, 8, 768)
+        assert widths(base) == widths(large) == (64, 32, 64, 512)
+        assert base.context == large.context == context
+
+
+def test_narrow_policies_are_the_cpu_default(compose):
+    default = compose([]).policy
+    assert default.name == "base_narrow" and default.context == 4
+    assert (default.n_layers, default.mlp_dim) == (4, 512) and widths(default) == (32, 16, 32, 128)
+    large = compose(["policy=large_narrow"]).policy
+    assert (large.n_layers, large.mlp_dim) == (8, 768) and widths(large) == (32, 16, 32, 128)
+    # scale=paper selects the paper's base; a policy named on the command line still wins.
+    assert compose(["scale=paper"]).policy.name == "base"
+    assert compose(["scale=paper", "policy=base_narrow"]).policy.name == "base_narrow"
 
 
 def test_ablation_switches(compose):

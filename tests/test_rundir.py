@@ -17,6 +17,12 @@ def test_name_is_stable_and_ignores_stage(compose, tmp_path):
     assert len({resolve_run_dir(x) for x in (a, c, d)}) == 3
 
 
+def test_name_says_the_policy_option_used(compose, tmp_path):
+    assert resolve_run_dir(compose([f"out_root={tmp_path}"])).name.startswith("emb_small-base_narrow-none-")
+    large = resolve_run_dir(compose([f"out_root={tmp_path}", "encoder=vitl14", "policy=large"]))
+    assert large.name.startswith("vitl14-large-none-")
+
+
 def test_saves_resolved_config(compose, tmp_path):
     cfg = compose([f"out_root={tmp_path}"])
     run_dir = prepare_run_dir(cfg)

@@ -53,3 +53,21 @@ def test_variant_rows_change_the_model(monkeypatch):
     assert large.policy.name == "large" and large.ablation.name == "none"
     assert pre.train.pretrain_data == "pretrain"
     assert paper.train.steps == 40000 and paper.encoder.model == "ViT-B-16"
+
+
+def test_cpu_and_paper_tables_keep_their_rows(monkeypatch):
+    """OTTER-L is large_narrow in the CPU-scale sweeps and the paper's large in the paper-scale ones."""
+    monkeypatch.chdir(REPO)
+    register_configs()
+    with initialize_config_dir(config_dir=str(REPO / "sweeps"), version_base="1.3"):
+        for name, policies in (("single_primitive", ("base_narrow", "large_narrow")),
+                               ("single_primitive_paper", ("base", "large")),
+                               ("multi_primitive", ("base_narrow", "large_narrow")),
+                               ("multi_primitive_paper", ("base", "large"))):
+            rows = {p[0].split("=")[1] for p in grid(REPO / "sweeps" / f"{name}.yaml")}
+            large_row = "otter_l_narrow" if "narrow" in policies[1] else "otter_l"
+            assert large_row in rows, name
+            otter = compose(name, overrides=["+variant=otter"])
+            large = compose(name, overrides=[f"+variant={large_row}"])
+            assert (otter.policy.name, large.policy.name) == policies, name
+            assert large.variant == "otter_l" and otter.policy.context == (12 if "paper" in name else 4)

@@ -1,4 +1,5 @@
-# OTTER-L: 8 layers, 8 heads, MLP 768: 25,516,986 params with ViT-L/14.
+# OTTER-L (paper Table 4): 8 layers, 8 heads, MLP 768, the base pooled widths: 25,516,986 trainable
+# parameters with ViT-L/14. The same model at every scale.
 defaults: [{/schema/policy@_here_: base}, _self_]
 name: large
 n_layers: 8

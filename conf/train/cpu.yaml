@@ -1,4 +1,4 @@
-# CPU-sized budget for the default run (2 shared cores). With scale=cpu's narrow policy a step at batch
+# CPU-sized budget for the default run (2 shared cores). With the narrow default policy a step at batch
 # 64 takes ~0.15-0.3 s on one thread under load, so 1500 steps take ~4-6 min; collection (~2-3 min), the
 # emb cache and evaluation share the rest of the 15 minutes.
 # Two deviations from the paper's recipe (Table 5), both measured here (docs/architecture.md):

@@ -36,9 +36,12 @@ def test_embedded_and_scratch_counts_need_no_weights():
     assert 0 < emb < 1 and 0 < scratch < 2
 
 
-def test_summary_prints_the_paper_count(compose):
-    text = format_summary(compose(["scale=paper", "encoder.pretrained=none", "policy=base"]))
+@pytest.mark.parametrize("scale", [[], ["scale=paper"]], ids=["default_scale", "paper"])
+def test_summary_prints_the_paper_count(compose, scale):
+    """Table 4's counts with ViT-L/14 whatever the scale: scale changes budgets and context only."""
+    vitl = [*scale, "encoder=vitl14", "encoder.pretrained=none"]
+    text = format_summary(compose([*vitl, "policy=base"]))
     assert text.splitlines()[-1] == "trainable_params=11790522"
     assert "10,842,240" in text and "693,248" in text and "169,728" in text
-    large = format_summary(compose(["scale=paper", "encoder.pretrained=none", "policy=large"]))
+    large = format_summary(compose([*vitl, "policy=large"]))
     assert large.splitlines()[-1] == "trainable_params=25516986"
