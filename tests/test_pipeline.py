@@ -17,7 +17,7 @@ from tests.conftest import CONF, TINY
 from tests.conftest import compose_config as compose
 
 EPISODE_COLUMNS = ["split", "suite", "task", "task_index", "episode", "seed", "instruction", "score",
-                   "success", "length", "wall_s"]
+                   "success", "length", "wall_s", "end_reason", "lifted", "lift_step", "grasp_xy"]
 
 
 def _files(d: Path) -> dict[str, bytes]:
