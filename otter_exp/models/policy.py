@@ -332,20 +332,25 @@ class OtterPolicy(ClosedLoop, nn.Module):
             f_l = f_l[:, None].expand(b, t, *f_l.shape[1:]).reshape(b * t, k, -1)  # (B*T, K, D)
             mask = mask[:, None].expand(b, t, k).reshape(b * t, k)  # (B*T, K)
         for cam in [] if self.oracle else self.cameras:
-            feat = frames[cam].flatten(0, 1)  # (B*T, N, D) or (B*T, D)
-            if self.fusion == "dfp_cls":
-                tok = self.vision_pool[cam](feat[:, None])  # one-token set
-            elif self.fusion == "dfp":
-                tok = self.vision_pool[cam](feat + self.patch_pos)
-            else:
-                f_vl = self.extract[cam](f_l, feat)  # (B*T, K, D)
-                tok = self.vision_pool[cam](f_vl, mask)
+            tok = self.camera_token(cam, frames[cam].flatten(0, 1), f_l, mask)  # (B*T, cw)
             parts.append(tok.view(b, t, -1))
         if self.use_fl:
             parts.append(text_token[:, None].expand(b, t, -1))
         if self.use_fe:
             parts.append(self.proprio_embed((proprio - self.proprio_mean) / self.proprio_std))
         return torch.cat(parts, dim=-1)  # (B, T, W)
+
+    def camera_token(self, cam: str, feat: torch.Tensor, f_l: torch.Tensor | None,
+                     mask: torch.Tensor | None) -> torch.Tensor:
+        """One camera's pooled token: feat (M, N, D) patches ((M, D) for dfp_cls), f_l (M, K, D) and
+        mask (M, K) the text tokens (unused by dfp) -> (M, cw). Public so that probes
+        (analysis.localise) read exactly what the policy reads."""
+        if self.fusion == "dfp_cls":
+            return self.vision_pool[cam](feat[:, None])  # one-token set
+        if self.fusion == "dfp":
+            return self.vision_pool[cam](feat + self.patch_pos)
+        f_vl = self.extract[cam](f_l, feat)  # (M, K, D)
+        return self.vision_pool[cam](f_vl, mask)
 
     def _window(self, batch: Any) -> tuple[torch.Tensor, torch.Tensor]:
         """Batch with a time axis -> (normalised predictions (B, T, H, A), step_mask (B, T))."""

@@ -1,0 +1,227 @@
+"""Can the policy's perception path read back where things are? The first thing to run when a policy fails.
+
+Trains fresh copies of the run's own perception modules (Eq. 4 or the ablation's fusion, then the
+camera pooler, built by the same ``OtterPolicy`` code) plus a linear head on the run's cached frame
+features, to regress the target object's and the target container's table xy. Trained on the frames of
+the first ``--train-episodes`` demos, tested on the frames of the remaining demos (new layouts), and
+reported in cm next to guess-the-mean (the train mean). If the probe cannot beat guess-the-mean, no
+policy trained on these features can place the object: the failure is perception, not control.
+
+Labels come from the dataset's privileged state (``envs.state``): the primary camera regresses table xy;
+the wrist camera, which moves with the gripper, regresses xy relative to the gripper.
+
+    python -m analysis.localise runs/<run> [--fusions otter,dfp] [--cameras primary,wrist] [--steps 800]
+
+writes <run>/localise/localise.csv and .json and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+import torch
+from omegaconf import OmegaConf
+from torch import nn
+
+TARGETS = ("object", "container")  # the two xy pairs the head regresses, in this order
+STATE_XY = {"object": slice(0, 2), "container": slice(8, 10)}  # columns of envs.state's vector
+
+
+class LocaliseError(RuntimeError):
+    """A run the probe cannot read: it names the stage or setting that provides what is missing."""
+
+
+@dataclass
+class RunData:
+    cfg: object
+    dataset: object
+    cache: object
+    run_dir: Path
+
+
+def open_run(run_dir: str | Path) -> RunData:
+    """The run's config, dataset (with privileged state) and feature cache, or a LocaliseError naming
+    the stage to run."""
+    from otter_exp.data.cache import META, CacheError, open_cache
+    from otter_exp.data.dataset import STATE_KEY, DatasetError, DemoDataset
+
+    run_dir = Path(run_dir)
+    cfg_file, products_file = run_dir / "config.yaml", run_dir / "products.json"
+    if not cfg_file.is_file():
+        raise LocaliseError(f"{run_dir} is not a run directory (no config.yaml)")
+    cfg = OmegaConf.load(cfg_file)
+    try:
+        products = json.loads(products_file.read_text()) if products_file.is_file() else {}
+    except json.JSONDecodeError as e:
+        raise LocaliseError(f"{products_file} is damaged ({e}); rerun the run's command to rewrite it") from e
+    if "collect" not in products:
+        raise LocaliseError(f"{run_dir} has no dataset yet: run `python -m otter_exp stage=collect` with the "
+                            "run's overrides first")
+    if "cache" not in products:
+        raise LocaliseError(f"{run_dir} has no feature cache (ablation {cfg.ablation.name!r} may train "
+                            "from pixels or skip it): run `python -m otter_exp stage=cache` with the run's "
+                            "overrides first; the probe reads cached frame features")
+    try:
+        ds = DemoDataset.open(products["collect"]["path"])
+    except DatasetError as e:
+        raise LocaliseError(f"the run's dataset cannot be opened: {e}") from e
+    if STATE_KEY not in ds.td.keys():
+        raise LocaliseError(f"dataset {ds.path} carries no privileged state (collected before it was "
+                            "recorded): delete the folder and recollect it with `python -m otter_exp "
+                            "stage=collect`")
+    path = Path(products["cache"]["path"])
+    try:
+        key = json.loads((path / META).read_text())["key"]
+        cache = open_cache(path, key)
+    except (OSError, KeyError, json.JSONDecodeError, CacheError) as e:
+        raise LocaliseError(f"feature cache {path} cannot be opened ({e}): run `python -m otter_exp "
+                            "stage=cache` with the run's overrides") from e
+    return RunData(cfg, ds, cache, run_dir)
+
+
+def labels(ds, camera: str) -> torch.Tensor:
+    """(N, 4) float32: object xy, container xy per frame; relative to the gripper for the wrist camera."""
+    state = ds.td["state"].float()  # (N, S)
+    out = torch.cat([state[:, STATE_XY[t]] for t in TARGETS], dim=1)  # (N, 4)
+    if camera == "wrist":
+        out = out - ds.td["proprio"][:, :2].float().repeat(1, 2)
+    return out
+
+
+def split_frames(ds, train_episodes: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Dataset rows of the first ``train_episodes`` episodes and of the rest (new layouts)."""
+    eps = ds.episodes
+    if not 0 < train_episodes < len(eps):
+        raise LocaliseError(f"--train-episodes={train_episodes} must lie in [1, {len(eps) - 1}] "
+                            f"(the dataset has {len(eps)} episodes)")
+    rows = [torch.arange(int(s), int(s) + int(n)) for s, n in zip(eps["start"], eps["length"])]
+    return torch.cat(rows[:train_episodes]), torch.cat(rows[train_episodes:])
+
+
+class Probe(nn.Module):
+    """A fresh perception path of the run's policy for one camera (fusion as given) + a linear head."""
+
+    def __init__(self, cfg, fusion: str, camera: str, dim: int, grid: tuple[int, int]):
+        super().__init__()
+        from otter_exp.models.policy import OtterPolicy
+
+        ablation = OmegaConf.merge(cfg.ablation, {"fusion": fusion, "use_fl": False, "step_input": "vision",
+                                                  "vision": "clip", "finetune_encoder": False})
+        # Only the camera's extraction and pooler are used; the transformer is built and left alone.
+        self.policy = OtterPolicy(cfg.policy, ablation, dim, [camera], grid=grid)
+        self.camera = camera
+        width = self.policy.vision_pool[camera].out_dim
+        self.head = nn.Linear(width, 2 * len(TARGETS))
+
+    def forward(self, feat: torch.Tensor, f_l: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """feat (M, N, D), f_l (M, K, D), mask (M, K) -> (M, 4) normalised xy predictions."""
+        return self.head(self.policy.camera_token(self.camera, feat, f_l, mask))
+
+
+def _features(cache, rows: torch.Tensor, camera: str) -> torch.Tensor:
+    views = torch.zeros(len(rows), 1, dtype=torch.long)  # view 0: the un-augmented frame
+    return cache.gather(rows[:, None], views)["patches", camera][:, 0].float()  # (M, N, D)
+
+
+def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 180, steps: int = 800,
+              batch_size: int = 128, lr: float = 1e-3, seed: int = 0) -> dict:
+    """Train one probe and return its test errors (cm) next to guess-the-mean."""
+    ds, cache = data.dataset, data.cache
+    if camera not in cache.patches:
+        raise LocaliseError(f"camera {camera!r} is not in the cache (it has {sorted(cache.patches)})")
+    gen = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    train_rows, test_rows = split_frames(ds, train_episodes)
+    y = labels(ds, camera)  # (N, 4)
+    mean, std = y[train_rows].mean(0), y[train_rows].std(0).clamp_min(1e-4)  # (4,)
+    frame_text = cache.text_index(ds.episodes["instruction"].astype(str).tolist())[ds.td["episode"]]  # (N,)
+    sample = _features(cache, train_rows[:1], camera)
+    probe = Probe(data.cfg, fusion, camera, sample.shape[-1], _grid(sample.shape[1]))
+    params = [q for q in probe.parameters() if q.requires_grad]
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=0.01)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
+    t0 = time.perf_counter()
+    probe.train()
+    for _ in range(steps):
+        rows = train_rows[torch.randint(len(train_rows), (batch_size,), generator=gen)]  # (M,)
+        ti = frame_text[rows]
+        pred = probe(_features(cache, rows, camera), cache.text[ti], cache.text_mask[ti])  # (M, 4)
+        loss = nn.functional.smooth_l1_loss(pred, (y[rows] - mean) / std, beta=0.1)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+    probe.eval()
+    preds = []
+    with torch.no_grad():
+        for chunk in test_rows.split(512):
+            ti = frame_text[chunk]
+            preds.append(probe(_features(cache, chunk, camera), cache.text[ti], cache.text_mask[ti]))
+    pred = torch.cat(preds) * std + mean  # (M, 4) metres
+    truth = y[test_rows]
+    out = {"fusion": fusion, "camera": camera, "train_frames": len(train_rows), "test_frames": len(test_rows),
+           "steps": steps, "seconds": round(time.perf_counter() - t0, 1)}
+    for i, name in enumerate(TARGETS):
+        xy = slice(2 * i, 2 * i + 2)
+        err = (pred[:, xy] - truth[:, xy]).norm(dim=-1) * 100  # (M,) cm
+        base = (mean[xy][None] - truth[:, xy]).norm(dim=-1) * 100
+        out[f"{name}_cm"] = round(float(err.mean()), 2)
+        out[f"{name}_median_cm"] = round(float(err.median()), 2)
+        out[f"{name}_mean_guess_cm"] = round(float(base.mean()), 2)
+    return out
+
+
+def _grid(n: int) -> tuple[int, int]:
+    side = int(round(n**0.5))
+    if side * side != n:
+        raise LocaliseError(f"{n} patches do not form a square grid")
+    return side, side
+
+
+def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, **kw) -> pd.DataFrame:
+    data = open_run(run_dir)
+    cameras = list(cameras or sorted(data.cache.patches))
+    for f in fusions:
+        if f not in ("otter", "dfp", "xattn"):
+            raise LocaliseError(f"fusion {f!r}: the probe supports otter, dfp and xattn")
+    rows = [probe_one(data, f, c, **kw) for f in fusions for c in cameras]
+    return pd.DataFrame(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m analysis.localise", description=__doc__.split("\n")[0])
+    p.add_argument("run", help="a run directory (runs/<name>)")
+    p.add_argument("--fusions", default="otter,dfp")
+    p.add_argument("--cameras", default=None, help="comma-separated (default: every cached camera)")
+    p.add_argument("--train-episodes", type=int, default=180)
+    p.add_argument("--steps", type=int, default=800)
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=None, help="output folder (default: <run>/localise)")
+    a = p.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    try:
+        df = localise(a.run, fusions=[f for f in a.fusions.split(",") if f],
+                      cameras=[c for c in a.cameras.split(",") if c] if a.cameras else None,
+                      train_episodes=a.train_episodes, steps=a.steps, batch_size=a.batch_size, seed=a.seed)
+    except LocaliseError as e:
+        raise SystemExit(f"localise: {e}") from None
+    out = Path(a.out) if a.out else Path(a.run) / "localise"
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "localise.csv", index=False)
+    (out / "localise.json").write_text(json.dumps(df.to_dict(orient="records"), indent=1))
+    cols = ["fusion", "camera"] + [f"{t}{s}" for t in TARGETS for s in ("_cm", "_mean_guess_cm")]
+    print(df[cols + ["seconds"]].to_string(index=False))
+    print(f"(test on {int(df['test_frames'].iloc[0])} frames of new layouts; "
+          "wrist: xy relative to the gripper)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

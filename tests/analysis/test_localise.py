@@ -1,0 +1,106 @@
+"""The localisation probe: it finds positions that the features encode, reports guess-the-mean beside
+them, and names the stage to run when a run lacks what it reads."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from analysis import localise
+from otter_exp.data.dataset import DatasetWriter, synthetic_episode
+
+GRID, DIM = 8, 32
+
+
+class SyntheticCache:
+    """Patch features where one patch per frame shows the object and one the container (the rest
+    background), and text tokens that name them: what a densely aligned encoder would give."""
+
+    def __init__(self, cells_obj, cells_cont, gen):
+        n = len(cells_obj)
+        obj, cont, bg = F.normalize(torch.randn(3, DIM, generator=gen), dim=-1)
+        patches = bg.expand(n, GRID * GRID, DIM).clone()
+        patches[torch.arange(n), cells_obj] = obj
+        patches[torch.arange(n), cells_cont] = cont
+        self.patches = {"primary": patches[:, None].half().numpy()}  # (N, 1, P, D)
+        self.text = torch.stack([obj, cont])[None]  # (1, 2, D)
+        self.text_mask = torch.ones(1, 2, dtype=torch.bool)
+        self.instructions = ["move the thing to the place"]
+
+    def gather(self, frames, views):
+        p = torch.from_numpy(self.patches["primary"][frames.reshape(-1).numpy(), views.reshape(-1).numpy()])
+        return {("patches", "primary"): p.reshape(*frames.shape, *p.shape[1:])}
+
+    def text_index(self, instructions):
+        return torch.zeros(len(instructions), dtype=torch.long)
+
+
+def _cell(xy):  # table xy in [-0.2, 0.2]^2 -> row-major cell of the 8 x 8 grid
+    ij = np.clip(((xy + 0.2) / 0.4 * GRID).astype(int), 0, GRID - 1)
+    return ij[:, 0] * GRID + ij[:, 1]
+
+
+def _dataset(tmp_path, episodes=60, length=4):
+    rng = np.random.default_rng(0)
+    with DatasetWriter(tmp_path / "ds", cameras=["primary"], image_size=8) as w:
+        for _ in range(episodes):
+            ep = synthetic_episode(rng, length=length, cameras=["primary"], image_size=8,
+                                   instruction="move the thing to the place")
+            state = np.zeros((length, 13), np.float32)
+            state[:, 0:2] = rng.uniform(-0.2, 0.2, 2)  # the object stays put in these episodes
+            state[:, 8:10] = rng.uniform(-0.2, 0.2, 2)
+            ep["state"] = state
+            w.add_episode(ep)
+        return w.finalize()
+
+
+def test_probe_reads_positions_the_features_encode(tmp_path, compose):
+    cfg = compose(["data=tiny", "train=tiny", "eval=tiny", "tasks=tiny", "encoder.pretrained=none"])
+    ds = _dataset(tmp_path)
+    state = ds.td["state"].numpy()
+    cache = SyntheticCache(torch.from_numpy(_cell(state[:, 0:2])), torch.from_numpy(_cell(state[:, 8:10])),
+                           torch.Generator().manual_seed(0))
+    data = localise.RunData(cfg, ds, cache, tmp_path)
+    otter = localise.probe_one(data, "otter", "primary", train_episodes=50, steps=300, batch_size=64)
+    # Cells are 5 cm wide: a probe that reads the selected patch's position lands within a few cm,
+    # while always guessing the mean is off by ~15 cm.
+    for target in localise.TARGETS:
+        assert otter[f"{target}_mean_guess_cm"] > 10
+        assert otter[f"{target}_cm"] < 0.4 * otter[f"{target}_mean_guess_cm"], otter
+    assert otter["test_frames"] == 10 * 4
+
+
+def test_runs_without_cache_or_state_name_the_stage(tmp_path, compose):
+    from omegaconf import OmegaConf
+
+    cfg = compose(["data=tiny", "train=tiny", "eval=tiny", "tasks=tiny", "encoder.pretrained=none"])
+    run = tmp_path / "run"
+    run.mkdir()
+    OmegaConf.save(cfg, run / "config.yaml")
+    with pytest.raises(localise.LocaliseError, match="stage=collect"):
+        localise.open_run(run)
+    ds_dir = tmp_path / "nostate"
+    rng = np.random.default_rng(0)
+    with DatasetWriter(ds_dir, cameras=["primary"], image_size=8) as w:
+        w.add_episode(synthetic_episode(rng, length=3, cameras=["primary"], image_size=8))
+        w.finalize()
+    (run / "products.json").write_text(json.dumps({"collect": {"path": str(ds_dir)}}))
+    with pytest.raises(localise.LocaliseError, match="stage=cache"):
+        localise.open_run(run)
+    (run / "products.json").write_text(json.dumps({"collect": {"path": str(ds_dir)},
+                                                   "cache": {"path": str(tmp_path / "nocache")}}))
+    with pytest.raises(localise.LocaliseError, match="privileged state"):
+        localise.open_run(run)
+    with pytest.raises(localise.LocaliseError, match="not a run directory"):
+        localise.open_run(tmp_path / "nowhere")
+
+
+def test_cli_on_a_real_run(tiny_run, capsys):
+    root, _, _ = tiny_run
+    assert localise.main([str(root / "run"), "--steps", "3", "--train-episodes", "1"]) == 0
+    rows = json.loads((root / "run" / "localise" / "localise.json").read_text())
+    assert {(r["fusion"], r["camera"]) for r in rows} >= {("otter", "primary"), ("dfp", "primary")}
+    assert all(r["object_cm"] >= 0 and r["object_mean_guess_cm"] >= 0 for r in rows)
+    assert "guess" in capsys.readouterr().out
