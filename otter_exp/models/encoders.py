@@ -13,8 +13,8 @@ block here, with no forward hooks and no hidden state:
   mask the first K outputs depend only on the first K tokens, so only those are run.
 
 ``build_encoder(enc_cfg, ablation_cfg)`` makes one from config: ``kind=open_clip`` (a tag, default
-"openai", a local checkpoint file in open_clip or OpenAI (TorchScript) format, an offline ``cache_dir``,
-or "none"; a plain state dict of OpenAI weights needs the ``-quickgelu`` model name),
+"openai", a local checkpoint file in open_clip or OpenAI format, an offline ``cache_dir``, or "none";
+OpenAI's weights get QuickGELU, see ``load_open_clip``),
 ``kind=embedded`` (``otter_exp.models.embedded.load_embedded``), and ``kind=scratch_vit`` or
 ``ablation.vision=scratch_vit``: a ViT-Ti/16-style vision tower with half its layers, trained from
 scratch, next to the frozen CLIP text tower.
@@ -32,7 +32,8 @@ from typing import Any
 import open_clip
 import torch
 import torch.nn.functional as F
-from open_clip.transformer import ResidualAttentionBlock, VisionTransformer
+from open_clip.constants import HF_SAFE_WEIGHTS_NAME, HF_WEIGHTS_NAME
+from open_clip.transformer import QuickGELU, ResidualAttentionBlock, VisionTransformer
 from torch import nn
 
 READOUTS = ("attn", "value", "out")
@@ -349,6 +350,8 @@ class Encoder(nn.Module):
             h.update(
                 f"{type(self.clip).__name__}|{self.readout}|{self.text_tokens}|{self.image_size}".encode()
             )
+            if any(isinstance(m, QuickGELU) for m in self.clip.modules()):
+                h.update(b"|quick_gelu")  # same weights, other features; GELU ids stay as they were
             for name, t in self.state_dict().items():
                 t = t.detach().cpu().contiguous()
                 h.update(f"{name}:{tuple(t.shape)}:{t.dtype}".encode())
@@ -399,17 +402,93 @@ def _is_torchscript(path: str) -> bool:
         return any(name.endswith("/constants.pkl") for name in zf.namelist())
 
 
+# Entries of the state dict of OpenAI's TorchScript CLIP that are no weights (OpenAI drops them too).
+OPENAI_METADATA = ("input_resolution", "context_length", "vocab_size")
+
+
+def read_state_dict(path: str) -> tuple[dict[str, torch.Tensor], bool]:
+    """(tensors, wrapped) of a non-TorchScript checkpoint; wrapped: a training checkpoint as open_clip
+    writes it ({"state_dict": ...}, or DDP's ``module.`` prefixes)."""
+    if str(path).endswith(".safetensors"):
+        from safetensors.torch import load_file
+
+        return load_file(path, device="cpu"), False
+    obj = torch.load(path, map_location="cpu", weights_only=True)
+    wrapped = isinstance(obj, dict) and isinstance(obj.get("state_dict"), dict)
+    state = obj["state_dict"] if wrapped else obj
+    if not isinstance(state, dict):
+        raise RuntimeError(f"{path}: not a state dict (a {type(state).__name__})")
+    if any(str(k).startswith("module.") for k in state):
+        state, wrapped = {str(k).removeprefix("module."): v for k, v in state.items()}, True
+    return state, wrapped
+
+
+def checkpoint_format(path: str, state: dict[str, torch.Tensor], wrapped: bool) -> str:
+    """"openai", "open_clip" or "plain": the keys of OpenAI's and open_clip's CLIP state dicts are the
+    same, so only these marks tell them apart (and with them the activation the weights need).
+
+    OpenAI's: the TorchScript entries ``OPENAI_METADATA`` (``torch.jit.load(...).state_dict()``) or its
+    fp16 conversion (projections in fp16, layer norms in fp32: ``clip.load`` on a GPU). open_clip's: a
+    training checkpoint, or a file under open_clip's hub names. Anything else is "plain"."""
+    if any(k in state for k in OPENAI_METADATA):
+        return "openai"
+    if wrapped or os.path.basename(path) in (HF_WEIGHTS_NAME, HF_SAFE_WEIGHTS_NAME):
+        return "open_clip"
+    proj, norm = state.get("text_projection"), state.get("ln_final.weight")
+    if proj is not None and norm is not None and proj.dtype == torch.float16 and norm.dtype == torch.float32:
+        return "openai"
+    return "plain"
+
+
+def _quick_gelu_tags(model: str) -> list[str]:
+    """open_clip's tags of ``model`` whose weights were trained with QuickGELU (OpenAI's among them)."""
+    tags = open_clip.list_pretrained_tags_by_model(model)
+    return [t for t in tags if (open_clip.get_pretrained_cfg(model, t) or {}).get("quick_gelu")]
+
+
+def _load_file(model: str, path: str) -> open_clip.CLIP:
+    """A local state-dict checkpoint; OpenAI's weights are built with QuickGELU, as they were trained.
+
+    The GELU model on OpenAI weights runs without error but its features are off (~2e-3 against the
+    official code's), so a plain state dict of an architecture that has QuickGELU weights, loaded under
+    a GELU model name, is refused rather than guessed."""
+    state, wrapped = read_state_dict(path)
+    fmt = checkpoint_format(path, state, wrapped)
+    named_quick = bool((open_clip.get_model_config(model) or {}).get("quick_gelu"))
+    quick_tags = [] if named_quick or fmt != "plain" else _quick_gelu_tags(model)
+    if quick_tags:
+        raise ValueError(
+            f"{path} is a plain state dict for {model}, whose keys do not tell OpenAI's weights (trained "
+            f"with QuickGELU, as were open_clip's tags {', '.join(quick_tags)}) from GELU ones. For OpenAI's "
+            f"weights use encoder.model={model}-quickgelu; for GELU weights of an open_clip tag use "
+            "encoder.pretrained=<tag> with encoder.cache_dir=<the folder holding its download>, or save them "
+            "as open_clip's training checkpoints are ({'state_dict': ...})"
+        )
+    if fmt != "openai":
+        try:
+            return open_clip.create_model(model, pretrained=path)
+        except Exception as err:
+            raise RuntimeError(f"cannot load checkpoint {path!r} into {model}: {err}") from err
+    clip = open_clip.create_model(model, pretrained=None, force_quick_gelu=True)
+    weights = {k: v for k, v in state.items() if k not in OPENAI_METADATA}
+    try:
+        clip.load_state_dict(weights, strict=True)
+    except RuntimeError as err:
+        raise RuntimeError(f"cannot load OpenAI checkpoint {path!r} into {model} (QuickGELU): {err}") from err
+    return clip
+
+
 def load_open_clip(model: str, pretrained: str = "openai", cache_dir: str | None = None) -> open_clip.CLIP:
-    """An open_clip CLIP from a tag, a local checkpoint file, or "none" (random init); fails at once."""
+    """An open_clip CLIP from a tag, a local checkpoint file, or "none" (random init); fails at once.
+
+    Local files: OpenAI's TorchScript archive or an OpenAI state dict (``checkpoint_format``) gets
+    QuickGELU whatever ``model`` says; other files load into ``model`` as named (``_load_file``)."""
     if pretrained in (None, "", "none"):
         return open_clip.create_model(model, pretrained=None)
     if os.path.isfile(pretrained):
         if _is_torchscript(pretrained):  # OpenAI's own .pt: open_clip rebuilds it, QuickGELU included
             return open_clip.load_openai_model(pretrained, precision="fp32", device="cpu")
-        try:
-            return open_clip.create_model(model, pretrained=pretrained)
-        except Exception as err:
-            raise RuntimeError(f"cannot load checkpoint {pretrained!r} into {model}: {err}") from err
+        return _load_file(model, pretrained)
     tag = open_clip.get_pretrained_cfg(model, pretrained)
     if not tag:
         raise ValueError(

@@ -2,12 +2,21 @@
 
 import time
 
+import open_clip
 import pytest
 import torch
 import torch.nn.functional as F
+from open_clip.model import convert_weights_to_lp
+from open_clip.transformer import QuickGELU
 
 from otter_exp.config import AblationConfig, EncoderConfig
-from otter_exp.models.encoders import build_encoder, load_open_clip
+from otter_exp.models.encoders import (
+    Encoder,
+    build_encoder,
+    checkpoint_format,
+    load_open_clip,
+    read_state_dict,
+)
 from tests.models.helpers import tiny_encoder, tokenize
 
 
@@ -155,6 +164,71 @@ def test_local_checkpoint_file_loads(tmp_path):
     torch.save(clip.state_dict(), path)
     again = load_open_clip("otter-emb-tiny", str(path))
     torch.testing.assert_close(again.visual.proj, clip.visual.proj)
+
+
+def _random_tiny(quick_gelu: bool):
+    """otter-emb-tiny (a small architecture open_clip knows by name), random weights, fixed seed."""
+    from otter_exp.models.embedded import register_model_configs
+
+    register_model_configs()
+    torch.manual_seed(0)
+    return open_clip.create_model("otter-emb-tiny", pretrained=None, force_quick_gelu=quick_gelu)
+
+
+def _uses_quick_gelu(clip) -> bool:
+    return any(isinstance(m, QuickGELU) for m in clip.modules())
+
+
+@pytest.mark.parametrize("style", ["torchscript_state_dict", "fp16_conversion"])
+def test_openai_state_dict_gets_quick_gelu(tmp_path, style):
+    """A plain state dict as OpenAI's weights come (its TorchScript model's ``state_dict()``, or
+    ``clip.load`` on a GPU: fp16 projections, fp32 norms) builds QuickGELU under a GELU model name."""
+    ref = _random_tiny(quick_gelu=True)
+    if style == "fp16_conversion":
+        convert_weights_to_lp(ref, torch.float16)
+        state = ref.state_dict()
+        ref.float()
+    else:
+        state = {**ref.state_dict(), "input_resolution": torch.tensor(96), "context_length": torch.tensor(16),
+                 "vocab_size": torch.tensor(134)}
+    path = tmp_path / "openai_style.pt"
+    torch.save(state, path)
+    clip = load_open_clip("otter-emb-tiny", str(path))
+    assert _uses_quick_gelu(clip) and not _uses_quick_gelu(_random_tiny(quick_gelu=False))
+    images = torch.randn(2, 3, 96, 96)
+    gelu = _random_tiny(quick_gelu=False)
+    gelu.load_state_dict(ref.state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(clip.encode_image(images), ref.encode_image(images))
+        # the silent GELU build this replaces: same weights, other features
+        assert (gelu.encode_image(images) - ref.encode_image(images)).abs().max() > 1e-4
+
+
+def test_ambiguous_plain_state_dict_is_refused_with_the_model_to_use(tmp_path):
+    """A plain fp32 state dict under ViT-B-32 (which OpenAI's QuickGELU weights exist for) could be either
+    activation: refused before anything is built, naming the -quickgelu model."""
+    path = tmp_path / "plain.pt"
+    torch.save(_random_tiny(quick_gelu=False).state_dict(), path)  # its keys are ViT-B-32's key names
+    with pytest.raises(ValueError, match="encoder.model=ViT-B-32-quickgelu"):
+        load_open_clip("ViT-B-32", str(path))
+
+
+def test_checkpoint_formats(tmp_path):
+    state = _random_tiny(quick_gelu=False).state_dict()
+    assert checkpoint_format("x.pt", state, wrapped=False) == "plain"
+    assert checkpoint_format("x.pt", state, wrapped=True) == "open_clip"
+    assert checkpoint_format("/hub/open_clip_model.safetensors", state, wrapped=False) == "open_clip"
+    assert checkpoint_format("x.pt", {**state, "vocab_size": torch.tensor(134)}, wrapped=False) == "openai"
+    torch.save({"epoch": 3, "state_dict": {f"module.{k}": v for k, v in state.items()}}, tmp_path / "c.pt")
+    assert read_state_dict(str(tmp_path / "c.pt"))[1] is True
+
+
+def test_weights_id_tells_the_activation():
+    ref = _random_tiny(quick_gelu=True)
+    gelu = _random_tiny(quick_gelu=False)
+    gelu.load_state_dict(ref.state_dict())
+    ids = {Encoder(c, tokenize, name="t").weights_id for c in (ref, gelu)}
+    assert len(ids) == 2
 
 
 def test_finetune_encoder_is_trainable():
