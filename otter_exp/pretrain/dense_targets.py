@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from otter_exp.envs import catalog
 from otter_exp.envs.tasks import _phrase
 from otter_exp.pretrain.captions import MIN_PX
 from otter_exp.pretrain.corpus import CONTAINER_SEG, DRAWER_SEG, GRIPPER_SEG
@@ -24,6 +25,8 @@ from otter_exp.pretrain.corpus import CONTAINER_SEG, DRAWER_SEG, GRIPPER_SEG
 TABLE = "the table"  # the background entity: every pixel no entity covers
 HIT_COVERAGE = 0.125  # a patch is "on" an entity if it covers >= 1/8 of it (or it is its best patch)
 POKE_EXTRA = ("pick up the {t}", "grasp the {t}", "lift the {t}")  # instructions with no place
+SHAPE_TEXTS = tuple(f"the {s}" for s in catalog.SHAPES)  # the shape term's classes
+SHAPE_MIN_COVER = 0.25  # a patch enters the shape term when objects cover at least this much of it
 
 
 def scene_entities(rec: dict) -> list[tuple[int, str, str]]:
@@ -121,7 +124,8 @@ class DenseTargets:
     each text covers (the rows need not sum to 1: uncaptioned specks are ignored);
     ent_image / ent_text (M,) long and ent_on (M, N) bool: each entity in view and its patches;
     instructions: B strings (an image with no visible object gets TABLE); tok_image / tok_pos (T,)
-    long and tok_on (T, N) bool: the patches a token of an instruction should select."""
+    long and tok_on (T, N) bool: the patches a token of an instruction should select;
+    shape_cover (B, N, S) float: fraction of each patch covered by objects of each SHAPE_TEXTS shape."""
 
     texts: list[str]
     cover: torch.Tensor
@@ -132,6 +136,7 @@ class DenseTargets:
     tok_image: torch.Tensor
     tok_pos: torch.Tensor
     tok_on: torch.Tensor
+    shape_cover: torch.Tensor
 
 
 def build_targets(
@@ -156,6 +161,8 @@ def build_targets(
     texts, index = [TABLE], {TABLE: 0}
     n = grid * grid
     covers, ent_image, ent_text, ent_on = [], [], [], []
+    shape_cover = np.zeros((len(recs), n, len(SHAPE_TEXTS)), dtype=np.float32)  # (B, N, S)
+    shapes = list(catalog.SHAPES)
     instructions, tok_image, tok_pos, tok_on = [], [], [], []
     for b, (seg, rec) in enumerate(zip(segs, recs)):
         ents = scene_entities(rec)
@@ -167,6 +174,9 @@ def build_targets(
                 texts.append(text)
             row[c] = row.get(c, 0) + cov[:, 1 + k]  # two alike objects: one text covers both
         covers.append(row)
+        for k, (code, _, kind) in enumerate(ents):
+            if kind == "object":
+                shape_cover[b, :, shapes.index(rec["objects"][code]["shape"])] += cov[:, 1 + k]
         for c, v in row.items():
             if c:
                 ent_image.append(b)
@@ -223,4 +233,5 @@ def build_targets(
         tok_image=torch.tensor(tok_image, dtype=torch.long),
         tok_pos=torch.tensor(tok_pos, dtype=torch.long),
         tok_on=stack(tok_on),
+        shape_cover=torch.from_numpy(shape_cover),
     )

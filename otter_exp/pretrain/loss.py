@@ -38,6 +38,7 @@ def patch_entity_loss(
     cover: torch.Tensor,
     logit_scale: torch.Tensor,
     background_weight: float = 0.25,
+    weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Cross-entropy of every patch against the batch's entity texts, with soft targets.
 
@@ -45,7 +46,8 @@ def patch_entity_loss(
     each entity text covers (``entity_emb[0]`` is the table). A patch's target is its coverage
     normalised to sum 1; patches that only show the table count ``background_weight`` (they are
     most of the image). Every other entity text in the batch is a negative, among them the twin's
-    changed object and distractors sharing a color or shape. Scalar loss.
+    changed object and distractors sharing a color or shape. ``weight`` (B, N), if given, replaces
+    that weighting (e.g. the shape term: object patches only). Scalar loss.
     """
     if cover.shape != (*patches.shape[:2], entity_emb.shape[0]):
         raise ValueError(
@@ -59,7 +61,11 @@ def patch_entity_loss(
     target = cover / mass.clamp_min(1e-9)[..., None]  # (B, N, C)
     logits = logit_scale.exp() * patches @ entity_emb.T  # (B, N, C)
     ce = -(target * logits.log_softmax(-1)).sum(-1)  # (B, N)
-    weight = torch.where(target[..., 0] > 0.999, background_weight, 1.0) * keep  # (B, N)
+    if weight is None:
+        weight = torch.where(target[..., 0] > 0.999, background_weight, 1.0)  # (B, N)
+    weight = weight * keep
+    if not weight.sum() > 0:
+        raise ValueError("every patch has zero weight")
     return (ce * weight).sum() / weight.sum()
 
 

@@ -25,6 +25,7 @@ from otter_exp.models.embedded import WordTokenizer, create_embedded
 from otter_exp.models.encoders import text_features
 from otter_exp.pretrain.captions import LEVEL_P
 from otter_exp.pretrain.data import BatchSampler, Corpus
+from otter_exp.pretrain.dense_targets import SHAPE_MIN_COVER, SHAPE_TEXTS
 from otter_exp.pretrain.loss import multi_positive_loss, patch_entity_loss, patch_mass_loss
 from otter_exp.pretrain.readout import READOUTS, image_and_patches, preprocess
 
@@ -49,6 +50,7 @@ class TrainSettings:
     dense_weight: float = 1.0  # patch -> entity cross-entropy
     mass_weight: float = 1.0  # Eq. 4 mass of each entity text on its patches
     token_weight: float = 1.0  # Eq. 4 mass of instruction tokens (object, container, EOT) on theirs
+    shape_weight: float = 1.0  # object patches against the six shape texts ("the cube", ...)
     background_weight: float = 0.25  # weight of table-only patches in the cross-entropy
     threads: int = 2
     seed: int = 0
@@ -118,6 +120,12 @@ def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales,
         out["tok"] = patch_mass_loss(q, patches[d.tok_image], d.tok_on, scales.mass)
     else:
         out["tok"] = zero
+    keep = d.shape_cover.sum(-1) >= SHAPE_MIN_COVER  # (B, N) patches mostly showing an object
+    if s.shape_weight and keep.any():
+        shape_emb = model.encode_text(batch["shape_tokens"], normalize=True)  # (S, D)
+        out["shape"] = patch_entity_loss(patches, shape_emb, d.shape_cover, scales.ce, weight=keep.float())
+    else:
+        out["shape"] = zero
     return out
 
 
@@ -132,6 +140,7 @@ def _prefetch(sampler: BatchSampler, tokenizer: WordTokenizer, n: int):
             if "dense" in b:
                 b["entity_tokens"] = tokenizer(b["dense"].texts)  # (C, L)
                 b["instruction_tokens"] = tokenizer(b["dense"].instructions)  # (B, L)
+                b["shape_tokens"] = tokenizer(list(SHAPE_TEXTS))  # (S, L)
             q.put(b)
 
     threading.Thread(target=work, daemon=True).start()
@@ -182,7 +191,7 @@ def train(
         writer = csv.writer(fh)
         writer.writerow(
             ["step", "loss", "i2t_acc", "logit_scale", "lr", "images_per_s", "minutes", "epoch"]
-            + ["dense_ce", "dense_mass", "dense_tok", "ce_scale", "mass_scale"]
+            + ["dense_ce", "dense_mass", "dense_tok", "dense_shape", "ce_scale", "mass_scale"]
         )
     step, stopped = 0, "steps"
     ema, dense_ema = None, {}
@@ -202,6 +211,7 @@ def train(
         if s.dense:
             dl = dense_losses(model, patches, batch, scales, s)
             loss = loss + s.dense_weight * dl["ce"] + s.mass_weight * dl["mass"] + s.token_weight * dl["tok"]
+            loss = loss + s.shape_weight * dl["shape"]
             for k, v in dl.items():
                 dense_ema[k] = v.item() if k not in dense_ema else 0.95 * dense_ema[k] + 0.05 * v.item()
         opt.zero_grad(set_to_none=True)
@@ -229,7 +239,7 @@ def train(
                     round(minutes, 2),
                     sampler.epoch,
                 ]
-                + [round(dl[k].item(), 4) if s.dense else "" for k in ("ce", "mass", "tok")]
+                + [round(dl[k].item(), 4) if s.dense else "" for k in ("ce", "mass", "tok", "shape")]
                 + [
                     round(scales.ce.exp().item(), 2) if s.dense else "",
                     round(scales.mass.exp().item(), 2) if s.dense else "",

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from otter_exp.models.embedded import WordTokenizer
 from otter_exp.pretrain.corpus import CONTAINER_SEG, GRIPPER_SEG
 from otter_exp.pretrain.data import Corpus
-from otter_exp.pretrain.dense_targets import TABLE, build_targets, coverage, token_roles
+from otter_exp.pretrain.dense_targets import SHAPE_TEXTS, TABLE, build_targets, coverage, token_roles
 from otter_exp.pretrain.loss import patch_entity_loss, patch_mass_loss
 
 
@@ -44,6 +44,9 @@ def test_targets_name_every_entity_and_the_tokens_of_the_instruction():
     assert d.texts[0] == TABLE and set(d.texts[1:]) == {"the red cube", "the red sphere", "the black bowl"}
     assert d.cover.shape == (1, 16, 4) and torch.allclose(d.cover.sum(-1), torch.ones(1, 16))
     assert d.ent_on.shape == (3, 16)  # three entities, the table is not queried
+    assert d.shape_cover.shape == (1, 16, len(SHAPE_TEXTS))
+    assert d.shape_cover[0, 0, SHAPE_TEXTS.index("the cube")] == 1  # objects only: the bowl has no shape
+    assert d.shape_cover[0, 2, SHAPE_TEXTS.index("the sphere")] == 1 and d.shape_cover[0, 12].sum() == 0
     words = d.instructions[0].split()
     assert "cube" in words and "bowl" in words  # a pick-and-place phrasing: a container is in view
     by_pos = {int(p): on for p, on in zip(d.tok_pos, d.tok_on)}
@@ -130,6 +133,8 @@ def test_dense_losses_refuse_bad_input():
         patch_entity_loss(patches, ent[:3], cover, s)
     with pytest.raises(ValueError, match="no patch is covered"):
         patch_entity_loss(patches, ent, torch.zeros_like(cover), s)
+    with pytest.raises(ValueError, match="zero weight"):
+        patch_entity_loss(patches, ent, cover, s, weight=torch.zeros(3, 16))
     with pytest.raises(ValueError, match="at least one target patch"):
         patch_mass_loss(ent[:3], patches, torch.zeros(3, 16, dtype=torch.bool), s)
     with pytest.raises(ValueError, match="queries"):

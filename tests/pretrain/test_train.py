@@ -43,7 +43,7 @@ def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path):
         model="otter-emb-tiny", steps=3, batch_size=24, warmup_steps=1, threads=1, log_every=1, dense=True
     )
     _, summary = train(Corpus(train_corpus), s, log_path=tmp_path / "log.csv")
-    assert set(summary["final_dense_ema"]) == {"ce", "mass", "tok"}
+    assert set(summary["final_dense_ema"]) == {"ce", "mass", "tok", "shape"}
     assert all(v > 0 for v in summary["final_dense_ema"].values())
     header = (tmp_path / "log.csv").read_text().splitlines()[0]
     assert "dense_ce" in header and "mass_scale" in header
