@@ -1,13 +1,11 @@
+# @package _global_
 # Encoder scaling (paper Figure 5) at paper scale: CLIP ViT-B/32, B/16 and L/14 with the paper's budget.
-#   python -m otter_exp --config-dir sweeps --config-name encoder_scaling_paper --multirun hydra/launcher=slurm
+#   python -m otter_exp -m +experiment=encoder_scaling_paper hydra/launcher=slurm
 defaults:
-  - config
-  - override scale: paper
-  - _self_
+  - override /scale: paper
 
 out_root: runs/sweeps/encoder_scaling_paper
 hydra:
-  searchpath: [file://conf]
   sweeper:
     params:
       +variant: otter

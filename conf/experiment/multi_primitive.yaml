@@ -1,15 +1,13 @@
+# @package _global_
 # Multi-primitive table (paper Table 2): all four primitives, evaluated on their unseen suites.
-#   python -m otter_exp --config-dir sweeps --config-name multi_primitive --multirun
+#   python -m otter_exp -m +experiment=multi_primitive
 # CPU scale: OTTER-L rows are large_narrow; the paper-scale table is multi_primitive_paper.
 defaults:
-  - config
-  - override data: all
-  - override tasks: all
-  - _self_
+  - override /data: all
+  - override /tasks: all
 
 out_root: runs/sweeps/multi_primitive
 hydra:
-  searchpath: [file://conf]
   sweeper:
     params:
       +variant: otter,otter_l_narrow,otter_pre,otter_l_pre_narrow

@@ -1,0 +1,101 @@
+"""The paper's experiments (conf/experiment): every grid point composes at both scales, the table rows
+mean what they say, and a sweep and the analysis run from a directory outside the repository."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from otter_exp.config import validate
+from tests.conftest import CONF, REPO, compose_config
+
+EXPERIMENTS = sorted((CONF / "experiment").glob("*.yaml"))
+
+
+def grid(path):
+    params = yaml.safe_load(path.read_text())["hydra"]["sweeper"]["params"]
+    keys = list(params)
+    values = [str(params[k]).split(",") for k in keys]
+    return [[f"{k}={v}" for k, v in zip(keys, combo)] for combo in itertools.product(*values)]
+
+
+def test_one_file_per_paper_experiment():
+    names = {p.stem for p in EXPERIMENTS}
+    assert {"single_primitive", "multi_primitive", "encoder_scaling", "extra_ablations"} <= names
+
+
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.stem)
+def test_experiment_grid_composes(path):
+    points = grid(path)
+    assert len(points) >= 3
+    seen = set()
+    for scale in ("cpu", "paper"):
+        for point in points:
+            cfg = compose_config([f"+experiment={path.stem}", *point, f"scale={scale}"])
+            validate(cfg)
+            assert str(cfg.out_root).startswith("runs/sweeps/")
+            seen.add((scale, cfg.variant, cfg.encoder.name, cfg.seed))
+    assert len(seen) == 2 * len(points), "grid points collapse onto the same run"
+
+
+def test_variant_rows_change_the_model():
+    large = compose_config(["+experiment=single_primitive", "+variant=otter_l"])
+    pre = compose_config(["+experiment=single_primitive", "+variant=otter_pre"])
+    paper = compose_config(["+experiment=encoder_scaling", "+variant=otter", "scale=paper", "encoder=vitb16"])
+    assert large.policy.name == "large" and large.ablation.name == "none"
+    assert pre.train.pretrain_data == "pretrain"
+    assert paper.train.steps == 40000 and paper.encoder.model == "ViT-B-16"
+
+
+def test_cpu_and_paper_tables_keep_their_rows():
+    """OTTER-L is large_narrow in the CPU-scale experiments and the paper's large in the paper-scale ones."""
+    for name, policies in (("single_primitive", ("base_narrow", "large_narrow")),
+                           ("single_primitive_paper", ("base", "large")),
+                           ("multi_primitive", ("base_narrow", "large_narrow")),
+                           ("multi_primitive_paper", ("base", "large"))):
+        rows = {p[0].split("=")[1] for p in grid(CONF / "experiment" / f"{name}.yaml")}
+        large_row = "otter_l_narrow" if "narrow" in policies[1] else "otter_l"
+        assert large_row in rows, name
+        otter = compose_config([f"+experiment={name}", "+variant=otter"])
+        large = compose_config([f"+experiment={name}", f"+variant={large_row}"])
+        assert (otter.policy.name, large.policy.name) == policies, name
+        assert large.variant == "otter_l" and otter.policy.context == (12 if "paper" in name else 4)
+    # A scale named on the command line still wins over the experiment's.
+    assert compose_config(["+experiment=single_primitive_paper", "scale=cpu"]).train.name == "cpu"
+
+
+def _outside(tmp_path, *args):
+    """Run a module as an installed user would: from a folder outside the repository, without
+    PYTHONPATH, so that only the installed packages and their own config search path are found."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["OMP_NUM_THREADS"] = "1"
+    p = subprocess.run([sys.executable, *args], cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    return p
+
+
+def test_experiment_runs_from_outside_the_repository(tmp_path):
+    """A narrowed sweep of the single-primitive experiment (the summary stage keeps it cheap): both rows
+    compose from the package's config, run, and differ in size as OTTER and OTTER-L do."""
+    assert not tmp_path.is_relative_to(REPO)
+    p = _outside(tmp_path, "-m", "otter_exp", "-m", "+experiment=single_primitive",
+                 "+variant=otter,otter_l_narrow", "seed=0", "stage=summary")
+    found = [int(x) for x in re.findall(r"trainable_params=(\d+)", p.stdout)]
+    assert re.findall(r"OTTER policy=(\w+)", p.stdout) == ["base_narrow", "large_narrow"]
+    assert len(found) == 2 and found[0] < found[1]
+    assert (tmp_path / "runs" / "sweeps" / "single_primitive" / "multirun").is_dir()  # relative to cwd
+
+
+def test_analysis_tables_run_from_outside_the_repository(tmp_path):
+    assert not tmp_path.is_relative_to(REPO)
+    p = _outside(tmp_path, "-m", "analysis.tables", str(REPO / "results" / "single_primitive"),
+                 "--out", str(tmp_path / "tables"))
+    assert "OTTER-L" in p.stdout
+    assert (tmp_path / "tables" / "table.md").is_file() and (tmp_path / "tables" / "table.tex").is_file()
