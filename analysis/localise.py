@@ -93,6 +93,25 @@ def labels(ds, camera: str) -> torch.Tensor:
     return out
 
 
+def phase_masks(ds) -> torch.Tensor:
+    """(N, 2) bool: frames where each target still has to be found. The object until the expert first
+    closes the gripper (the approach; afterwards it rides in the hand), the container until the step
+    that completed the task (or the episode's end). Both the loss and the reported errors use them:
+    averaged over every frame, the wrist camera's relative offsets would be dominated by the frames
+    where the gripper already sits on the object."""
+    grip = ds.td["target"][:, 9] > 0.5  # (N,) the expert's commanded closure
+    step = ds.td["step"]  # (N,)
+    obj, cont = torch.zeros_like(grip), torch.zeros_like(grip)
+    for (_, row) in ds.episodes.iterrows():
+        s, n = int(row["start"]), int(row["length"])
+        closed = torch.nonzero(grip[s : s + n])
+        first = int(closed[0]) if len(closed) else n
+        obj[s : s + first] = True
+        done = int(row.get("success_step", -1))
+        cont[s : s + n] = step[s : s + n] <= (done if done >= 0 else n)
+    return torch.stack([obj, cont], dim=1)
+
+
 def split_frames(ds, train_episodes: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Dataset rows of the first ``train_episodes`` episodes and of the rest (new layouts)."""
     eps = ds.episodes
@@ -138,7 +157,10 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
     torch.manual_seed(seed)
     train_rows, test_rows = split_frames(ds, train_episodes)
     y = labels(ds, camera)  # (N, 4)
-    mean, std = y[train_rows].mean(0), y[train_rows].std(0).clamp_min(1e-4)  # (4,)
+    m = phase_masks(ds).repeat_interleave(2, dim=1).float()  # (N, 4) which labels count
+    mt = m[train_rows]
+    mean = (y[train_rows] * mt).sum(0) / mt.sum(0).clamp_min(1)  # (4,)
+    std = (((y[train_rows] - mean) ** 2 * mt).sum(0) / mt.sum(0).clamp_min(1)).sqrt().clamp_min(1e-4)
     frame_text = cache.text_index(ds.episodes["instruction"].astype(str).tolist())[ds.td["episode"]]  # (N,)
     sample = _features(cache, train_rows[:1], camera)
     probe = Probe(data.cfg, fusion, camera, sample.shape[-1], _grid(sample.shape[1]))
@@ -151,7 +173,8 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
         rows = train_rows[torch.randint(len(train_rows), (batch_size,), generator=gen)]  # (M,)
         ti = frame_text[rows]
         pred = probe(_features(cache, rows, camera), cache.text[ti], cache.text_mask[ti])  # (M, 4)
-        loss = nn.functional.smooth_l1_loss(pred, (y[rows] - mean) / std, beta=0.1)
+        err = nn.functional.smooth_l1_loss(pred, (y[rows] - mean) / std, beta=0.1, reduction="none")
+        loss = (err * m[rows]).sum() / m[rows].sum().clamp_min(1)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -163,13 +186,15 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
             ti = frame_text[chunk]
             preds.append(probe(_features(cache, chunk, camera), cache.text[ti], cache.text_mask[ti]))
     pred = torch.cat(preds) * std + mean  # (M, 4) metres
-    truth = y[test_rows]
+    truth, keep = y[test_rows], m[test_rows].bool()
     out = {"fusion": fusion, "camera": camera, "train_frames": len(train_rows), "test_frames": len(test_rows),
            "steps": steps, "seconds": round(time.perf_counter() - t0, 1)}
     for i, name in enumerate(TARGETS):
         xy = slice(2 * i, 2 * i + 2)
-        err = (pred[:, xy] - truth[:, xy]).norm(dim=-1) * 100  # (M,) cm
-        base = (mean[xy][None] - truth[:, xy]).norm(dim=-1) * 100
+        k = keep[:, 2 * i]  # (M,) frames where this target is still to be found
+        err = (pred[k, xy] - truth[k, xy]).norm(dim=-1) * 100  # (M',) cm
+        base = (mean[xy][None] - truth[k, xy]).norm(dim=-1) * 100
+        out[f"{name}_frames"] = int(k.sum())
         out[f"{name}_cm"] = round(float(err.mean()), 2)
         out[f"{name}_median_cm"] = round(float(err.median()), 2)
         out[f"{name}_mean_guess_cm"] = round(float(base.mean()), 2)
@@ -218,8 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     (out / "localise.json").write_text(json.dumps(df.to_dict(orient="records"), indent=1))
     cols = ["fusion", "camera"] + [f"{t}{s}" for t in TARGETS for s in ("_cm", "_mean_guess_cm")]
     print(df[cols + ["seconds"]].to_string(index=False))
-    print(f"(test on {int(df['test_frames'].iloc[0])} frames of new layouts; "
-          "wrist: xy relative to the gripper)")
+    r = df.iloc[0]
+    print(f"(new layouts: {int(r['object_frames'])} approach frames for the object, "
+          f"{int(r['container_frames'])} for the container; wrist: xy relative to the gripper)")
     return 0
 
 

@@ -52,6 +52,7 @@ def _dataset(tmp_path, episodes=60, length=4):
             state[:, 0:2] = rng.uniform(-0.2, 0.2, 2)  # the object stays put in these episodes
             state[:, 8:10] = rng.uniform(-0.2, 0.2, 2)
             ep["state"] = state
+            ep["target"][:, 9] = 0.0  # the gripper stays open: every frame is an approach frame
             w.add_episode(ep)
         return w.finalize()
 
@@ -69,7 +70,20 @@ def test_probe_reads_positions_the_features_encode(tmp_path, compose):
     for target in localise.TARGETS:
         assert otter[f"{target}_mean_guess_cm"] > 10
         assert otter[f"{target}_cm"] < 0.4 * otter[f"{target}_mean_guess_cm"], otter
-    assert otter["test_frames"] == 10 * 4
+    assert otter["test_frames"] == otter["object_frames"] == otter["container_frames"] == 10 * 4
+
+
+def test_phase_masks_follow_the_grasp_and_the_success_step(tmp_path):
+    rng = np.random.default_rng(1)
+    with DatasetWriter(tmp_path / "ds", cameras=["primary"], image_size=8) as w:
+        ep = synthetic_episode(rng, length=6, cameras=["primary"], image_size=8)
+        ep["target"][:, 9] = [0, 0, 1, 1, 0, 0]  # closes at step 2
+        ep["success_step"] = 3
+        w.add_episode(ep)
+        ds = w.finalize()
+    m = localise.phase_masks(ds)
+    assert m[:, 0].tolist() == [True, True, False, False, False, False]  # the object: before the grasp
+    assert m[:, 1].tolist() == [True, True, True, True, False, False]  # the container: until success
 
 
 def test_runs_without_cache_or_state_name_the_stage(tmp_path, compose):
