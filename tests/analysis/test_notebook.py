@@ -27,3 +27,17 @@ def test_walkthrough_executes(compose, tmp_path, monkeypatch):
     assert "OTTER" in text and "DFP-OTTER" in text  # the table rows
     last = [o for o in nb.cells[-1]["outputs"] if o.get("output_type") == "execute_result"]
     assert last and last[0]["data"]["text/plain"] == "2"  # two training curves drawn
+
+
+def test_walkthrough_reads_the_committed_results_from_any_directory(tmp_path, monkeypatch):
+    """No OTTER_RUNS, no PYTHONPATH, a working directory outside the repository: the notebook finds the
+    installed analysis package and the committed results/single_primitive."""
+    monkeypatch.delenv("OTTER_RUNS", raising=False)
+    monkeypatch.delenv("PYTHONPATH", raising=False)
+    nb = nbformat.read(REPO / "analysis" / "walkthrough.ipynb", as_version=4)
+    NotebookClient(
+        nb, timeout=180, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    ).execute()
+    text = "\n".join(str(o.get("data", {}).get("text/plain", "")) for c in nb.cells if c.cell_type == "code"
+                     for o in c.get("outputs", []))
+    assert "OTTER-L" in text and "DFP-OTTER" in text
