@@ -326,6 +326,7 @@ class OtterPolicy(ClosedLoop, nn.Module):
         parts = []
         if self.oracle:
             parts.append(self.state_embed((frames["state"] - self.state_mean) / self.state_std))  # (B, T, sw)
+        f_l = mask = None  # dfp, dfp_cls: the camera tokens read no text
         if self.extract is not None:
             f_l, mask = text
             k = f_l.shape[1]
