@@ -24,9 +24,11 @@ def aggregate(episodes: pd.DataFrame, by: list[str], metric: str) -> pd.DataFram
     return pd.DataFrame(rows)
 
 
-def fmt_pct(mean: float, stderr: float) -> str:
+def fmt_pct(mean: float, stderr: float, digits: int = 1) -> str:
+    """``"87.5% ± 12.5%"``: the mean and its standard error in percent, rounded alike (``digits``
+    decimals each), so that neither reads more precise than the other."""
     if math.isnan(mean):
         return "-"
     if math.isnan(stderr):
-        return f"{100 * mean:.0f}%"
-    return f"{100 * mean:.0f}% ± {100 * stderr:.1f}%"
+        return f"{100 * mean:.{digits}f}%"
+    return f"{100 * mean:.{digits}f}% ± {100 * stderr:.{digits}f}%"

@@ -53,7 +53,7 @@ def test_table_means_stderr_and_failures(compose, tmp_path):
     md = (out / "table.md").read_text()
     # OTTER train: 7 of 8 successes pooled over two seeds.
     x = np.array([1, 1, 0, 1, 1, 1, 1, 1], float)
-    expected = f"{100 * x.mean():.0f}% ± {100 * x.std(ddof=1) / np.sqrt(8):.1f}%"
+    expected = f"{100 * x.mean():.1f}% ± {100 * x.std(ddof=1) / np.sqrt(8):.1f}%"
     otter_row = next(line for line in md.splitlines() if line.startswith("| OTTER |"))
     assert expected in otter_row
     assert "1 run(s) not counted" in md and "failed: boom" in md
@@ -89,3 +89,12 @@ def test_scaling_curve(compose, tmp_path):
 def test_no_runs_is_an_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no runs"):
         load_runs(tmp_path)
+
+
+def test_mean_and_stderr_rounded_alike():
+    from analysis.stats import fmt_pct
+
+    assert fmt_pct(0.025, 0.025) == "2.5% ± 2.5%"  # not "2% ± 2.5%"
+    assert fmt_pct(0.875, 0.125) == "87.5% ± 12.5%"
+    assert fmt_pct(0.025, 0.025, digits=0) == "2% ± 2%"
+    assert fmt_pct(0.5, float("nan")) == "50.0%"
