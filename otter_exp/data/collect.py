@@ -185,6 +185,11 @@ class DartNoise:
 
     RHO = 0.8  # step-to-step correlation of the offset (0.5 s time constant at 10 Hz)
     Z_SHARE = 0.5  # vertical offsets are smaller: a low target would push the fingers into the table
+    # The offset fades out below FADE_HI (m, gripper height) and is gone at FADE_LO: near the table a
+    # perturbed descent knocks the object over or away and the expert then fails the episode (measured:
+    # with a constant scale of 0.02 m, an episode of a sphere task failed all 5 attempts); the
+    # off-centre approaches and carries that DART is for happen higher up.
+    FADE_LO, FADE_HI = 0.05, 0.09
 
     def __init__(self, scale: float, seed: int):
         if not scale >= 0.0:
@@ -202,7 +207,8 @@ class DartNoise:
         innov = self.rng.normal(0.0, self.sigma, 3) * np.array([1.0, 1.0, self.Z_SHARE])
         self.offset = self.RHO * self.offset + np.sqrt(1 - self.RHO**2) * innov
         moved = np.asarray(target, dtype=np.float64).copy()
-        moved[:3] += self.offset
+        fade = np.clip((ee[2] - self.FADE_LO) / (self.FADE_HI - self.FADE_LO), 0.0, 1.0)
+        moved[:3] += fade * self.offset
         return geometry.delta_action(ee, moved).astype(np.float32)
 
 
