@@ -50,7 +50,8 @@ class TrainSettings:
     dense_weight: float = 1.0  # patch -> entity cross-entropy
     mass_weight: float = 1.0  # Eq. 4 mass of each entity text on its patches
     token_weight: float = 1.0  # Eq. 4 mass of instruction tokens (object, container, EOT) on theirs
-    shape_weight: float = 1.0  # object patches against the six shape texts ("the cube", ...)
+    shape_weight: float = 1.0  # object patches against six shape classes
+    shape_classes: str = "text"  # "text": the texts "the cube", ...; "prototype": learned vectors
     background_weight: float = 0.25  # weight of table-only patches in the cross-entropy
     threads: int = 2
     seed: int = 0
@@ -92,18 +93,41 @@ def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
 
 
 class DenseScales(torch.nn.Module):
-    """The dense objective's own learnable temperatures (log 1/tau, CLIP's parametrisation): one for
-    the patch -> entity cross-entropy, one for Eq. 4's softmax mass. Not shipped: the policy learns
-    its own Eq. 4 temperature."""
+    """The dense objective's own parameters, not shipped: learnable temperatures (log 1/tau, CLIP's
+    parametrisation), one for the patch -> entity cross-entropy, one for Eq. 4's softmax mass (the
+    policy learns its own Eq. 4 temperature), and six shape prototypes (S, D) for
+    ``shape_classes="prototype"``."""
 
-    def __init__(self, init: float = 1 / 0.07):
+    def __init__(self, dim: int, init: float = 1 / 0.07):
         super().__init__()
         self.ce = torch.nn.Parameter(torch.tensor(math.log(init)))
         self.mass = torch.nn.Parameter(torch.tensor(math.log(init)))
+        self.shape_proto = torch.nn.Parameter(torch.randn(len(SHAPE_TEXTS), dim) / math.sqrt(dim))
+
+
+def shape_loss(model, patches, batch: dict, scales: DenseScales, s: TrainSettings) -> torch.Tensor:
+    """Object patches against six shape classes; with prototypes, also each shape text against them.
+
+    Why prototypes: measured in a 6-minute pilot, the embeddings of "the cube", "the sphere", ...
+    stayed 0.98-1.00 cosine-similar, so a text-classed shape term sat at chance (loss 1.74, ln 6 =
+    1.79): neither tower separated shape first. Learned prototypes give the patches a shape target
+    that does not wait for the text tower, and a 6-way term pulls each shape text to its prototype."""
+    d = batch["dense"]
+    keep = d.shape_cover.sum(-1) >= SHAPE_MIN_COVER  # (B, N) patches mostly showing an object
+    if not keep.any():
+        return patches.sum() * 0
+    texts = model.encode_text(batch["shape_tokens"], normalize=True)  # (S, D)
+    if s.shape_classes == "text":
+        return patch_entity_loss(patches, texts, d.shape_cover, scales.ce, weight=keep.float())
+    proto = torch.nn.functional.normalize(scales.shape_proto, dim=-1)  # (S, D)
+    vision = patch_entity_loss(patches, proto, d.shape_cover, scales.ce, weight=keep.float())
+    logits = scales.ce.exp() * texts @ proto.T  # (S, S)
+    text = torch.nn.functional.cross_entropy(logits, torch.arange(len(texts)))
+    return vision + text
 
 
 def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales, s: TrainSettings) -> dict:
-    """The three dense terms for one batch; patches (B, N, D) the readout being trained."""
+    """The dense terms for one batch; patches (B, N, D) the readout being trained."""
     d = batch["dense"]
     ent = model.encode_text(batch["entity_tokens"], normalize=True)  # (C, D)
     out = {"ce": patch_entity_loss(patches, ent, d.cover, scales.ce, s.background_weight)}
@@ -120,12 +144,7 @@ def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales,
         out["tok"] = patch_mass_loss(q, patches[d.tok_image], d.tok_on, scales.mass)
     else:
         out["tok"] = zero
-    keep = d.shape_cover.sum(-1) >= SHAPE_MIN_COVER  # (B, N) patches mostly showing an object
-    if s.shape_weight and keep.any():
-        shape_emb = model.encode_text(batch["shape_tokens"], normalize=True)  # (S, D)
-        out["shape"] = patch_entity_loss(patches, shape_emb, d.shape_cover, scales.ce, weight=keep.float())
-    else:
-        out["shape"] = zero
+    out["shape"] = shape_loss(model, patches, batch, scales, s) if s.shape_weight else zero
     return out
 
 
@@ -165,7 +184,9 @@ def train(
     if s.readout not in READOUTS:
         raise ValueError(f"readout {s.readout!r} is not one of {', '.join(READOUTS)}")
     model.train()
-    scales = DenseScales()
+    if s.shape_classes not in ("text", "prototype"):
+        raise ValueError(f"shape_classes {s.shape_classes!r} is not one of text, prototype")
+    scales = DenseScales(model.visual.output_dim)
     groups = param_groups(model, s.weight_decay)
     if s.dense:
         groups[1]["params"] += list(scales.parameters())

@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from otter_exp.models.embedded import WordTokenizer, create_embedded
@@ -38,12 +39,30 @@ def test_schedule_warms_up_then_decays():
     assert lr_at(50, s) < lr_at(20, s)
 
 
-def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path):
+@pytest.mark.parametrize("shape_classes", ["text", "prototype"])
+def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes):
     s = TrainSettings(
-        model="otter-emb-tiny", steps=3, batch_size=24, warmup_steps=1, threads=1, log_every=1, dense=True
+        model="otter-emb-tiny",
+        steps=3,
+        batch_size=24,
+        warmup_steps=1,
+        threads=1,
+        log_every=1,
+        dense=True,
+        shape_classes=shape_classes,
     )
     _, summary = train(Corpus(train_corpus), s, log_path=tmp_path / "log.csv")
     assert set(summary["final_dense_ema"]) == {"ce", "mass", "tok", "shape"}
     assert all(v > 0 for v in summary["final_dense_ema"].values())
     header = (tmp_path / "log.csv").read_text().splitlines()[0]
     assert "dense_ce" in header and "mass_scale" in header
+
+
+def test_unknown_dense_settings_are_refused(train_corpus):
+    with pytest.raises(ValueError, match="shape_classes"):
+        train(
+            Corpus(train_corpus),
+            TrainSettings(model="otter-emb-tiny", steps=1, dense=True, shape_classes="x"),
+        )
+    with pytest.raises(ValueError, match="readout"):
+        train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, readout="cls"))
