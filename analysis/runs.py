@@ -43,6 +43,8 @@ def run_label(cfg: dict) -> str:
     if cfg.get("variant"):
         return str(cfg["variant"])
     label = cfg["ablation"]["name"]
+    if label == "none":  # the full model's ablation name before issue 14
+        label = "otter"
     if cfg["policy"]["name"] not in ("base", "base_narrow"):  # the paper's and the CPU default
         label += f"+{cfg['policy']['name']}"
     return label
@@ -96,7 +98,9 @@ def load_runs(root: str | Path) -> Runs:
 
 # Keys that legitimately differ between the rows of one table (and seeds). Any other difference
 # means runs of different experiments were mixed.
-ROW_KEYS = ("variant", "seed", "ablation.", "policy.", "train.pretrain_data", "train.pretrain_steps")
+# train.pretrain_data: where runs before issue 14 named the pretraining mixture (now the pretrain_data node).
+ROW_KEYS = ("variant", "seed", "ablation.", "policy.", "pretrain_data", "train.pretrain_data",
+            "train.pretrain_steps")
 SCALING_KEYS = (*ROW_KEYS, "encoder.")
 
 
@@ -114,6 +118,10 @@ def check_comparable(runs: pd.DataFrame, allowed: tuple[str, ...] = ROW_KEYS) ->
         "data_root",
         "precision",
         "eval.",
+        # keys removed in issue 14 (never read): runs from before and after it stay comparable
+        "extra",
+        "train.num_workers",
+        "encoder.gflops_per_image",
     )
     cols = [c for c in runs.columns if not c.startswith(allowed) and not c.startswith(ignore)]
     differing = [c for c in cols if runs[c].astype(str).nunique(dropna=False) > 1]

@@ -30,8 +30,6 @@ def run_gflops(run_dir: str, cfg: dict) -> float:
         value = json.loads(results.read_text()).get("gflops_per_image")
         if value:
             return float(value)
-    if cfg["encoder"].get("gflops_per_image"):
-        return float(cfg["encoder"]["gflops_per_image"])
     from omegaconf import OmegaConf
 
     from otter_exp.models.flops import image_gflops

@@ -35,7 +35,6 @@ ROW_NAMES = {
     "dfp_cls": "DFP-OTTER (CLS)",
     "xattn": "OTTER (xattn)",
     "oracle_state": "Oracle state (upper bound)",
-    "none": "OTTER",
 }
 
 

@@ -3,12 +3,14 @@ defaults:
   - otter_schema
   - encoder: emb_small
   - policy: base_narrow  # the CPU-scale OTTER; policy=base / large: the paper's models
-  - ablation: none
+  - ablation: otter  # the full model; conf/ablation: what each row removes or swaps
   - data: pnp
   - tasks: pnp
   - train: cpu
   - eval: cpu
+  - data@pretrain_data: null  # OTTER-Pre's pretraining mixture: a data option (variant=otter_pre: pretrain)
   - scale: cpu  # budgets and context; scale=paper: ViT-L/14, policy=base, the paper's budgets, T=12
+  - variant: null  # a table row: sets the components above (conf/variant); sweeps pick rows with it
   - _self_
   - override hydra/job_logging: stdout
 

@@ -1,32 +1,103 @@
 """Dataclass schemas for every config group, registered in Hydra's ConfigStore.
 
 Each group's YAML files extend their schema (``defaults: [/schema/<group>@_here_: base]``), so a
-typo'd key or a wrong type fails when the config is composed, before any work starts. Library code receives
-these plain objects (or DictConfigs of them) and never asks Hydra for global state.
+typo'd key, a wrong type or a value outside an enumeration fails when the config is composed, before any
+work starts. Enumerations are ``Choice`` enums: str-valued, so that library code compares them with plain
+strings (``cfg.ablation.fusion == "otter"``) and they print, hash and serialise as their values. Library
+code receives these plain objects (or DictConfigs of them) and never asks Hydra for global state.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from enum import Enum
+from pathlib import Path
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 
+class Choice(str, Enum):
+    """An enumeration of a config key: a str whose str() and format() are its value on every Python."""
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self.value), spec)
+
+
+class Stage(Choice):
+    collect = "collect"
+    cache = "cache"
+    train = "train"
+    eval = "eval"
+    all = "all"
+    summary = "summary"
+
+
+class Precision(Choice):
+    fp32 = "fp32"
+    bf16 = "bf16"
+
+
+class EncoderKind(Choice):
+    open_clip = "open_clip"
+    embedded = "embedded"
+    scratch_vit = "scratch_vit"
+
+
+class Readout(Choice):
+    attn = "attn"
+    value = "value"
+    out = "out"
+
+
+# Member names that are not identifiers: the functional form (Hydra matches a value by member name).
+PosEmbed = Choice("PosEmbed", [("2d", "2d"), ("1d", "1d")], module=__name__)
+
+
+class Ensemble(Choice):
+    exp = "exp"
+    uniform = "uniform"
+    none = "none"
+
+
+class Fusion(Choice):
+    otter = "otter"  # Eq. 4: text-aware extraction
+    dfp = "dfp"  # text and vision pooled separately (DFP-OTTER)
+    dfp_cls = "dfp_cls"  # CLIP's CLS token
+    xattn = "xattn"  # learned cross-attention
+
+
+class Vision(Choice):
+    clip = "clip"
+    scratch_vit = "scratch_vit"
+
+
+class StepInput(Choice):
+    vision = "vision"
+    oracle_state = "oracle_state"
+
+
+class VideoFormat(Choice):
+    gif = "gif"
+    mp4 = "mp4"
+
+
 @dataclass
 class EncoderConfig:
     name: str = MISSING  # option name, e.g. "vitl14" or "emb_small"
-    kind: str = "open_clip"  # open_clip | embedded | scratch_vit
+    kind: EncoderKind = EncoderKind.open_clip
     model: str = MISSING  # open_clip architecture name, e.g. "ViT-L-14"
     # open_clip pretrained tag ("openai"), a local checkpoint path, or "none" (random init).
     pretrained: str = "openai"
     cache_dir: Optional[str] = None  # offline cache folder for open_clip / HF weights
-    readout: str = "attn"  # attn | value | out: which last-block feature is f_v
+    readout: Readout = Readout.attn  # which last-block feature is f_v
     image_size: int = 224
     text_tokens: int = 15  # K: per-token text features kept
     feature_dim: int = 768  # width of f_v / f_l after projection (documentation and checks)
-    gflops_per_image: Optional[float] = None  # filled in by models.flops when known
 
 
 @dataclass
@@ -46,26 +117,26 @@ class PolicyConfig:
     vision_pool_width: int = 64  # per readout: 4 x 64 = 256 per camera
     text_pool_width: int = 32  # per readout: 4 x 32 = 128
     proprio_width: int = 64
-    pos_embed: str = "2d"  # 2d | 1d sin-cos patch embedding in Eq. 4
+    pos_embed: PosEmbed = PosEmbed["2d"]  # sin-cos patch embedding in Eq. 4
     tau_init: float = 0.07  # initial temperature; parametrised as logit scale, clipped at 100
     # execution
     exec_horizon: int = 8  # receding horizon: actions executed per inference (with ensembling)
-    ensemble: str = "exp"  # exp | uniform | none
+    ensemble: Ensemble = Ensemble.exp
     ensemble_k: float = 0.01  # exp weights w_i = exp(-k * i), i = 0 oldest prediction
 
 
 @dataclass
 class AblationConfig:
-    name: str = "none"
-    fusion: str = "otter"  # otter | dfp | dfp_cls | xattn
+    name: str = "otter"  # the full model; every other option removes or swaps one component
+    fusion: Fusion = Fusion.otter
     use_fe: bool = True  # proprio embedding f_e
     use_fl: bool = True  # pooled text token f'_l
-    vision: str = "clip"  # clip | scratch_vit (no_clip_vision)
+    vision: Vision = Vision.clip  # scratch_vit: no_clip_vision
     finetune_encoder: bool = False  # finetune_clip
     # What the step token is made of besides f'_l and f_e: "vision" (the camera tokens) or
     # "oracle_state" (the env's privileged object and container state, envs.state): the upper bound
     # that tells perception failures from control failures.
-    step_input: str = "vision"
+    step_input: StepInput = StepInput.vision
 
 
 @dataclass
@@ -77,6 +148,9 @@ class SuiteMix:
 @dataclass
 class DataConfig:
     name: str = MISSING
+    # An existing dataset directory to use instead of collecting (the task data only); it must match
+    # this config (data.dataset.DatasetMismatchError names the fields that differ).
+    path: Optional[str] = None
     mixture: list[SuiteMix] = field(default_factory=list)
     seed: int = 0
     cameras: list[str] = field(default_factory=lambda: ["primary", "wrist"])
@@ -117,13 +191,15 @@ class TrainConfig:
     hue: float = 0.1
     log_every: int = 50
     ckpt_every: int = 500
-    num_workers: int = 0
-    # OTTER-OXE analog: first train on this data option (e.g. "pretrain"), then finetune on `data`.
-    pretrain_data: Optional[str] = None
-    pretrain_steps: Optional[int] = None  # default: the same number of steps as `steps`
+    # OTTER-OXE analog: with a root `pretrain_data` (a data option, `data@pretrain_data=pretrain`), train
+    # on it first for pretrain_steps (default: `steps`), then finetune on `data`.
+    pretrain_steps: Optional[int] = None
     # Episodes of the pretrain_data mixture, split over its entries in proportion (None: as the option
     # says). The CPU budget sets it, so that OTTER-Pre's 1000-demo mixture fits 2 cores.
     pretrain_episodes: Optional[int] = None
+    # Initialise the policy from a checkpoint directory or a run directory's latest checkpoint (its
+    # architecture must match); not together with pretrain_data.
+    init_from: Optional[str] = None
 
 
 @dataclass
@@ -136,7 +212,7 @@ class EvalConfig:
     # turn with the policy). 8 envs on 2 cores: 57-65% of raw physics+render with 1, 78-85% with 2.
     groups: int = 2
     videos_per_task: int = 1
-    video_format: str = "gif"
+    video_format: VideoFormat = VideoFormat.gif
 
 
 @dataclass
@@ -148,18 +224,20 @@ class OtterConfig:
     tasks: TasksConfig = MISSING
     train: TrainConfig = MISSING
     eval: EvalConfig = MISSING
-    variant: Optional[str] = None  # the table row a sweep assigns (conf/variant); labels only
-    stage: str = "all"  # collect | cache | train | eval | all | summary
+    # The pretraining mixture of OTTER-Pre: a data option composed into this node (the defaults list's
+    # `data@pretrain_data`, null by default; variant=otter_pre selects `pretrain`).
+    pretrain_data: Optional[DataConfig] = None
+    variant: Optional[str] = None  # the table row (conf/variant sets it with its components); labels only
+    stage: Stage = Stage.all
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
-    precision: str = "fp32"  # fp32 | bf16: autocast in training, bf16 encoder + transformer in evaluation
+    precision: Precision = Precision.fp32  # bf16: autocast in training, bf16 encoder + transformer in eval
     out_root: str = "runs"
     out_dir: Optional[str] = None  # default: <out_root>/<run name>-<config hash>
     data_root: str = "data_cache"  # shared datasets and feature caches, reused across runs
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
-STAGES = ("collect", "cache", "train", "eval", "all", "summary")
+STAGES = tuple(s.value for s in Stage)
 
 GROUPS: dict[str, type] = {
     "encoder": EncoderConfig,
@@ -170,6 +248,28 @@ GROUPS: dict[str, type] = {
     "train": TrainConfig,
     "eval": EvalConfig,
 }
+
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"  # the app's config_path (otter_exp/__main__.py)
+
+
+def compose(overrides: list[str] | tuple[str, ...] = ()) -> Any:
+    """The root config composed from ``overrides`` as the app composes it, for tools outside the Hydra
+    app (``data.collect --data``); not inside a running Hydra app, which holds Hydra's global state."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose("config", overrides=list(overrides))
+
+
+def compose_option(group: str, option: str) -> Any:
+    """One option of a config group (e.g. ``data``/``pretrain``), composed by Hydra with its schema."""
+    known = sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+    if option not in known:
+        raise KeyError(f"unknown {group} option {option!r}; known: {', '.join(known)}")
+    return compose([f"{group}={option}"])[group]
 
 
 def register_configs() -> None:
@@ -184,30 +284,16 @@ def register_configs() -> None:
 
 
 def validate(cfg: Any) -> None:
-    """Checks a schema cannot express: keys forced in with ``+``, enumerations, cross-group rules."""
-    for group, schema in GROUPS.items():
+    """Checks a schema cannot express: keys forced in with ``+``, the device, cross-group rules.
+    (Enumerations are Choice fields: Hydra refuses a value outside them when it composes.)"""
+    nodes = dict(GROUPS)
+    if cfg.get("pretrain_data") is not None:
+        nodes["pretrain_data"] = DataConfig
+    for group, schema in nodes.items():
         known = {f.name for f in fields(schema)}
         unknown = sorted(set(cfg[group].keys()) - known)
         if unknown:
             raise ValueError(f"{group}: unknown keys {unknown}; known keys: {', '.join(sorted(known))}")
-    choices = {
-        ("stage",): STAGES,
-        ("precision",): ("fp32", "bf16"),
-        ("encoder", "kind"): ("open_clip", "embedded", "scratch_vit"),
-        ("encoder", "readout"): ("attn", "value", "out"),
-        ("policy", "pos_embed"): ("2d", "1d"),
-        ("policy", "ensemble"): ("exp", "uniform", "none"),
-        ("ablation", "fusion"): ("otter", "dfp", "dfp_cls", "xattn"),
-        ("ablation", "vision"): ("clip", "scratch_vit"),
-        ("ablation", "step_input"): ("vision", "oracle_state"),
-        ("eval", "video_format"): ("gif", "mp4"),
-    }
-    for path, allowed in choices.items():
-        node = cfg
-        for key in path:
-            node = node[key]
-        if node not in allowed:
-            raise ValueError(f"{'.'.join(path)}={node!r} is not one of {', '.join(allowed)}")
     if not (cfg.device == "auto" or cfg.device == "cpu" or str(cfg.device).startswith("cuda")):
         raise ValueError(f"device={cfg.device!r}: use auto, cpu, cuda or cuda:N")
     p = cfg.policy
@@ -217,7 +303,9 @@ def validate(cfg: Any) -> None:
         raise ValueError("policy.context and policy.horizon must be >= 1")
     if not cfg.data.cameras:
         raise ValueError("data.cameras must name at least one camera")
+    if cfg.get("pretrain_data") is not None and cfg.train.get("init_from"):
+        raise ValueError("pretrain_data and train.init_from both initialise the policy; use one")
     a = cfg.ablation
     if a.step_input == "oracle_state" and (a.vision != "clip" or a.finetune_encoder):
         raise ValueError("ablation.step_input=oracle_state reads no images: it cannot train an encoder "
-                         f"(ablation.vision={a.vision!r}, ablation.finetune_encoder={a.finetune_encoder})")
+                         f"(ablation.vision={a.vision}, ablation.finetune_encoder={a.finetune_encoder})")

@@ -13,9 +13,10 @@ and content hash; a rerun whose dataset or cache no longer has the recorded hash
 continuing a run on other data. Only rank 0 writes. ``status.json`` tells analysis what state the run
 is in (running, done, failed, preempted).
 
-Optional keys under ``extra``: ``dataset`` (use this existing dataset directory; it must match the
-config), ``init_from`` (initialise the policy from a checkpoint directory or a run directory's final
-checkpoint; its architecture must match).
+Inputs that replace a stage's own product: ``data.path`` (use this existing dataset directory; it must
+match the config) and ``train.init_from`` (initialise the policy from a checkpoint directory or a run
+directory's final checkpoint; its architecture must match). ``pretrain_data`` (a data option composed
+by Hydra, ``data@pretrain_data=pretrain``) adds OTTER-Pre's pretraining stage before training.
 """
 
 from __future__ import annotations
@@ -42,7 +43,6 @@ PRODUCTS = "products.json"
 STATUS = "status.json"
 RESULTS = "results.json"
 ORDER = ("collect", "cache", "train", "eval")
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 
 
 class PipelineError(RuntimeError):
@@ -108,7 +108,7 @@ def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo, data_cf
     cameras = list(cfg.data.cameras)
     own_limit = data_cfg.get("max_steps")
     max_steps = int(own_limit) if own_limit is not None else int(cfg.tasks.max_steps)
-    explicit = cfg.extra.get("dataset") if cfg.extra and name == "collect" else None
+    explicit = data_cfg.get("path") if name == "collect" else None
     fields = C.key_fields(data_cfg, image_size, cameras, max_steps)
     if explicit:
         ds = DemoDataset.open(explicit, expect=fields)  # a mismatch raises, naming the fields
@@ -202,7 +202,7 @@ def _init_from(policy, source: str) -> Path:
     src = Path(source)
     ckpt = latest_checkpoint(src / "checkpoints") if (src / "checkpoints").is_dir() else src
     if ckpt is None or not (ckpt / "state.json").is_file():
-        raise PipelineError(f"extra.init_from={source!r} holds no checkpoint")
+        raise PipelineError(f"train.init_from={source!r} holds no checkpoint")
     load_checkpoint(ckpt, policy=policy)
     return ckpt
 
@@ -246,22 +246,18 @@ def _fit(cfg, train_cfg, policy, encoder, ds, cache, out_dir: Path, dist: D.Dist
 
 
 def pretrain_data_config(cfg: DictConfig) -> DictConfig:
-    """The DataConfig of ``train.pretrain_data`` (a conf/data option), with the run's cameras."""
+    """The composed ``pretrain_data`` (a conf/data option) with the run's cameras and the budget's
+    ``train.pretrain_episodes``."""
     from otter_exp.config import DataConfig
 
-    f = CONF_DIR / "data" / f"{cfg.train.pretrain_data}.yaml"
-    if not f.is_file():
-        known = ", ".join(sorted(p.stem for p in (CONF_DIR / "data").glob("*.yaml")))
-        raise PipelineError(f"train.pretrain_data={cfg.train.pretrain_data!r} is not a data option ({known})")
-    raw = OmegaConf.to_container(OmegaConf.load(f), resolve=True)
-    raw.pop("defaults", None)
-    data = OmegaConf.merge(OmegaConf.structured(DataConfig), raw)
+    data = OmegaConf.merge(OmegaConf.structured(DataConfig), OmegaConf.to_container(cfg.pretrain_data))
     data.cameras = list(cfg.data.cameras)
+    data.path = None  # always collected (keyed like any dataset)
     total = cfg.train.get("pretrain_episodes")
     if total is not None:
         if total < len(data.mixture):
             raise PipelineError(f"train.pretrain_episodes={total} is fewer than the {len(data.mixture)} "
-                                f"suites of data option {cfg.train.pretrain_data!r}")
+                                f"suites of data option {data.name!r} (pretrain_data)")
         full = sum(int(m.episodes) for m in data.mixture)
         for m in data.mixture:
             m.episodes = max(1, round(int(m.episodes) * total / full))
@@ -270,14 +266,14 @@ def pretrain_data_config(cfg: DictConfig) -> DictConfig:
 
 def stage_pretrain(cfg, policy, encoder, run_dir: Path, products: Products, dist: D.DistInfo,
                    device: torch.device, on_step=None) -> Path | None:
-    """OTTER-OXE analog: train on ``train.pretrain_data`` first (into run_dir/pretrain)."""
-    if not cfg.train.get("pretrain_data"):
+    """OTTER-OXE analog: train on ``pretrain_data`` first (into run_dir/pretrain)."""
+    if cfg.get("pretrain_data") is None:
         return None
     data = pretrain_data_config(cfg)
     ds = stage_collect(cfg, products, dist, data_cfg=data, name="pretrain_collect")
     cache = stage_cache(cfg, encoder, ds, products, dist, device, name="pretrain_cache")
     train_cfg = OmegaConf.merge(cfg.train, {"steps": cfg.train.pretrain_steps or cfg.train.steps,
-                                            "pretrain_data": None})
+                                            "init_from": None})
     res, final = _fit(cfg, train_cfg, policy, encoder, ds, cache, run_dir / "pretrain", dist, device,
                       on_step=on_step)
     if dist.is_main:
@@ -289,10 +285,10 @@ def stage_pretrain(cfg, policy, encoder, run_dir: Path, products: Products, dist
 def stage_train(cfg, policy, encoder, ds, cache, run_dir: Path, products: Products, dist: D.DistInfo,
                 device: torch.device, on_step=None, pretrained: Path | None = None):
     sources = [str(pretrained)] if pretrained is not None else []
-    if cfg.extra and cfg.extra.get("init_from"):
-        sources.append(str(cfg.extra["init_from"]))
-    if len(sources) > 1:
-        raise PipelineError("train.pretrain_data and extra.init_from both initialise the policy; use one")
+    if cfg.train.get("init_from"):
+        sources.append(str(cfg.train.init_from))
+    if len(sources) > 1:  # validate() refuses the config first
+        raise PipelineError("pretrain_data and train.init_from both initialise the policy; use one")
 
     def init(p):
         src = _init_from(p, sources[0])
@@ -378,8 +374,8 @@ def check_oracle(cfg: DictConfig) -> None:
     suites = {"data.mixture": [m.suite for m in cfg.data.mixture],
               "tasks.train_suites": list(cfg.tasks.train_suites),
               "tasks.unseen_suites": list(cfg.tasks.unseen_suites)}
-    if cfg.train.get("pretrain_data"):
-        suites["train.pretrain_data"] = [m.suite for m in pretrain_data_config(cfg).mixture]
+    if cfg.get("pretrain_data") is not None:
+        suites["pretrain_data"] = [m.suite for m in pretrain_data_config(cfg).mixture]
     try:
         check_oracle_suites(suites)
     except ValueError as e:
@@ -389,8 +385,8 @@ def check_oracle(cfg: DictConfig) -> None:
 def _check_dataset_state(cfg: DictConfig, ds, name: str) -> None:
     if _oracle(cfg) and not getattr(ds, "state_dim", 0):
         raise PipelineError(f"ablation.step_input=oracle_state: the {name} dataset {ds.path} was recorded "
-                            "without the privileged state (an older dataset or extra.dataset); let the "
-                            "pipeline recollect it (drop extra.dataset) or use another ablation")
+                            "without the privileged state (an older dataset or data.path); let the "
+                            "pipeline recollect it (drop data.path) or use another ablation")
 
 
 # ------------------------------------------------------------------------------------------ run

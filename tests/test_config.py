@@ -15,6 +15,7 @@ def group_options(group: str) -> list[str]:
 
 
 ALL_OPTIONS = [(g, o) for g in GROUPS for o in group_options(g)]
+ALIASES = {("ablation", "none"): "otter"}  # the full model's name before issue 14
 
 
 def test_every_group_has_options():
@@ -25,7 +26,8 @@ def test_every_group_has_options():
 @pytest.mark.parametrize(("group", "option"), ALL_OPTIONS)
 def test_every_option_composes_and_validates(compose, group, option):
     cfg = compose([f"{group}={option}"])
-    assert cfg[group].name == option, f"{group}/{option}.yaml must set name: {option}"
+    name = ALIASES.get((group, option), option)
+    assert cfg[group].name == name, f"{group}/{option}.yaml must set name: {name}"
     validate(cfg)
     # Resolves fully: no interpolation left dangling, no MISSING value.
     OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
@@ -35,7 +37,7 @@ def test_required_groups_and_options():
     assert {"emb_small", "vitb32", "vitb16", "vitl14"} <= set(group_options("encoder"))
     assert {"base", "large"} <= set(group_options("policy"))
     assert set(group_options("ablation")) >= {
-        "none",
+        "otter",
         "dfp",
         "no_fe",
         "no_fl",
@@ -95,12 +97,65 @@ def test_wrong_type_rejected(compose):
         compose(["policy.n_layers=four"])
 
 
+def test_full_model_is_ablation_otter(compose):
+    default = compose([])
+    assert default.ablation.name == "otter" and default.ablation.fusion == "otter"
+    assert compose(["ablation=none"]).ablation == default.ablation  # the old name, an alias
+
+
 @pytest.mark.parametrize(
     ("override", "message"),
     [
         ("stage=trian", "stage"),
         ("precision=fp8", "precision"),
         ("encoder.readout=cls", "readout"),
+        ("encoder.kind=timm", "kind"),
+        ("policy.pos_embed=3d", "pos_embed"),
+        ("policy.ensemble=max", "ensemble"),
+        ("ablation.fusion=concat", "fusion"),
+        ("ablation.vision=resnet", "vision"),
+        ("ablation.step_input=depth", "step_input"),
+        ("eval.video_format=avi", "video_format"),
+    ],
+)
+def test_enumerations_rejected_when_composed(compose, override, message):
+    """Enumerations are typed (config.Choice): a value outside one fails at composition, naming the
+    key and the allowed values."""
+    with pytest.raises(ConfigCompositionException) as e:
+        compose([override])
+    text = str(e.value) + str(e.value.__cause__)
+    assert message in text and "expected one of" in text
+
+
+def test_enumerations_read_as_strings(compose):
+    """Library code compares, formats and hashes the enum values as the strings they were."""
+    import json
+
+    cfg = compose(["policy.pos_embed=1d", "ablation=dfp", "stage=summary"])
+    assert cfg.policy.pos_embed == "1d" and f"{cfg.ablation.fusion}" == "dfp" and str(cfg.stage) == "summary"
+    assert {"dfp": 1}[cfg.ablation.fusion] == 1
+    d = OmegaConf.to_container(cfg, resolve=True)
+    assert json.loads(json.dumps(d["ablation"]))["fusion"] == "dfp"
+    assert "pos_embed: 1d" in OmegaConf.to_yaml(cfg)
+
+
+def test_named_fields_replace_extra(compose):
+    cfg = compose(["data.path=/some/demos", "train.init_from=/some/run"])
+    assert cfg.data.path == "/some/demos" and cfg.train.init_from == "/some/run"
+    assert "extra" not in cfg and "num_workers" not in cfg.train and "gflops_per_image" not in cfg.encoder
+
+
+def test_pretraining_mixture_is_a_composed_data_option(compose):
+    assert compose([]).pretrain_data is None
+    pre = compose(["variant=otter_pre"]).pretrain_data
+    direct = compose(["data=pretrain"]).data
+    assert pre == direct and pre.embodiment == "mixed"
+    validate(compose(["data@pretrain_data=all"]))
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
         ("policy.exec_horizon=20", "exec_horizon"),
         ("device=tpu", "device"),
     ],

@@ -45,11 +45,12 @@ def test_experiment_grid_composes(path):
 
 
 def test_variant_rows_change_the_model():
-    large = compose_config(["+experiment=single_primitive", "+variant=otter_l"])
-    pre = compose_config(["+experiment=single_primitive", "+variant=otter_pre"])
-    paper = compose_config(["+experiment=encoder_scaling", "+variant=otter", "scale=paper", "encoder=vitb16"])
-    assert large.policy.name == "large" and large.ablation.name == "none"
-    assert pre.train.pretrain_data == "pretrain"
+    large = compose_config(["+experiment=single_primitive", "variant=otter_l"])
+    pre = compose_config(["+experiment=single_primitive", "variant=otter_pre"])
+    paper = compose_config(["+experiment=encoder_scaling", "variant=otter", "scale=paper", "encoder=vitb16"])
+    assert large.policy.name == "large" and large.ablation.name == "otter"
+    assert pre.pretrain_data.name == "pretrain" and pre.pretrain_data.mixture[0].suite == "pretrain_mix"
+    assert large.pretrain_data is None
     assert paper.train.steps == 40000 and paper.encoder.model == "ViT-B-16"
 
 
@@ -62,8 +63,8 @@ def test_cpu_and_paper_tables_keep_their_rows():
         rows = {p[0].split("=")[1] for p in grid(CONF / "experiment" / f"{name}.yaml")}
         large_row = "otter_l_narrow" if "narrow" in policies[1] else "otter_l"
         assert large_row in rows, name
-        otter = compose_config([f"+experiment={name}", "+variant=otter"])
-        large = compose_config([f"+experiment={name}", f"+variant={large_row}"])
+        otter = compose_config([f"+experiment={name}", "variant=otter"])
+        large = compose_config([f"+experiment={name}", f"variant={large_row}"])
         assert (otter.policy.name, large.policy.name) == policies, name
         assert large.variant == "otter_l" and otter.policy.context == (12 if "paper" in name else 4)
     # A scale named on the command line still wins over the experiment's.
@@ -86,7 +87,7 @@ def test_experiment_runs_from_outside_the_repository(tmp_path):
     compose from the package's config, run, and differ in size as OTTER and OTTER-L do."""
     assert not tmp_path.is_relative_to(REPO)
     p = _outside(tmp_path, "-m", "otter_exp", "-m", "+experiment=single_primitive",
-                 "+variant=otter,otter_l_narrow", "seed=0", "stage=summary")
+                 "variant=otter,otter_l_narrow", "seed=0", "stage=summary")
     found = [int(x) for x in re.findall(r"trainable_params=(\d+)", p.stdout)]
     assert re.findall(r"OTTER policy=(\w+)", p.stdout) == ["base_narrow", "large_narrow"]
     assert len(found) == 2 and found[0] < found[1]

@@ -42,7 +42,7 @@ def test_dataset_without_state_is_refused_naming_the_setting(tmp_path):
                                         image_size=cfg.encoder.image_size))
         w.finalize()
     cfg = compose([*ORACLE, f"out_dir={tmp_path / 'run'}", f"data_root={tmp_path / 'data'}",
-                   f"+extra.dataset={tmp_path / 'old'}"])
+                   f"data.path={tmp_path / 'old'}"])
     with pytest.raises(pipeline.PipelineError, match="oracle_state.*without the privileged state"):
         pipeline.run(cfg)
     assert not (tmp_path / "data").exists()

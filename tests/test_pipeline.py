@@ -10,6 +10,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
+from hydra.errors import MissingConfigException
 
 from otter_exp import pipeline
 from otter_exp.rundir import RunDirError
@@ -101,7 +102,7 @@ def test_dataset_of_another_suite_or_format_version_is_refused(tiny_run, tmp_pat
     manifest[field] = value
     (ds / "manifest.json").write_text(json.dumps(manifest))
     before = _files(ds)
-    cfg = compose([*TINY, f"out_dir={tmp_path / 'run'}", f"data_root={root / 'data'}", f"+extra.dataset={ds}",
+    cfg = compose([*TINY, f"out_dir={tmp_path / 'run'}", f"data_root={root / 'data'}", f"data.path={ds}",
                    "stage=collect"])
     with pytest.raises(DatasetMismatchError, match=field):
         pipeline.run(cfg)
@@ -132,7 +133,7 @@ def test_checkpoint_of_another_architecture_is_refused(tiny_run, tmp_path):
     root, _, _ = tiny_run
     before = _files(root / "run" / "checkpoints")
     cfg = compose([*TINY, f"out_dir={tmp_path / 'run'}", f"data_root={root / 'data'}", "stage=train",
-                   "policy.n_layers=2", f"+extra.init_from={root / 'run'}"])
+                   "policy.n_layers=2", f"train.init_from={root / 'run'}"])
     with pytest.raises(CheckpointError, match="another architecture.*n_layers"):
         pipeline.run(cfg)
     assert _files(root / "run" / "checkpoints") == before
@@ -196,7 +197,7 @@ def test_pretrain_then_finetune(tiny_run, tmp_path, capsys):
     root, _, _ = tiny_run
     run = tmp_path / "pre"
     cfg = compose([*TINY, f"out_dir={run}", f"data_root={root / 'data'}", "stage=train",
-                   "train.pretrain_data=tiny", "train.pretrain_steps=3"])
+                   "data@pretrain_data=tiny", "train.pretrain_steps=3"])
     pipeline.run(cfg)
     out = capsys.readouterr().out
     assert list(pd.read_csv(run / "pretrain" / "metrics.csv")["step"]) == [2, 3]
@@ -204,9 +205,13 @@ def test_pretrain_then_finetune(tiny_run, tmp_path, capsys):
     assert f"initialised from {run / 'pretrain' / 'checkpoints' / 'step_0000003'}" in out
     products = json.loads((run / "products.json").read_text())
     assert products["pretrain"]["step"] == 3 and products["train"]["step"] == 6
-    with pytest.raises(pipeline.PipelineError, match="not a data option"):
-        pipeline.run(compose([*TINY, f"out_dir={tmp_path / 'x'}", f"data_root={root / 'data'}", "stage=train",
-                              "train.pretrain_data=nonexistent"]))
+    # The mixture is a data option composed by Hydra: an unknown one fails when the config is composed.
+    with pytest.raises(MissingConfigException, match="nonexistent"):
+        compose([*TINY, "data@pretrain_data=nonexistent"])
+    # pretrain_data and train.init_from would both initialise the policy.
+    with pytest.raises(ValueError, match="use one"):
+        pipeline.run(compose([*TINY, f"out_dir={tmp_path / 'x'}", "data@pretrain_data=tiny",
+                              f"train.init_from={run}"]))
 
 
 def test_load_policy_from_a_run_directory_acts(tiny_run):
@@ -243,12 +248,12 @@ def test_bf16_evaluation_and_loading(tiny_run, tmp_path):
 
 
 def test_pretrain_episodes_scales_the_mixture_in_proportion(compose):
-    cfg = compose(["train.pretrain_data=all", "train.pretrain_episodes=100"])
-    full = pipeline.pretrain_data_config(compose(["train.pretrain_data=all", "train.pretrain_episodes=null"]))
+    cfg = compose(["data@pretrain_data=all", "train.pretrain_episodes=100"])
+    full = pipeline.pretrain_data_config(compose(["data@pretrain_data=all", "train.pretrain_episodes=null"]))
     data = pipeline.pretrain_data_config(cfg)
     assert [m.suite for m in data.mixture] == [m.suite for m in full.mixture]
     total = sum(m.episodes for m in full.mixture)
     for m, f in zip(data.mixture, full.mixture):
         assert m.episodes == max(1, round(f.episodes * 100 / total))
     with pytest.raises(pipeline.PipelineError, match="fewer than"):
-        pipeline.pretrain_data_config(compose(["train.pretrain_data=all", "train.pretrain_episodes=1"]))
+        pipeline.pretrain_data_config(compose(["data@pretrain_data=all", "train.pretrain_episodes=1"]))

@@ -18,9 +18,9 @@ def test_name_is_stable_and_ignores_stage(compose, tmp_path):
 
 
 def test_name_says_the_policy_option_used(compose, tmp_path):
-    assert resolve_run_dir(compose([f"out_root={tmp_path}"])).name.startswith("emb_small-base_narrow-none-")
+    assert resolve_run_dir(compose([f"out_root={tmp_path}"])).name.startswith("emb_small-base_narrow-otter-")
     large = resolve_run_dir(compose([f"out_root={tmp_path}", "encoder=vitl14", "policy=large"]))
-    assert large.name.startswith("vitl14-large-none-")
+    assert large.name.startswith("vitl14-large-otter-")
 
 
 def test_saves_resolved_config(compose, tmp_path):

@@ -6,6 +6,6 @@ out_root: runs/sweeps/encoder_scaling
 hydra:
   sweeper:
     params:
-      +variant: otter
+      variant: otter
       encoder: emb_tiny,emb_small,emb_base
       seed: 0,1,2

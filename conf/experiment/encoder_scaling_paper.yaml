@@ -8,6 +8,6 @@ out_root: runs/sweeps/encoder_scaling_paper
 hydra:
   sweeper:
     params:
-      +variant: otter
+      variant: otter
       encoder: vitb32,vitb16,vitl14
       seed: 0,1,2

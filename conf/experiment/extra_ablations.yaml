@@ -6,5 +6,5 @@ out_root: runs/sweeps/extra_ablations
 hydra:
   sweeper:
     params:
-      +variant: otter,dfp_cls,xattn
+      variant: otter,dfp_cls,xattn
       seed: 0,1,2

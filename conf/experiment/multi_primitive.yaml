@@ -10,5 +10,5 @@ out_root: runs/sweeps/multi_primitive
 hydra:
   sweeper:
     params:
-      +variant: otter,otter_l_narrow,otter_pre,otter_l_pre_narrow
+      variant: otter,otter_l_narrow,otter_pre,otter_l_pre_narrow
       seed: 0,1,2

@@ -2,5 +2,5 @@
 # Table row: OTTER. The policy is the scale's: base_narrow at CPU scale (the root default), the paper's
 # base under scale=paper.
 defaults:
-  - override /ablation: none
+  - override /ablation: otter
 variant: otter

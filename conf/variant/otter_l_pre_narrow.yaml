@@ -1,8 +1,7 @@
 # @package _global_
 # Table row: OTTER-OXE-L analog at CPU scale (large_narrow; see otter_l_narrow).
 defaults:
-  - override /ablation: none
+  - override /ablation: otter
+  - override /data@pretrain_data: pretrain
   - override /policy: large_narrow
-train:
-  pretrain_data: pretrain
 variant: otter_l_pre

@@ -562,19 +562,12 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 
 def _data_from_conf(name: str) -> dict[str, Any]:
-    """A conf/data option as a plain dict, checked against DataConfig (the Hydra defaults list dropped)."""
+    """A conf/data option as a plain dict, composed by Hydra with its schema (KeyError if unknown)."""
     from omegaconf import OmegaConf
 
-    from otter_exp.config import DataConfig
+    from otter_exp.config import compose_option
 
-    f = Path(__file__).resolve().parents[2] / "conf" / "data" / f"{name}.yaml"
-    if not f.is_file():
-        known = sorted(p.stem for p in f.parent.glob("*.yaml"))
-        raise KeyError(f"unknown data option {name!r}; known: {', '.join(known)}")
-    raw = OmegaConf.load(f)
-    raw.pop("defaults", None)
-    merged = OmegaConf.merge(OmegaConf.structured(DataConfig), raw)
-    return OmegaConf.to_container(merged)
+    return OmegaConf.to_container(compose_option("data", name), resolve=True)
 
 
 def _sigterm_as_interrupt(signum, frame):

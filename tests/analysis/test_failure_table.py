@@ -23,7 +23,7 @@ def _with_reasons(run_dir, reasons, grasp):
 
 
 def test_table_shows_reason_shares_and_first_grasp_distance(compose, tmp_path):
-    a = fake_run(compose, tmp_path, ["+variant=otter", "seed=0"], {"train": [1, 0, 0, 0]})
+    a = fake_run(compose, tmp_path, ["variant=otter", "seed=0"], {"train": [1, 0, 0, 0]})
     _with_reasons(a, ["success", "never lifted", "never lifted", "wrong object"], [0.004, 0.05, None, 0.03])
     b = fake_run(compose, tmp_path, ["ablation=oracle_state", "seed=0"], {"train": [1, 1, 1, 0]})
     _with_reasons(b, ["success"] * 3 + ["time limit after lift"], [0.002] * 4)

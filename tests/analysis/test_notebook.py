@@ -12,9 +12,9 @@ from tests.conftest import REPO
 
 
 def test_walkthrough_executes(compose, tmp_path, monkeypatch):
-    fake_run(compose, tmp_path, ["+variant=otter"], {"train": [1, 0, 1], "unseen": [0, 1, 1]})
-    fake_run(compose, tmp_path, ["+variant=dfp"], {"train": [1, 1, 0], "unseen": [0, 0, 1]})
-    fake_run(compose, tmp_path, ["+variant=no_fe"], {}, state="failed")
+    fake_run(compose, tmp_path, ["variant=otter"], {"train": [1, 0, 1], "unseen": [0, 1, 1]})
+    fake_run(compose, tmp_path, ["variant=dfp"], {"train": [1, 1, 0], "unseen": [0, 0, 1]})
+    fake_run(compose, tmp_path, ["variant=no_fe"], {}, state="failed")
     monkeypatch.setenv("OTTER_RUNS", str(tmp_path))
     monkeypatch.setenv("PYTHONPATH", str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     nb = nbformat.read(REPO / "analysis" / "walkthrough.ipynb", as_version=4)

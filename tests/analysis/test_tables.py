@@ -45,10 +45,10 @@ def fake_run(compose, root, overrides, success, state="done", gflops=None):
 
 
 def test_table_means_stderr_and_failures(compose, tmp_path):
-    fake_run(compose, tmp_path, ["+variant=otter", "seed=0"], {"train": [1, 1, 0, 1], "unseen": [1, 0, 0, 1]})
-    fake_run(compose, tmp_path, ["+variant=otter", "seed=1"], {"train": [1, 1, 1, 1], "unseen": [0, 0, 1, 1]})
-    fake_run(compose, tmp_path, ["+variant=dfp", "seed=0"], {"train": [0, 1, 0, 1], "unseen": [0, 0, 0, 0]})
-    fake_run(compose, tmp_path, ["+variant=dfp", "seed=1"], {}, state="failed")
+    fake_run(compose, tmp_path, ["variant=otter", "seed=0"], {"train": [1, 1, 0, 1], "unseen": [1, 0, 0, 1]})
+    fake_run(compose, tmp_path, ["variant=otter", "seed=1"], {"train": [1, 1, 1, 1], "unseen": [0, 0, 1, 1]})
+    fake_run(compose, tmp_path, ["variant=dfp", "seed=0"], {"train": [0, 1, 0, 1], "unseen": [0, 0, 0, 0]})
+    fake_run(compose, tmp_path, ["variant=dfp", "seed=1"], {}, state="failed")
     out = tables.main([str(tmp_path)])
     md = (out / "table.md").read_text()
     # OTTER train: 7 of 8 successes pooled over two seeds.
@@ -63,8 +63,8 @@ def test_table_means_stderr_and_failures(compose, tmp_path):
 
 
 def test_mixed_configs_refused(compose, tmp_path):
-    fake_run(compose, tmp_path, ["+variant=otter"], {"train": [1], "unseen": [0]})
-    fake_run(compose, tmp_path, ["+variant=dfp", "train.steps=7"], {"train": [1], "unseen": [0]})
+    fake_run(compose, tmp_path, ["variant=otter"], {"train": [1], "unseen": [0]})
+    fake_run(compose, tmp_path, ["variant=dfp", "train.steps=7"], {"train": [1], "unseen": [0]})
     with pytest.raises(ValueError, match="train.steps"):
         tables.main([str(tmp_path)])
 
@@ -75,7 +75,7 @@ def test_scaling_curve(compose, tmp_path):
         fake_run(
             compose,
             tmp_path,
-            ["+variant=otter", f"encoder={enc}"],
+            ["variant=otter", f"encoder={enc}"],
             {"train": outcomes, "unseen": outcomes},
             gflops=g,
         )

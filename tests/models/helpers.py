@@ -55,7 +55,7 @@ def small_policy_cfg(**kw) -> PolicyConfig:
 
 
 ABLATIONS = {
-    "none": AblationConfig(),
+    "otter": AblationConfig(),
     "dfp": AblationConfig(name="dfp", fusion="dfp"),
     "dfp_cls": AblationConfig(name="dfp_cls", fusion="dfp_cls"),
     "xattn": AblationConfig(name="xattn", fusion="xattn"),

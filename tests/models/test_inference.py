@@ -33,7 +33,7 @@ def episode_obs(steps, batch=3, seed=0):
     ]
 
 
-def make(ablation="none", **cfg):
+def make(ablation="otter", **cfg):
     torch.manual_seed(0)
     enc = tiny_encoder()
     policy = OtterPolicy(small_policy_cfg(**cfg), ABLATIONS[ablation], 32, CAMS, enc.grid, encoder=enc)
@@ -60,7 +60,7 @@ def rollout(policy, obs, naive, reset_at=None):
 
 @pytest.mark.parametrize(
     "ablation, ensemble",
-    [("none", "exp"), ("none", "none"), ("dfp", "uniform"), ("no_fl", "exp"), ("dfp_cls", "exp")],
+    [("otter", "exp"), ("otter", "none"), ("dfp", "uniform"), ("no_fl", "exp"), ("dfp_cls", "exp")],
 )
 def test_incremental_actions_equal_the_naive_path(ablation, ensemble):
     policy = make(ablation, ensemble=ensemble, exec_horizon=2)
@@ -222,7 +222,7 @@ def test_blended_rotation_is_orthonormal():
 def test_cached_features_and_text_features_with_a_partial_reset():
     """No encoder at all: frame features in obs, text features at reset, one env restarted midway."""
     torch.manual_seed(0)
-    policy = OtterPolicy(small_policy_cfg(), ABLATIONS["none"], 32, CAMS, (4, 4)).eval()
+    policy = OtterPolicy(small_policy_cfg(), ABLATIONS["otter"], 32, CAMS, (4, 4)).eval()
     g = torch.Generator().manual_seed(1)
     text, mask = torch.randn(2, 5, 32, generator=g), torch.tensor([[True] * 5, [True] * 3 + [False] * 2])
     new_text = torch.randn(2, 5, 32, generator=g)

@@ -12,7 +12,7 @@ CAMS = ["primary", "wrist"]
 B, T, H, D, N = 2, 4, 3, 32, 16
 
 
-def make_policy(ablation="none", encoder="frozen", **cfg):
+def make_policy(ablation="otter", encoder="frozen", **cfg):
     abl = ABLATIONS[ablation]
     if ablation == "no_clip_vision":
         enc = Encoder(
@@ -70,7 +70,7 @@ def test_forward_backward_each_ablation(ablation):
 
 
 def test_no_gradient_reaches_a_frozen_encoder():
-    policy = make_policy("none")
+    policy = make_policy("otter")
     batch = feature_batch(pixels=True)
     batch["instruction"] = ["pick up the red cube", "push the blue block"]
     loss, _ = policy(batch)
@@ -90,7 +90,7 @@ def test_trainable_encoder_refuses_cached_features():
 
 
 def test_loss_is_l1_in_normalised_space_over_valid_entries():
-    policy = make_policy("none", encoder=None)
+    policy = make_policy("otter", encoder=None)
     mean, std = torch.randn(10), torch.rand(10) + 0.5
     policy.set_stats(
         {"action": {"mean": mean, "std": std}, "proprio": {"mean": torch.zeros(10), "std": torch.ones(10)}}
@@ -112,7 +112,7 @@ def test_loss_is_l1_in_normalised_space_over_valid_entries():
 
 
 def test_padding_either_side_gives_the_same_predictions():
-    policy = make_policy("none", encoder=None).eval()
+    policy = make_policy("otter", encoder=None).eval()
     batch = feature_batch()
     batch["text"] = torch.randn(B, 5, D)
     batch["step_mask"] = torch.ones(B, T, dtype=torch.bool)
@@ -137,7 +137,7 @@ def test_padding_either_side_gives_the_same_predictions():
 def test_checkpoint_round_trip_excludes_frozen_encoder(tmp_path):
     from otter_exp.models.checkpoint import load_state, save_state
 
-    policy = make_policy("none")
+    policy = make_policy("otter")
     policy.set_stats(
         {
             "action": {"mean": torch.arange(10.0), "std": torch.ones(10) * 2},
@@ -152,7 +152,7 @@ def test_checkpoint_round_trip_excludes_frozen_encoder(tmp_path):
         save_state(state, path)
         if suffix == ".pt":
             torch.load(path, weights_only=True)  # the default-safe loader accepts it
-        other = make_policy("none")
+        other = make_policy("otter")
         with torch.no_grad():
             other.head.weight.zero_()
         other.load_checkpoint_state(load_state(path))
@@ -168,12 +168,12 @@ def test_checkpoint_of_a_trainable_encoder_holds_its_trainable_weights():
 
 
 def test_loading_another_architecture_or_encoder_fails_clearly():
-    state = make_policy("none").checkpoint_state()
+    state = make_policy("otter").checkpoint_state()
     with pytest.raises(ValueError, match="n_layers: checkpoint=2 policy=3"):
-        make_policy("none", n_layers=3).load_checkpoint_state(state)
+        make_policy("otter", n_layers=3).load_checkpoint_state(state)
     with pytest.raises(ValueError, match="fusion"):
         make_policy("dfp").load_checkpoint_state(state)
-    other = make_policy("none")
+    other = make_policy("otter")
     with torch.no_grad():
         other.encoder.clip.visual.proj.add_(1.0)
     other.encoder._weights_id = None
@@ -184,7 +184,7 @@ def test_loading_another_architecture_or_encoder_fails_clearly():
 def test_tensordict_batches_with_string_instructions():
     from tensordict import NonTensorData, NonTensorStack, TensorDict
 
-    policy = make_policy("none")
+    policy = make_policy("otter")
     plain = feature_batch()
     plain["instruction"] = ["pick up the red cube", "push it"]
     td = TensorDict({k: v for k, v in plain.items() if k != "instruction"}, batch_size=[B])
@@ -194,7 +194,7 @@ def test_tensordict_batches_with_string_instructions():
 
 
 def test_closed_loop_refuses_a_batch_that_does_not_match_reset():
-    policy = make_policy("none").eval()
+    policy = make_policy("otter").eval()
     policy.reset(["a", "b", "c"])
     obs = {"proprio": torch.zeros(2, 10)} | {("patches", c): torch.randn(2, N, D) for c in CAMS}
     with pytest.raises(ValueError, match="3 environments"):
