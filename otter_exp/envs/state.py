@@ -5,7 +5,7 @@ would have to reveal, and goes through the same transformer and head as OTTER. P
 only primitive whose state is defined; every other primitive's vector is all zeros, and a run that
 would feed such a vector to the oracle is refused up front (``check_oracle_suites``).
 
-Vector layout, float32 (STATE_DIM,) = (13,):
+Vector layout, float32 (STATE_DIM,) = (19,):
 
     0:3    target object's position (world xyz, metres; live, so it follows the object when carried)
     3:6    its axis-aligned half extents (catalog.shape_half_extents)
@@ -14,6 +14,14 @@ Vector layout, float32 (STATE_DIM,) = (13,):
            (envs/experts.py grasp_yaw), so the feature decides the grasp the demos show.
     8:11   target container's position (world xyz)
     11:13  its radius and height (catalog.CONTAINERS)
+    13:16  the target object's position in the gripper frame, R_ee^T (p_obj - p_ee)
+    16:19  the target container's position in the gripper frame
+The last two repeat facts of the first ones where the actions live: an action is a delta in the
+gripper frame, so these are what the first chunk actions are made of. Why: without them the policy
+has to subtract two separately normalised inputs to millimetre precision; measured with the 13 world
+features only (default config), 20/20 and 18/20 train successes over seeds 0 and 1, the two failures
+closing 1.7 and 2.5 cm off the cube (unseen 8/14, 7/14); with them, seed 1: 20/20 train, 12/14 unseen,
+the first grasp 0.2 cm from the object on average instead of 0.8 cm.
 """
 
 from __future__ import annotations
@@ -25,11 +33,12 @@ import numpy as np
 from otter_exp import geometry
 from otter_exp.envs import catalog
 
-STATE_DIM = 13
+STATE_DIM = 19
 STATE_PRIMITIVES = ("pnp",)  # primitives whose privileged state the vector expresses
 STATE_NAMES = (
     "obj_x", "obj_y", "obj_z", "obj_hx", "obj_hy", "obj_hz", "obj_sin_yaw", "obj_cos_yaw",
     "place_x", "place_y", "place_z", "place_radius", "place_height",
+    "obj_ee_x", "obj_ee_y", "obj_ee_z", "place_ee_x", "place_ee_y", "place_ee_z",
 )
 
 
@@ -70,6 +79,9 @@ def privileged_state(scene, layout, primitive: str) -> np.ndarray:
     out[6:8] = (math.sin(yaw), math.cos(yaw))
     out[8:11] = scene.container_pos(0)
     out[11:13] = (catalog.CONTAINERS[kind]["radius"], catalog.CONTAINERS[kind]["height"])
+    ee, rot = scene.gripper_pos(), scene.gripper_rot()  # (3,), (3, 3) world from gripper
+    out[13:16] = rot.T @ (pos - ee)
+    out[16:19] = rot.T @ (out[8:11] - ee)
     if not np.isfinite(out).all():  # diverged physics: keep the width, show nothing
         out[:] = 0.0
     return out

@@ -148,6 +148,11 @@ def test_privileged_state_follows_the_scene():
     np.testing.assert_allclose(s[8:11], env.scene.container_pos(0), atol=1e-6)
     assert tuple(s[11:13]) == pytest.approx((catalog.CONTAINERS[c.kind]["radius"],
                                              catalog.CONTAINERS[c.kind]["height"]))
+    # the same positions in the gripper frame: where the delta actions live
+    ee = env.scene.gripper_pose10().astype(np.float64)
+    for world, local in ((s[0:3], s[13:16]), (s[8:11], s[16:19])):
+        target = np.concatenate([world, ee[3:9], [0.0]])
+        np.testing.assert_allclose(geometry.delta_action(ee, target)[:3], local, atol=1e-5)
     # symmetry: a cube turned by a quarter turn, a block by a half turn, look the same
     assert folded_yaw("cube", 0.3) == pytest.approx(folded_yaw("cube", 0.3 + math.pi / 2))
     assert folded_yaw("block", 0.3) == pytest.approx(folded_yaw("block", 0.3 + math.pi))
