@@ -160,6 +160,12 @@ class DataConfig:
     # Object distractors per demo scene, (lo, hi); None: each task's own range (2-3). [0, 0] gives scenes
     # with the target and the containers only: visual grounding made trivial, a diagnostic setting.
     distractors: Optional[list[int]] = None
+    # Steps the expert keeps acting (and is recorded) after the scorer reports success: the release
+    # hold and retreat. 0 ends a demo at the success frame, so the release is almost never supervised.
+    post_success_steps: int = 10
+    # DART noise (metres): scale of the per-episode perturbation of the executed expert actions
+    # (data.collect.DartNoise); the labels stay the expert's corrections. 0: clean demos.
+    dart_noise: float = 0.0
 
 
 @dataclass
@@ -170,6 +176,11 @@ class TasksConfig:
     max_steps: int = 200  # time limit per episode
     distractors: list[int] = field(default_factory=lambda: [2, 3])
     control_hz: float = 10.0
+
+
+class ChunkPad(Choice):
+    pad = "pad"
+    mask = "mask"
 
 
 @dataclass
@@ -191,6 +202,9 @@ class TrainConfig:
     hue: float = 0.1
     log_every: int = 50
     ckpt_every: int = 500
+    # Chunk targets past an episode's last frame: "pad" repeats the last target and supervises it
+    # ("stay there"), "mask" leaves them out of the loss (data.windows.WindowSampler).
+    chunk_pad: ChunkPad = ChunkPad.pad
     # OTTER-OXE analog: with a root `pretrain_data` (a data option, `data@pretrain_data=pretrain`), train
     # on it first for pretrain_steps (default: `steps`), then finetune on `data`.
     pretrain_steps: Optional[int] = None

@@ -237,6 +237,7 @@ def _fit(cfg, train_cfg, policy, encoder, ds, cache, out_dir: Path, dist: D.Dist
         text_instructions=text_instr, cache=cache,
         augment=Augment(aug) if cache is None and aug is not None else None,
         text_features=not getattr(encoder, "text_trainable", False),
+        past_end=str(train_cfg.get("chunk_pad", "pad")),
         state=_oracle(cfg),
     )
     res = train(policy, source, train_cfg, out_dir, seed=int(cfg.seed), dist=dist, device=device,

@@ -60,7 +60,7 @@ STATE_KEY = "state"  # float32 (N, S), optional: the privileged task state (envs
 STAT_KEYS = VEC_KEYS
 EPISODE_COLUMNS = (
     "episode", "task", "task_id", "suite", "instruction", "start", "length", "score", "success",
-    "attempts", "seed",
+    "attempts", "seed", "success_step",
 )
 _CAMERA_RE = re.compile(r"^[A-Za-z0-9_]+$")
 
@@ -80,7 +80,14 @@ class DatasetMismatchError(DatasetError):
         self.path = Path(path)
         self.fields = sorted(diffs)
         lines = [f"  {k}: found {found!r}, expected {want!r}" for k, (found, want) in sorted(diffs.items())]
-        super().__init__(f"dataset {path} does not match ({', '.join(self.fields)}):\n" + "\n".join(lines))
+        hint = ""
+        if "post_success_steps" in diffs:
+            found, want = diffs["post_success_steps"]
+            hint = (f"\n  it was recorded with post_success_steps={found} (frames after success), the config "
+                    f"asks for data.post_success_steps={want}: recollect it (drop the dataset setting) "
+                    "or set data.post_success_steps to what it holds")
+        super().__init__(f"dataset {path} does not match ({', '.join(self.fields)}):\n" + "\n".join(lines)
+                         + hint)
 
 
 def step_keys(cameras: Iterable[str], state_dim: int = 0) -> list[tuple[str, ...] | str]:
@@ -299,6 +306,7 @@ class DatasetWriter:
             "instruction": str(ep["instruction"]), "start": self.n_steps, "length": t,
             "score": float(ep["score"]), "success": bool(ep["success"]),
             "attempts": int(ep.get("attempts", 1)), "seed": int(ep.get("seed", -1)),
+            "success_step": int(ep.get("success_step", -1)),  # step whose action completed the task
         })
         self.n_steps += t
         return e

@@ -31,13 +31,15 @@ class BatchSource:
         cache: FeatureCache | None = None,
         augment: Augment | None = None,
         text_features: bool = True,
+        past_end: str = "mask",
         state: bool = False,
     ):
         missing = sorted(set(cameras) - set(dataset.cameras))
         if missing:
             raise ValueError(f"cameras {missing} are not in the dataset (it has {dataset.cameras})")
         eps = dataset.episodes
-        self.sampler = WindowSampler(eps["start"].to_numpy(), eps["length"].to_numpy(), context, horizon)
+        self.sampler = WindowSampler(eps["start"].to_numpy(), eps["length"].to_numpy(), context, horizon,
+                                     past_end=past_end)
         if self.sampler.num_frames != len(dataset):
             raise ValueError(f"episode table covers {self.sampler.num_frames} steps, dataset {len(dataset)}")
         self.dataset, self.cache, self.augment = dataset, cache, augment
