@@ -20,8 +20,9 @@ The last two repeat facts of the first ones where the actions live: an action is
 gripper frame, so these are what the first chunk actions are made of. Why: without them the policy
 has to subtract two separately normalised inputs to millimetre precision; measured with the 13 world
 features only (default config), 20/20 and 18/20 train successes over seeds 0 and 1, the two failures
-closing 1.7 and 2.5 cm off the cube (unseen 8/14, 7/14); with them, seed 1: 20/20 train, 12/14 unseen,
-the first grasp 0.2 cm from the object on average instead of 0.8 cm.
+closing 1.7 and 2.5 cm off the cube (unseen 8/14, 7/14); with them 20/20 and 20/20 train, 10/14 and
+12/14 unseen, the first grasp 0.3 cm from the object on average instead of 0.6-0.8 cm
+(results/main_job, docs/diagnosis.md).
 """
 
 from __future__ import annotations
