@@ -171,9 +171,13 @@ def chunk_stats(ds, horizon: int) -> dict:
     w = sampler.windows_at(torch.arange(sampler.num_frames))
     proprio, target = ds.td["proprio"].clone(), ds.td["target"].clone()
     chunks = action_chunks(proprio, target, w)[w.chunk_mask]  # (M, 10) valid targets only
+    # Per-step proprio statistics are the dataset's own (stats.json, written with it).
+    own = (getattr(ds, "stats", None) or {}).get("proprio")
+    proprio_stats = ({"mean": list(own["mean"]), "std": list(own["std"])} if own else
+                     {"mean": proprio.mean(0).tolist(), "std": proprio.std(0).tolist()})
     stats = {
         "action": {"mean": chunks.mean(0).tolist(), "std": chunks.std(0).tolist()},
-        "proprio": {"mean": proprio.mean(0).tolist(), "std": proprio.std(0).tolist()},
+        "proprio": proprio_stats,
     }
     if getattr(ds, "state_dim", 0):
         state = ds.td["state"].clone()  # (N, S)

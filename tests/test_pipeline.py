@@ -76,8 +76,16 @@ def test_resume_after_kill_matches_the_uninterrupted_run(tiny_run):
     got = pd.read_csv(out / "metrics.csv")
     pd.testing.assert_series_equal(got["loss"], ref["loss"])
     pd.testing.assert_series_equal(got["step"], ref["step"])
-    ref_w = (root / "run" / "checkpoints" / "step_0000006" / "weights.safetensors").read_bytes()
-    assert (out / "checkpoints" / "step_0000006" / "weights.safetensors").read_bytes() == ref_w
+    # Weights equal up to float rounding: two processes' multi-threaded reductions may differ in the
+    # last bit under load (measured: one element 1 ulp apart while every logged loss was equal); a wrong
+    # resume (RNG, optimizer state, data order) moves the weights by orders of magnitude more.
+    from safetensors.torch import load_file
+
+    ref_w = load_file(str(root / "run" / "checkpoints" / "step_0000006" / "weights.safetensors"))
+    got_w = load_file(str(out / "checkpoints" / "step_0000006" / "weights.safetensors"))
+    assert ref_w.keys() == got_w.keys()
+    for k in ref_w:
+        torch.testing.assert_close(got_w[k], ref_w[k], rtol=1e-5, atol=1e-7, msg=k)
 
 
 def test_output_directory_holding_another_run_is_refused(tiny_run):
