@@ -76,16 +76,24 @@ def test_resume_after_kill_matches_the_uninterrupted_run(tiny_run):
     got = pd.read_csv(out / "metrics.csv")
     pd.testing.assert_series_equal(got["loss"], ref["loss"])
     pd.testing.assert_series_equal(got["step"], ref["step"])
-    # Weights equal up to float rounding: two processes' multi-threaded reductions may differ in the
-    # last bit under load (measured: one element 1 ulp apart while every logged loss was equal); a wrong
-    # resume (RNG, optimizer state, data order) moves the weights by orders of magnitude more.
+    # Weights equal up to float rounding: multi-threaded reductions may differ in the last bit under
+    # load (measured: one element 1 ulp apart while every logged loss was equal); a wrong resume (RNG,
+    # optimizer state, data order) moves the weights by orders of magnitude more. Attention key biases
+    # are left out: softmax over keys ignores them, so their gradient is rounding noise, which Adam
+    # scales up to full-size steps (measured: text_pool.blocks.0.k.bias apart by ~lr).
     from safetensors.torch import load_file
 
     ref_w = load_file(str(root / "run" / "checkpoints" / "step_0000006" / "weights.safetensors"))
     got_w = load_file(str(out / "checkpoints" / "step_0000006" / "weights.safetensors"))
     assert ref_w.keys() == got_w.keys()
     for k in ref_w:
-        torch.testing.assert_close(got_w[k], ref_w[k], rtol=1e-5, atol=1e-7, msg=k)
+        a, b = got_w[k], ref_w[k]
+        if k.endswith(".k.bias"):
+            continue
+        if k.endswith("qkv.bias"):  # fused [q, k, v]: drop the key third
+            w = a.shape[0] // 3
+            a, b = torch.cat([a[:w], a[2 * w:]]), torch.cat([b[:w], b[2 * w:]])
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7, msg=k)
 
 
 def test_output_directory_holding_another_run_is_refused(tiny_run):
