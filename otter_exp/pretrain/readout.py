@@ -26,21 +26,27 @@ def _value_path(attn: torch.nn.MultiheadAttention, y: torch.Tensor) -> torch.Ten
     return attn.out_proj(F.linear(y, w, b))
 
 
-def patch_features(
-    clip, images: torch.Tensor, readout: str = "value", normalize: bool = True
-) -> torch.Tensor:
-    """images (B, 3, H, W), already normalised -> (B, N, D) patch features (N = grid cells)."""
+def _up_to_last_block(clip, images: torch.Tensor, readout: str, caller: str):
+    """The vision tower run up to its last block: (visual, x (B, 1 + N, W) the last block's input,
+    the last block, y = its ln_1(x)), after checking the readout name and the tower's layout."""
     if readout not in READOUTS:
         raise ValueError(f"readout {readout!r} is not one of {', '.join(READOUTS)}")
     v = clip.visual
     if getattr(v.transformer, "batch_first", True) is not True:
-        raise ValueError("patch_features expects a batch-first vision transformer")
+        raise ValueError(f"{caller} expects a batch-first vision transformer")
     x = v._embeds(images)  # (B, 1 + N, W)
     blocks = v.transformer.resblocks
     for blk in blocks[:-1]:
         x = blk(x)
     last = blocks[-1]
-    y = last.ln_1(x)
+    return v, x, last, last.ln_1(x)
+
+
+def patch_features(
+    clip, images: torch.Tensor, readout: str = "value", normalize: bool = True
+) -> torch.Tensor:
+    """images (B, 3, H, W), already normalised -> (B, N, D) patch features (N = grid cells)."""
+    v, x, last, y = _up_to_last_block(clip, images, readout, "patch_features")
     if readout == "attn":
         feats = last.attn(y, y, y, need_weights=False)[0]
     elif readout == "value":
@@ -59,17 +65,7 @@ def image_and_patches(clip, images: torch.Tensor, readout: str = "attn") -> tupl
 
     Why: the dense objective trains the patch readout while the global loss trains the pooled
     embedding; sharing the pass costs one tower run instead of two."""
-    if readout not in READOUTS:
-        raise ValueError(f"readout {readout!r} is not one of {', '.join(READOUTS)}")
-    v = clip.visual
-    if getattr(v.transformer, "batch_first", True) is not True:
-        raise ValueError("image_and_patches expects a batch-first vision transformer")
-    x = v._embeds(images)  # (B, 1 + N, W)
-    blocks = v.transformer.resblocks
-    for blk in blocks[:-1]:
-        x = blk(x)
-    last = blocks[-1]
-    y = last.ln_1(x)
+    v, x, last, y = _up_to_last_block(clip, images, readout, "image_and_patches")
     attn = last.ls_1(last.attn(y, y, y, need_weights=False)[0])  # X_attn (B, 1 + N, W)
     out = x + attn
     out = out + last.ls_2(last.mlp(last.ln_2(out)))  # X_out (B, 1 + N, W)
