@@ -230,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=None, help="output folder (default: <run>/localise)")
     a = p.parse_args(argv)
+    previous = torch.get_num_threads()  # restored: an in-process caller (tests, notebooks) keeps its own
     torch.set_num_threads(a.threads)
     try:
         df = localise(a.run, fusions=[f for f in a.fusions.split(",") if f],
@@ -237,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                       train_episodes=a.train_episodes, steps=a.steps, batch_size=a.batch_size, seed=a.seed)
     except LocaliseError as e:
         raise SystemExit(f"localise: {e}") from None
+    finally:
+        torch.set_num_threads(previous)
     out = Path(a.out) if a.out else Path(a.run) / "localise"
     out.mkdir(parents=True, exist_ok=True)
     df.to_csv(out / "localise.csv", index=False)

@@ -72,7 +72,11 @@ def test_resume_after_kill_matches_the_uninterrupted_run(tiny_run):
         pipeline.run(cfg2, on_step=kill)
     assert json.loads((out / "status.json").read_text())["state"] == "failed"
     pipeline.run(cfg2)
-    ref = pd.read_csv(root / "run" / "metrics.csv")
+    # The uninterrupted reference is trained here, in the same process state (torch threads decide
+    # float reduction order), from the same products.
+    whole = root / "uninterrupted"
+    pipeline.run(compose([*TINY, f"out_dir={whole}", f"data_root={root / 'data'}", "stage=train"]))
+    ref = pd.read_csv(whole / "metrics.csv")
     got = pd.read_csv(out / "metrics.csv")
     pd.testing.assert_series_equal(got["loss"], ref["loss"])
     pd.testing.assert_series_equal(got["step"], ref["step"])
@@ -83,7 +87,7 @@ def test_resume_after_kill_matches_the_uninterrupted_run(tiny_run):
     # scales up to full-size steps (measured: text_pool.blocks.0.k.bias apart by ~lr).
     from safetensors.torch import load_file
 
-    ref_w = load_file(str(root / "run" / "checkpoints" / "step_0000006" / "weights.safetensors"))
+    ref_w = load_file(str(whole / "checkpoints" / "step_0000006" / "weights.safetensors"))
     got_w = load_file(str(out / "checkpoints" / "step_0000006" / "weights.safetensors"))
     assert ref_w.keys() == got_w.keys()
     for k in ref_w:
@@ -93,7 +97,7 @@ def test_resume_after_kill_matches_the_uninterrupted_run(tiny_run):
         if k.endswith("qkv.bias"):  # fused [q, k, v]: drop the key third
             w = a.shape[0] // 3
             a, b = torch.cat([a[:w], a[2 * w:]]), torch.cat([b[:w], b[2 * w:]])
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7, msg=k)
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7, msg=lambda m, k=k: f"{k}: {m}")
 
 
 def test_output_directory_holding_another_run_is_refused(tiny_run):

@@ -173,8 +173,17 @@ def train(
     log_path: str | Path | None = None,
     tokenizer: WordTokenizer | None = None,
 ) -> tuple[torch.nn.Module, dict]:
-    """Train ``s.model`` from random init on ``corpus``. Returns (model, summary)."""
+    """Train ``s.model`` from random init on ``corpus``. Returns (model, summary). Runs on
+    ``s.threads`` torch threads and gives the caller its own thread count back."""
+    previous = torch.get_num_threads()
     torch.set_num_threads(s.threads)
+    try:
+        return _train(corpus, s, log_path, tokenizer)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch.nn.Module, dict]:
     torch.manual_seed(s.seed)
     tokenizer = tokenizer or WordTokenizer.load()
     model = create_embedded(s.model, pretrained="none")
