@@ -11,6 +11,7 @@ Labels come from the dataset's privileged state (``envs.state``): the primary ca
 the wrist camera, which moves with the gripper, regresses xy relative to the gripper.
 
     python -m analysis.localise runs/<run> [--fusions otter,dfp] [--cameras primary,wrist] [--steps 800]
+                                [--set policy.pos_scale=0.25 ...]
 
 writes <run>/localise/localise.csv and .json and prints the table.
 """
@@ -47,6 +48,7 @@ class RunData:
 def open_run(run_dir: str | Path) -> RunData:
     """The run's config, dataset (with privileged state) and feature cache, or a LocaliseError naming
     the stage to run."""
+    from otter_exp.config import fill_defaults
     from otter_exp.data.cache import META, CacheError, open_cache
     from otter_exp.data.dataset import STATE_KEY, DatasetError, DemoDataset
 
@@ -54,7 +56,7 @@ def open_run(run_dir: str | Path) -> RunData:
     cfg_file, products_file = run_dir / "config.yaml", run_dir / "products.json"
     if not cfg_file.is_file():
         raise LocaliseError(f"{run_dir} is not a run directory (no config.yaml)")
-    cfg = OmegaConf.load(cfg_file)
+    cfg = fill_defaults(OmegaConf.load(cfg_file))
     try:
         products = json.loads(products_file.read_text()) if products_file.is_file() else {}
     except json.JSONDecodeError as e:
@@ -208,14 +210,23 @@ def _grid(n: int) -> tuple[int, int]:
     return side, side
 
 
-def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, **kw) -> pd.DataFrame:
+def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overrides=(), **kw) -> pd.DataFrame:
+    """One probe per (fusion, camera). ``overrides`` (``policy.pos_scale=0.25`` ...) change the fresh
+    perception modules the probe builds (not the run), to measure a setting before training with it."""
     data = open_run(run_dir)
+    if overrides:
+        try:
+            data.cfg = OmegaConf.merge(data.cfg, OmegaConf.from_dotlist(list(overrides)))
+        except Exception as e:  # a malformed or unknown key: name it, with the fix
+            raise LocaliseError(f"--set {' '.join(overrides)}: {e}") from None
     cameras = list(cameras or sorted(data.cache.patches))
     for f in fusions:
         if f not in ("otter", "dfp", "xattn"):
             raise LocaliseError(f"fusion {f!r}: the probe supports otter, dfp and xattn")
     rows = [probe_one(data, f, c, **kw) for f in fusions for c in cameras]
-    return pd.DataFrame(rows)
+    df = pd.DataFrame(rows)
+    df.insert(2, "overrides", " ".join(overrides))
+    return df
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -228,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-size", type=int, default=128)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override for the probe's fresh perception modules (repeatable), e.g. "
+                        "policy.pos_scale=0.25")
     p.add_argument("--out", default=None, help="output folder (default: <run>/localise)")
     a = p.parse_args(argv)
     previous = torch.get_num_threads()  # restored: an in-process caller (tests, notebooks) keeps its own
@@ -235,16 +249,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         df = localise(a.run, fusions=[f for f in a.fusions.split(",") if f],
                       cameras=[c for c in a.cameras.split(",") if c] if a.cameras else None,
-                      train_episodes=a.train_episodes, steps=a.steps, batch_size=a.batch_size, seed=a.seed)
+                      overrides=a.overrides, train_episodes=a.train_episodes, steps=a.steps,
+                      batch_size=a.batch_size, seed=a.seed)
     except LocaliseError as e:
         raise SystemExit(f"localise: {e}") from None
     finally:
         torch.set_num_threads(previous)
     out = Path(a.out) if a.out else Path(a.run) / "localise"
     out.mkdir(parents=True, exist_ok=True)
-    df.to_csv(out / "localise.csv", index=False)
-    (out / "localise.json").write_text(json.dumps(df.to_dict(orient="records"), indent=1))
-    cols = ["fusion", "camera"] + [f"{t}{s}" for t in TARGETS for s in ("_cm", "_mean_guess_cm")]
+    stem = "localise" if not a.overrides else "localise-" + "-".join(o.replace("=", "_") for o in a.overrides)
+    df.to_csv(out / f"{stem}.csv", index=False)  # each override set keeps its own file
+    (out / f"{stem}.json").write_text(json.dumps(df.to_dict(orient="records"), indent=1))
+    cols = ["fusion", "camera", "overrides"] + [f"{t}{s}" for t in TARGETS for s in ("_cm", "_mean_guess_cm")]
     print(df[cols + ["seconds"]].to_string(index=False))
     r = df.iloc[0]
     print(f"(new layouts: {int(r['object_frames'])} approach frames for the object, "

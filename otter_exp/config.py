@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf, open_dict
 
 
 class Choice(str, Enum):
@@ -118,6 +118,8 @@ class PolicyConfig:
     text_pool_width: int = 32  # per readout: 4 x 32 = 128
     proprio_width: int = 64
     pos_embed: PosEmbed = PosEmbed["2d"]  # sin-cos patch embedding in Eq. 4
+    pos_base: float = 10000.0  # slowest sin-cos frequency 1/pos_base rad per patch (MAE's table)
+    pos_scale: float = 1.0  # multiplies the table (row norm sqrt(D/2) against unit-norm patches)
     tau_init: float = 0.07  # initial temperature; parametrised as logit scale, clipped at 100
     # execution
     exec_horizon: int = 8  # receding horizon: actions executed per inference (with ensembling)
@@ -295,6 +297,23 @@ def register_configs() -> None:
     cs.store(name="otter_schema", node=OtterConfig)
     for group, schema in GROUPS.items():
         cs.store(group=f"schema/{group}", name="base", node=schema)
+
+
+def fill_defaults(cfg: Any) -> Any:
+    """A saved run config with the schema defaults of keys added since it was written (in place).
+
+    Why: a run trained before a new option existed (say ``policy.pos_scale``) must still load; its
+    config.yaml has no such key, and the default is what that run computed with."""
+    for group, schema in GROUPS.items():
+        node = cfg.get(group)
+        if node is None:
+            continue
+        defaults = OmegaConf.to_container(OmegaConf.structured(schema), enum_to_str=True)
+        with open_dict(node):
+            for key, value in defaults.items():
+                if key not in node and value != "???":
+                    node[key] = value
+    return cfg
 
 
 def validate(cfg: Any) -> None:

@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from otter_exp.config import fill_defaults
 from otter_exp.training.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from otter_exp.training.device import resolve_device
 
@@ -41,7 +42,7 @@ def load_policy(run_dir: str | Path, device: str = "auto", final_only: bool = Tr
     cfg_file = run_dir / "config.yaml"
     if not cfg_file.is_file():
         raise FileNotFoundError(f"{run_dir} holds no config.yaml: not a run directory")
-    cfg = OmegaConf.load(cfg_file)
+    cfg = fill_defaults(OmegaConf.load(cfg_file))
     ckpt = latest_checkpoint(run_dir / "checkpoints")
     if ckpt is None:
         raise CheckpointError(f"{run_dir} has no checkpoint: train it first")

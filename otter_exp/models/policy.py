@@ -136,20 +136,21 @@ class OtterPolicy(ClosedLoop, nn.Module):
                 d, width, p.pool_readouts, p.pool_heads, p.pool_blocks, p.pool_mlp, p.dropout
             )
 
+        pe_args = (p.pos_embed, p.pos_base, p.pos_scale)  # Eq. 4's PE (and DFP's)
         if self.oracle:  # no images: neither extraction nor camera pooling
             self.extract = None
         elif self.fusion == "otter":
             self.extract = nn.ModuleDict(
-                {c: TextAwareExtraction(d, self.grid, p.tau_init, p.pos_embed) for c in cameras}
+                {c: TextAwareExtraction(d, self.grid, p.tau_init, *pe_args) for c in cameras}
             )
         elif self.fusion == "xattn":
             self.extract = nn.ModuleDict(
-                {c: CrossAttentionFusion(d, self.grid, p.pool_heads, p.pos_embed) for c in cameras}
+                {c: CrossAttentionFusion(d, self.grid, p.pool_heads, *pe_args) for c in cameras}
             )
         else:
             self.extract = None
         if self.fusion == "dfp" and not self.oracle:
-            self.register_buffer("patch_pos", sincos_pos_embed(d, self.grid, p.pos_embed), persistent=False)
+            self.register_buffer("patch_pos", sincos_pos_embed(d, self.grid, *pe_args), persistent=False)
         pools = {} if self.oracle else {c: pooler(p.vision_pool_width) for c in cameras}
         self.vision_pool = nn.ModuleDict(pools)
         self.state_embed = None

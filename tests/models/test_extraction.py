@@ -68,6 +68,35 @@ def test_position_embeddings():
         TextAwareExtraction(16, (3, 4))(torch.randn(1, 2, 16), torch.randn(1, 9, 16))
 
 
+def test_position_embedding_base_and_scale():
+    """pos_scale multiplies the table; a smaller pos_base spreads its frequencies over the grid."""
+    pe = sincos_pos_embed(32, (4, 4))
+    assert torch.allclose(pe.norm(dim=1), torch.full((16,), 4.0))  # rows have norm sqrt(dim / 2)
+    assert torch.allclose(sincos_pos_embed(32, (4, 4), scale=0.25), 0.25 * pe)
+    # The slowest row frequency is 1/base rad per patch: with base 10 the last column pair still
+    # turns by 0.3 rad across a 4-patch row, with MAE's 10000 by only 3e-4 (and a bit).
+    slow = sincos_pos_embed(32, (4, 4), base=10.0)
+    assert not torch.allclose(slow, pe)
+    assert (slow[12, 7] - slow[0, 7]).abs() > 100 * (pe[12, 7] - pe[0, 7]).abs()
+    ext = TextAwareExtraction(32, (4, 4), pos_base=10.0, pos_scale=0.5)
+    assert torch.allclose(ext.pos_embed, 0.5 * slow)
+    with pytest.raises(ValueError, match="pos_base"):
+        sincos_pos_embed(32, (4, 4), base=1.0)
+    with pytest.raises(ValueError, match="pos_scale"):
+        TextAwareExtraction(32, (4, 4), pos_scale=0.0)
+
+
+def test_saved_configs_get_new_keys_defaults():
+    from omegaconf import OmegaConf
+
+    from otter_exp.config import fill_defaults
+
+    old = OmegaConf.create({"policy": {"name": "old", "pos_embed": "2d"}, "seed": 3})
+    cfg = fill_defaults(old)
+    assert cfg.policy.pos_scale == 1.0 and cfg.policy.pos_base == 10000.0
+    assert cfg.policy.name == "old" and cfg.seed == 3  # what the run saved is kept
+
+
 def test_xattn_fusion_is_learned_and_shaped_like_eq4():
     fusion = CrossAttentionFusion(16, (2, 2), heads=2)
     out = fusion(torch.randn(3, 5, 16), torch.randn(3, 4, 16))
