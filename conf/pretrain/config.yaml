@@ -20,6 +20,7 @@ train:
   threads: 1  # one thread: with the 2 cores shared, 2 OpenMP threads ran 5x slower
   seed: 0
   log_every: 20
+  init: none  # none | shipped | a safetensors path: fine-tune an encoder instead of training from scratch
   min_lr_ratio: 0.02
   grad_clip: 1.0
   warmup_steps: 50

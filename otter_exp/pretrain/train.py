@@ -56,6 +56,7 @@ class TrainSettings:
     threads: int = 2
     seed: int = 0
     log_every: int = 20
+    init: str = "none"  # none (random init) | shipped | a safetensors path: fine-tune from those weights
 
 
 def progress(step: int, minutes: float, s: TrainSettings) -> float:
@@ -173,7 +174,7 @@ def train(
     log_path: str | Path | None = None,
     tokenizer: WordTokenizer | None = None,
 ) -> tuple[torch.nn.Module, dict]:
-    """Train ``s.model`` from random init on ``corpus``. Returns (model, summary). Runs on
+    """Train ``s.model`` from ``s.init`` (random init by default) on ``corpus``. Returns (model, summary). Runs on
     ``s.threads`` torch threads and gives the caller its own thread count back."""
     previous = torch.get_num_threads()
     torch.set_num_threads(s.threads)
@@ -186,7 +187,7 @@ def train(
 def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch.nn.Module, dict]:
     torch.manual_seed(s.seed)
     tokenizer = tokenizer or WordTokenizer.load()
-    model = create_embedded(s.model, pretrained="none")
+    model = create_embedded(s.model, pretrained=s.init).float()  # shipped weights are fp16
     size = model.visual.image_size[0]
     if corpus.image_size != size:
         raise ValueError(f"corpus images are {corpus.image_size} px but {s.model} takes {size} px")
