@@ -34,7 +34,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from otter_exp.config import validate
-from otter_exp.rundir import atomic_write_text, prepare_run_dir, stable_hash
+from otter_exp.rundir import atomic_write_text, prepare_run_dir, resolve_run_dir, stable_hash
 from otter_exp.training import distributed as D
 from otter_exp.training.csvlog import interactive
 from otter_exp.training.device import resolve_device
@@ -91,6 +91,22 @@ class Products:
 def _status(run_dir: Path, write: bool, state: str, **kw) -> None:
     if write:
         atomic_write_text(run_dir / STATUS, json.dumps({"state": state, "time": time.time(), **kw}, indent=1))
+
+
+def _failed_status(run_dir: Path, write: bool, stage: str, e: BaseException) -> None:
+    """status "failed" with the reason; never raises, so that the first error is the one reported
+    (on a full disk even status.json may not be writable: then a short record is written in place)."""
+    error = f"{type(e).__name__}: {e}"
+    try:
+        _status(run_dir, write, "failed", stage=stage, error=error, traceback=traceback.format_exc(limit=8))
+    except OSError:
+        try:
+            with open(run_dir / STATUS, "r+") as f:  # the blocks of the "running" record are reused
+                f.truncate(0)
+                f.write(json.dumps({"state": "failed", "time": time.time(), "stage": stage,
+                                    "error": error[:1000]}))
+        except OSError as e2:
+            _log(f"run: could not record status failed in {run_dir / STATUS}: {e2}")
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -412,9 +428,25 @@ def run(cfg: DictConfig, *, on_step=None, make_env=None) -> float | None:
     dist = D.init_distributed(str(cfg.device))
     _QUIET = not dist.is_main
     try:
-        return _run(cfg, dist, on_step=on_step, make_env=make_env)
+        with _run_lock(cfg, dist):
+            return _run(cfg, dist, on_step=on_step, make_env=make_env)
     finally:
         D.shutdown(dist)
+
+
+@contextlib.contextmanager
+def _run_lock(cfg: DictConfig, dist: D.DistInfo):
+    """Rank 0 holds the run directory's lock for the whole call; a second process on it is refused,
+    naming the holder, before it writes anything (its status included)."""
+    if not dist.is_main:
+        yield
+        return
+    from otter_exp.locks import run_lock
+
+    run_dir = resolve_run_dir(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with run_lock(run_dir, log=_log):
+        yield
 
 
 class _StageClock:
@@ -483,8 +515,7 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
         _log(str(e))
         raise
     except BaseException as e:
-        _status(run_dir, main, "failed", stage=cfg.stage, error=f"{type(e).__name__}: {e}",
-                traceback=traceback.format_exc(limit=8))
+        _failed_status(run_dir, main, cfg.stage, e)
         raise
 
 

@@ -2,8 +2,9 @@
 
 A run directory is ``<out_root>/<encoder>-<policy>-<ablation>-<data>-s<seed>-<hash>``, where the hash
 covers the resolved config minus the keys that do not change what is computed (the stage, paths,
-devices). Two different jobs started in the same second therefore never share a directory, and every
-rank of one DDP job computes the same one. A directory that already holds a different run is refused.
+devices, the evaluation's settings: ``eval`` and which suites ``tasks`` evaluates). Two different
+jobs started in the same second therefore never share a directory, and every rank of one DDP job
+computes the same one. A directory that already holds a different run is refused.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+
+from otter_exp.locks import RUN_LOCK
 
 # Keys that select what to do or where, not what is computed.
 VOLATILE_KEYS = ("stage", "device", "out_root", "out_dir", "data_root", "precision")
@@ -32,13 +35,22 @@ def stable_hash(obj: Any, n: int = 10) -> str:
     return hashlib.sha256(blob).hexdigest()[:n]
 
 
+# tasks.* keys that choose what is evaluated, not what is trained: the training data is data.*
+# (its mixture of suites), and tasks.max_steps, the demos' default time limit, stays in the identity.
+# Why: a typo in an evaluation suite must not turn the corrected command into "a different run".
+EVAL_TASK_KEYS = ("name", "train_suites", "unseen_suites", "distractors", "control_hz")
+
+
 def identity(cfg: DictConfig) -> dict:
-    """The part of the config that defines a run (everything but VOLATILE_KEYS and eval)."""
-    d = OmegaConf.to_container(cfg, resolve=True)
-    for k in VOLATILE_KEYS:
-        d.pop(k, None)
-    # Evaluation settings may change between calls without changing the trained run.
-    d.pop("eval", None)
+    """The part of the config that defines a run (everything but VOLATILE_KEYS and the evaluation's
+    settings: ``eval`` and the EVAL_TASK_KEYS of ``tasks``)."""
+    return _strip(OmegaConf.to_container(cfg, resolve=True))
+
+
+def _strip(d: dict) -> dict:
+    d = {k: v for k, v in d.items() if k not in VOLATILE_KEYS and k != "eval"}
+    if isinstance(d.get("tasks"), dict):
+        d["tasks"] = {k: v for k, v in d["tasks"].items() if k not in EVAL_TASK_KEYS}
     return d
 
 
@@ -48,7 +60,26 @@ def run_name(cfg: DictConfig) -> str:
 
 
 def resolve_run_dir(cfg: DictConfig) -> Path:
-    return Path(cfg.out_dir) if cfg.out_dir else Path(cfg.out_root) / run_name(cfg)
+    """``out_dir``, else ``<out_root>/<run name>``; a run made before the evaluation's settings left the
+    identity (its name hashes them) is found by its identity and reused."""
+    if cfg.out_dir:
+        return Path(cfg.out_dir)
+    path = Path(cfg.out_root) / run_name(cfg)
+    if not path.exists():
+        ident = identity(cfg)
+        prefix = path.name.rsplit("-", 1)[0]
+        for old in sorted(Path(cfg.out_root).glob(f"{prefix}-*")):
+            if _stored_identity(old) == ident:
+                return old
+    return path
+
+
+def _stored_identity(run_dir: Path) -> dict | None:
+    """The identity recorded in ``run_dir/run.json`` under today's rule (None if unreadable)."""
+    try:
+        return _strip(json.loads((run_dir / IDENTITY_FILE).read_text()).get("identity", {}))
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def prepare_run_dir(cfg: DictConfig, write: bool = True) -> Path:
@@ -62,13 +93,14 @@ def prepare_run_dir(cfg: DictConfig, write: bool = True) -> Path:
     id_file = run_dir / IDENTITY_FILE
     if id_file.exists():
         old = json.loads(id_file.read_text())
-        if old.get("hash") != ident_hash:
-            diff = _diff_keys(old.get("identity", {}), ident)
+        stored = _stored_identity(run_dir) or {}
+        if old.get("hash") != ident_hash and stable_hash(stored, 40) != ident_hash:
+            diff = _diff_keys(stored, ident)
             raise RunDirError(
                 f"{run_dir} holds a different run (differing keys: {', '.join(diff) or 'unknown'}); "
                 "choose another out_dir or remove it"
             )
-    elif run_dir.exists() and any(run_dir.iterdir()) and write:
+    elif run_dir.exists() and any(p.name != RUN_LOCK for p in run_dir.iterdir()) and write:
         raise RunDirError(f"{run_dir} is not empty and holds no {IDENTITY_FILE}: not an otter-exp run")
     if write:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -91,5 +123,9 @@ def atomic_write_text(path: Path, text: str) -> None:
     """Write then rename, so a crash never leaves a half-written file under the final name."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # e.g. a full disk: no half-written temp file left behind
+        raise

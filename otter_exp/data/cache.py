@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,8 @@ from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
 from otter_exp.data.augment import Augment, AugmentParams
+from otter_exp.diskspace import DiskFullError, disk_full, ensure_free, is_disk_full, preallocate
+from otter_exp.locks import product_lock
 from otter_exp.rundir import atomic_write_text, stable_hash
 
 FORMAT_VERSION = 1
@@ -152,13 +155,36 @@ def build_cache(
     progress: bool = True,
     log=print,
 ) -> FeatureCache:
-    """Return the cache for (encoder, dataset, augmentation, views), encoding only what is missing."""
+    """Return the cache for (encoder, dataset, augmentation, views), encoding only what is missing.
+
+    A complete cache is opened without a lock (a read-only ``data_root`` works); a build holds the
+    cache's lock, so a second process building the same cache waits, then reuses it."""
     fields = key_fields(encoder, dataset, views=views, augment=augment, readout=readout)
     path = cache_dir(root, encoder_name, fields)
-    if (path / META).is_file():
-        cache = open_cache(path, fields)
-        log(f"feature cache: reusing {path} ({cache.nbytes / 2**20:.1f} MiB)")
-        return cache
+    if not (path / META).is_file():
+        with product_lock(path, log=log):
+            if not (path / META).is_file():  # not built by the process we waited for
+                try:
+                    return _build(encoder, dataset, path, fields, views=views, augment=augment,
+                                  device=device, progress=progress, log=log)
+                except OSError as e:
+                    if not is_disk_full(e):
+                        raise
+                    shutil.rmtree(path, ignore_errors=True)  # its preallocated files fill the disk
+                    if isinstance(e, DiskFullError):
+                        raise
+                    raise disk_full(path.parent, "the feature cache", _FULL_FIX) from e
+    cache = open_cache(path, fields)
+    log(f"feature cache: reusing {path} ({cache.nbytes / 2**20:.1f} MiB)")
+    return cache
+
+
+_FULL_FIX = "free space there or point data_root at a larger disk; the partial cache was removed"
+
+
+def _build(encoder, dataset, path: Path, fields: dict[str, Any], *, views: int,
+           augment: AugmentParams | None, device, progress: bool, log) -> FeatureCache:
+    """Encode what ``path`` (holding this cache's lock) still lacks, then mark it complete."""
     path.mkdir(parents=True, exist_ok=True)
     n, cams = len(dataset), sorted(dataset.cameras)
     aug = Augment(augment) if augment is not None else None
@@ -178,8 +204,15 @@ def build_cache(
             a = np.load(f, mmap_mode="r+")
             if a.shape != shape:
                 raise CacheError(f"{f} has shape {a.shape}, expected {shape}; remove {path}")
-            return a
-        return np.lib.format.open_memmap(f, mode="w+", dtype=np.float16, shape=shape)
+        else:
+            a = np.lib.format.open_memmap(f, mode="w+", dtype=np.float16, shape=shape)
+        preallocate(f, "the feature cache", _FULL_FIX)  # a full disk: an error now, not SIGBUS later
+        return a
+
+    def _check_space(shapes: list[tuple[int, ...]]) -> None:
+        need = sum(2 * int(np.prod(sh)) for sh in shapes)  # fp16
+        have = sum(f.stat().st_blocks * 512 for f in path.glob("*.npy")) if done > 0 else 0
+        ensure_free(path, need - have, f"the feature cache ({len(shapes)} arrays)", _FULL_FIX)
 
     was_training = getattr(encoder, "training", False)
     if hasattr(encoder, "eval"):
@@ -197,6 +230,8 @@ def build_cache(
                     p = feats["patches"].float().cpu().numpy().astype(np.float16)  # (b, P, D)
                     c = feats["cls"].float().cpu().numpy().astype(np.float16)  # (b, D)
                     if not arrays:
+                        _check_space([s for cm in cams for s in ((n, views, *p.shape[1:]),
+                                                                  (n, views, c.shape[-1]))])
                         for cm in cams:
                             arrays[f"patches_{cm}"] = _open(f"patches_{cm}", (n, views, *p.shape[1:]))
                             arrays[f"cls_{cm}"] = _open(f"cls_{cm}", (n, views, c.shape[-1]))

@@ -19,8 +19,6 @@ CLI::
 from __future__ import annotations
 
 import argparse
-import contextlib
-import fcntl
 import hashlib
 import json
 import logging
@@ -46,9 +44,11 @@ from otter_exp.data.dataset import (
     DemoDataset,
 )
 from otter_exp.data.mixtures import SuiteCount, as_records, cfg_get, check_mixture, mixture_tasks
+from otter_exp.diskspace import disk_full, is_disk_full
 from otter_exp.envs import catalog
 from otter_exp.envs.catalog import DEFAULT_SPLIT
 from otter_exp.envs.tasks import get_suite
+from otter_exp.locks import product_lock
 
 log = logging.getLogger(__name__)
 
@@ -446,6 +446,13 @@ def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: in
                 writer.add_episode(ep)
             report.seconds = time.perf_counter() - t0
             ds = writer.finalize(extra={"collection": {**report.as_dict(), "workers": workers}})
+    except OSError as e:
+        if not is_disk_full(e):
+            raise
+        # The writer removed its staging folder on the way out; this is the first error, reworded.
+        raise disk_full(Path(out).parent, f"dataset {Path(out).name} ({report.episodes} episodes kept)",
+                        "free space there or point data_root at a larger disk; the partial dataset "
+                        "was removed") from e
     finally:
         bar.close()
     r = report.as_dict()
@@ -455,35 +462,40 @@ def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: in
     return ds
 
 
-@contextlib.contextmanager
-def _file_lock(path: Path) -> Iterator[None]:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+def _reuse(path: Path, fields: Mapping[str, Any], quiet: bool) -> DemoDataset | None:
+    """The complete dataset at ``path`` if its manifest matches ``fields``, else None."""
+    try:
+        ds = DemoDataset.open(path, expect=fields)
+    except DatasetError as e:
+        if not quiet:
+            log.warning("rebuilding %s: %s", path, e)
+        return None
+    log.info("reusing dataset %s (%d episodes)", path, ds.n_episodes)
+    return ds
 
 
 def ensure_at(path: str | Path, data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int,
               progress: bool = True, force_progress: bool = False, force: bool = False,
               env_factory: EnvFactory | None = None, workers: int = 1) -> DemoDataset:
     """The dataset at ``path`` for this config: reused if complete with a matching manifest, else
-    (re)collected there. A stale or mismatching directory is rebuilt, never used."""
+    (re)collected there. A stale or mismatching directory is rebuilt, never used.
+
+    A complete dataset is reused without a lock (a read-only ``data_root`` works); a collection holds
+    the dataset's lock, so that a second run of a sweep waits for it instead of collecting twice."""
     fields = key_fields(data_cfg, image_size, cameras, max_steps)
     path = Path(path)
-    with _file_lock(path.parent / f".{path.name}.lock"):
+    if path.exists() and not force:
+        ds = _reuse(path, fields, quiet=True)
+        if ds is not None:
+            return ds
+    with product_lock(path, log=log.info):
         # Staging dirs of this path are dead: whoever wrote them held this lock and lost it.
         for stale in path.parent.glob(f"{STAGING_PREFIX}{path.name}-*"):
             shutil.rmtree(stale, ignore_errors=True)
         if path.exists() and not force:
-            try:
-                ds = DemoDataset.open(path, expect=fields)
-                log.info("reusing dataset %s (%d episodes)", path, ds.n_episodes)
+            ds = _reuse(path, fields, quiet=False)  # perhaps collected by the process we waited for
+            if ds is not None:
                 return ds
-            except DatasetError as e:
-                log.warning("rebuilding %s: %s", path, e)
         return collect(data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps, out=path,
                        progress=progress, force_progress=force_progress, env_factory=env_factory,
                        workers=workers)

@@ -321,10 +321,14 @@ class DatasetWriter:
             self._hash[STATE_KEY] = hashlib.blake2b(digest_size=16)
 
     def abort(self) -> None:
-        """Close files and remove the staging directory. Safe to call twice."""
+        """Close files and remove the staging directory. Safe to call twice, and never raises: on a
+        full disk closing a file fails its flush again, which must not hide the first error."""
         for f in self._files.values():
             if not f.closed:
-                f.close()
+                try:
+                    f.close()
+                except OSError:
+                    pass  # the descriptor is closed all the same
         shutil.rmtree(self.staging, ignore_errors=True)
         self._done = True
 

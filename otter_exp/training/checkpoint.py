@@ -15,6 +15,7 @@ import json
 import os
 import random
 import shutil
+import socket
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from otter_exp.locks import is_own_or_dead
 from otter_exp.rundir import atomic_write_text
 
 LATEST = "latest.json"
@@ -155,7 +157,7 @@ def save_checkpoint(
     root = Path(ckpt_root)
     root.mkdir(parents=True, exist_ok=True)
     name = f"step_{step:07d}"
-    tmp = root / f".tmp-{name}-{os.getpid()}"
+    tmp = root / f".tmp-{name}-{socket.gethostname()}-{os.getpid()}"  # whose it is: see _prune
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     policy_meta = policy_state_to_files(policy.checkpoint_state(), tmp)
@@ -194,8 +196,16 @@ def _prune(root: Path, keep: int) -> None:
     for p in periodic[:-keep] if keep > 0 else periodic:
         if p.name != latest:
             shutil.rmtree(p, ignore_errors=True)
-    for p in root.glob(".tmp-*"):  # leftovers of a crash mid-save
-        shutil.rmtree(p, ignore_errors=True)
+    for p in root.glob(".tmp-*"):  # own leftovers, or a crashed writer's; never a live process's
+        if _tmp_removable(p.name):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _tmp_removable(name: str) -> bool:
+    """``.tmp-<step>-<host>-<pid>``: this process's, or one whose writer ran here and is gone."""
+    head, _, pid = name.rpartition("-")
+    host = socket.gethostname()
+    return pid.isdigit() and head.endswith(f"-{host}") and is_own_or_dead(int(pid), host)
 
 
 def latest_checkpoint(ckpt_root: str | Path) -> Path | None:
