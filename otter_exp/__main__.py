@@ -33,10 +33,15 @@ def set_torch_threads() -> int:
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
+    from otter_exp.locks import LockHeld
     from otter_exp.pipeline import run
+    from otter_exp.validate import ConfigError
 
     set_torch_threads()
-    return run(cfg)
+    try:
+        return run(cfg)
+    except (ConfigError, LockHeld) as e:  # the message says it all: no traceback
+        raise SystemExit(f"error: {e}") from None
 
 
 if __name__ == "__main__":

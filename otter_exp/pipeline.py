@@ -38,10 +38,10 @@ from otter_exp.rundir import atomic_write_text, prepare_run_dir, resolve_run_dir
 from otter_exp.training import distributed as D
 from otter_exp.training.csvlog import interactive
 from otter_exp.training.device import resolve_device
+from otter_exp.validate import check_run
 
 PRODUCTS = "products.json"
 STATUS = "status.json"
-RESULTS = "results.json"
 ORDER = ("collect", "cache", "train", "eval")
 
 
@@ -336,8 +336,12 @@ def _make_env_factory(cfg: DictConfig):
 
 
 def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.device, make_env=None):
+    """Evaluate the final checkpoint into the evaluation's own folder (``evaluation.results``), reusing
+    it when this evaluation (same weights, eval and tasks settings, seed, precision) already finished.
+    -> (episodes, summary, key)."""
     from otter_exp.envs.tasks import get_suite
-    from otter_exp.evaluation.evaluator import EVAL_DIR, SUMMARY, evaluate, plan_episodes
+    from otter_exp.evaluation import results as R
+    from otter_exp.evaluation.evaluator import EvalPreempted, evaluate, plan_episodes
     from otter_exp.training.checkpoint import latest_checkpoint, load_checkpoint
     from otter_exp.training.trainer import CKPT_DIR
 
@@ -353,26 +357,32 @@ def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.dev
     if cfg.precision != "fp32":  # in the key only when set: float32 evaluations keep their keys
         policy.set_inference_dtype(cfg.precision)
         key["precision"] = cfg.precision
-    summary_file = run_dir / EVAL_DIR / SUMMARY
-    if products.get("eval").get("key") == stable_hash(key) and summary_file.is_file():
+    R.adopt_legacy(run_dir, log=_log)
+    out = R.eval_dir(run_dir, key)
+    if (out / R.SUMMARY).is_file():
         import pandas as pd
 
-        _log(f"eval: reusing {summary_file}")
-        episodes = pd.read_csv(run_dir / EVAL_DIR / "episodes.csv", keep_default_na=False)
-        return episodes, pd.read_csv(summary_file)
+        _log(f"eval: reusing {out}")
+        episodes = pd.read_csv(out / R.EPISODES, keep_default_na=False)
+        return episodes, pd.read_csv(out / R.SUMMARY), key
     splits = {"train": [(s, len(get_suite(s))) for s in cfg.tasks.train_suites],
               "unseen": [(s, len(get_suite(s))) for s in cfg.tasks.unseen_suites]}
     plan = plan_episodes({k: v for k, v in splits.items() if v}, episodes_per_task=int(e.episodes_per_task),
                          seed=int(cfg.seed), videos_per_task=int(e.videos_per_task))
     t0 = time.perf_counter()
-    episodes, summary = evaluate(
-        policy, plan, make_env=make_env or _make_env_factory(cfg), out_dir=run_dir, eval_key=key,
-        num_envs=int(e.num_envs), cameras=sorted(cfg.data.cameras), max_steps=int(cfg.tasks.max_steps),
-        device=device, video_format=e.video_format, fps=float(cfg.tasks.control_hz),
-        show_progress=interactive(), log=_log, groups=int(e.groups))
-    products.set("eval", {"key": stable_hash(key), "episodes": len(episodes),
+    R.record(run_dir, key, "running")
+    try:
+        episodes, summary = evaluate(
+            policy, plan, make_env=make_env or _make_env_factory(cfg), out_dir=out, eval_key=key,
+            num_envs=int(e.num_envs), cameras=sorted(cfg.data.cameras), max_steps=int(cfg.tasks.max_steps),
+            device=device, video_format=e.video_format, fps=float(cfg.tasks.control_hz),
+            show_progress=interactive(), log=_log, groups=int(e.groups))
+    except EvalPreempted as err:
+        R.record(run_dir, key, "preempted", episodes=err.episodes)
+        raise
+    products.set("eval", {"key": stable_hash(key), "dir": str(out), "episodes": len(episodes),
                           "seconds": round(time.perf_counter() - t0, 1)})
-    return episodes, summary
+    return episodes, summary, key
 
 
 def print_summary(cfg: DictConfig) -> None:
@@ -421,6 +431,7 @@ def run(cfg: DictConfig, *, on_step=None, make_env=None) -> float | None:
     """
     validate(cfg)
     check_oracle(cfg)
+    check_run(cfg)  # suites, cameras, counts, the encoder's weights: before any stage runs
     if cfg.stage == "summary":
         print_summary(cfg)
         return None
@@ -505,8 +516,8 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
             if encoder is None:
                 encoder = _encoder(cfg, device)
             policy = build_policy(cfg, encoder)
-            episodes, summary = stage_eval(cfg, policy, run_dir, products, device, make_env=make_env)
-        result = _results(cfg, encoder, policy, summary, run_dir, products)
+            episodes, summary, key = stage_eval(cfg, policy, run_dir, products, device, make_env=make_env)
+        result = _results(cfg, encoder, policy, summary, run_dir, key, products)
         _log("stage seconds: " + ", ".join(f"{k} {v:.0f}" for k, v in clock.seconds.items()))
         _status(run_dir, main, "done", stage=cfg.stage, seconds=clock.seconds)
         return result
@@ -519,7 +530,9 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
         raise
 
 
-def _results(cfg, encoder, policy, summary, run_dir: Path, products: Products) -> float | None:
+def _results(cfg, encoder, policy, summary, run_dir: Path, key: dict, products: Products) -> float | None:
+    """results.json in the evaluation's folder, which then becomes the run's latest evaluation."""
+    from otter_exp.evaluation import results as R
     from otter_exp.evaluation.metrics import REASONS, format_table, reason_column
 
     split = summary[summary["level"] == "split"].set_index("split")
@@ -536,7 +549,9 @@ def _results(cfg, encoder, policy, summary, run_dir: Path, products: Products) -
         "grasp_xy_mean": {s: float(split.loc[s, "grasp_xy_mean"]) for s in split.index
                           if "grasp_xy_mean" in split.columns},
     }
-    atomic_write_text(run_dir / RESULTS, json.dumps(res, indent=1))
-    _log(f"\nresults ({run_dir}):\n" + format_table(summary))
+    out = R.eval_dir(run_dir, key)
+    atomic_write_text(out / R.RESULTS, json.dumps(res, indent=1))
+    R.record(run_dir, key, "done")
+    _log(f"\nresults ({out}):\n" + format_table(summary))
     sys.stdout.flush()
     return res["success"].get("train")

@@ -2,9 +2,10 @@
 
 Layout seeds are derived from (run seed, suite, task, episode) with a tag that keeps them apart from
 the demo seeds, so evaluation scenes are never training scenes. Finished waves are appended to
-``eval/episodes.partial.csv`` (tagged with the evaluation key: checkpoint and eval config), so a
-crashed evaluation resumes with the episodes it still lacks; ``eval/episodes.csv`` and
-``eval/summary.csv`` are written atomically once every episode is in.
+``episodes.partial.csv`` (tagged with the evaluation key: checkpoint and eval config), so a crashed
+or preempted evaluation resumes with the episodes it still lacks; ``episodes.csv`` and
+``summary.csv`` are written atomically once every episode is in, all in the evaluation's own folder
+(``evaluation.results``: ``eval/<name>-<key>/`` of the run).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from otter_exp.evaluation.rollout import EpisodeSpec, PolicyShare, run_wave
 from otter_exp.evaluation.video import side_by_side, write_video
 from otter_exp.rundir import atomic_write_text
 from otter_exp.training.csvlog import progress
+from otter_exp.training.trainer import Preempted, SigtermFlag
 
 EVAL_DIR = "eval"
 EPISODES = "episodes.csv"
@@ -138,13 +140,32 @@ def evaluate(
     log=print,
     groups: int = 1,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Run ``plan``; ``make_env(suite, n)`` builds a batched env of n sub-envs -> (episodes, summary).
+    """Run ``plan``; ``make_env(suite, n)`` builds a batched env of n sub-envs -> (episodes, summary),
+    written into ``out_dir`` (the pipeline gives each evaluation its own: ``evaluation.results``).
     ``groups`` > 1 splits the ``num_envs`` envs into that many batched envs, each created, stepped and
     closed by its own worker thread, so that their physics and rendering overlap the policy's step
-    (``EnvGroups``); the episodes are the same, the policy's batches smaller."""
+    (``EnvGroups``); the episodes are the same, the policy's batches smaller. SIGTERM ends the
+    evaluation after the current wave (its episodes kept) with ``EvalPreempted``; rerun to resume."""
     if groups < 1:
         raise ValueError(f"eval.groups={groups} must be >= 1")
-    out = Path(out_dir) / EVAL_DIR
+    with SigtermFlag() as sigterm:
+        return _evaluate(policy, plan, make_env=make_env, out=Path(out_dir), eval_key=eval_key,
+                         num_envs=num_envs, cameras=cameras, max_steps=max_steps, device=device,
+                         video_format=video_format, fps=fps, show_progress=show_progress, log=log,
+                         groups=groups, sigterm=sigterm)
+
+
+class EvalPreempted(Preempted):
+    """Evaluation stopped on SIGTERM; the finished episodes are in the partial file."""
+
+    def __init__(self, done: int, total: int, path: Path):
+        RuntimeError.__init__(self, f"evaluation preempted (SIGTERM) after {done} of {total} episodes, "
+                                    f"kept in {path}; rerun the same command to resume")
+        self.step, self.path, self.episodes = None, path, done
+
+
+def _evaluate(policy, plan, *, make_env, out: Path, eval_key, num_envs, cameras, max_steps, device,
+              video_format, fps, show_progress, log, groups, sigterm) -> tuple[pd.DataFrame, pd.DataFrame]:
     out.mkdir(parents=True, exist_ok=True)
     partial = out / PARTIAL
     key_file = out / KEY_FILE
@@ -161,6 +182,7 @@ def evaluate(
     policy.eval()
     bar = progress(total=len(plan), initial=len(plan) - len(todo), desc="eval", unit="ep",
                    enabled=show_progress)
+    finished = len(plan) - len(todo)
     by_suite: dict[str, list[EpisodeSpec]] = {}
     for s in todo:
         by_suite.setdefault(s.suite, []).append(s)
@@ -185,9 +207,12 @@ def evaluate(
                     df.to_csv(f, header=header, index=False)
                     f.flush()
                 bar.update(real)
+                finished += real
                 if bar.disable:
                     log(f"eval: {suite} {min(i + n, len(specs))}/{len(specs)} episodes, "
                         f"success so far {df['success'].mean():.2f} in this wave")
+                if sigterm.set:
+                    raise EvalPreempted(finished, len(plan), partial)
         finally:
             envs.close()
     bar.close()

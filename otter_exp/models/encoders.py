@@ -505,7 +505,45 @@ def load_open_clip(model: str, pretrained: str = "openai", cache_dir: str | None
                 force_quick_gelu=bool(tag.get("quick_gelu")),
             )
     except Exception as err:
-        raise RuntimeError(NO_WEIGHTS_HELP.format(model=model, pretrained=pretrained)) from err
+        raise MissingWeightsError(NO_WEIGHTS_HELP.format(model=model, pretrained=pretrained)) from err
+
+
+class MissingWeightsError(RuntimeError):
+    """The encoder's weights cannot be had (offline, not cached, no such file)."""
+
+
+def check_weights(enc_cfg: Any) -> None:
+    """Fail now, without loading a model, if ``load_open_clip`` could not find the weights: a missing
+    file, an unknown tag, or (offline) a tag that is not in the cache. Why: a run used to collect its
+    demonstrations for minutes before failing on the encoder, behind the hub client's traceback."""
+    kind, pretrained = _get(enc_cfg, "kind", "open_clip"), _get(enc_cfg, "pretrained", "openai")
+    model, cache_dir = _get(enc_cfg, "model"), _get(enc_cfg, "cache_dir")
+    if pretrained in (None, "", "none") or (kind == "embedded" and pretrained == "shipped"):
+        return  # random init; the shipped weights are checked against their manifest when loaded
+    if kind == "embedded" or os.path.sep in str(pretrained) or os.path.isfile(pretrained):
+        if not os.path.isfile(pretrained):
+            raise MissingWeightsError(f"encoder.pretrained={pretrained!r}: no such file")
+        return
+    tag = open_clip.get_pretrained_cfg(model, pretrained)
+    if not tag:
+        raise MissingWeightsError(
+            f"encoder.pretrained={pretrained!r} is neither a file nor a tag of {model} "
+            f"(tags: {', '.join(open_clip.list_pretrained_tags_by_model(model))}); use none for random init"
+        )
+    if os.environ.get("OTTER_ALLOW_DOWNLOAD") == "1":
+        return  # may download when loaded
+    from open_clip.pretrained import download_pretrained
+
+    if not tag.get("hf_hub") and tag.get("url"):  # found by file name in the cache, never fetched here
+        root = cache_dir or os.path.expanduser("~/.cache/clip")
+        if os.path.isfile(os.path.join(root, os.path.basename(tag["url"]))):
+            return
+        raise MissingWeightsError(NO_WEIGHTS_HELP.format(model=model, pretrained=pretrained))
+    try:
+        with _hub_offline():
+            download_pretrained(tag, cache_dir=cache_dir)  # offline: the cached file's path, or raises
+    except Exception:
+        raise MissingWeightsError(NO_WEIGHTS_HELP.format(model=model, pretrained=pretrained)) from None
 
 
 def _get(cfg: Any, key: str, default: Any = None) -> Any:

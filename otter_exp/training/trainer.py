@@ -53,7 +53,7 @@ class TrainResult:
     resumed_from: int = 0
 
 
-class _SigtermFlag:
+class SigtermFlag:
     """Set on SIGTERM while installed; restores the previous handler on exit."""
 
     def __init__(self):
@@ -156,7 +156,7 @@ def train(
                                generators=all_gens, extra=extra, final=final)
 
     bar = progress(total=total, initial=start, desc="train", unit="step", enabled=dist.is_main)
-    with _SigtermFlag() as sigterm:
+    with SigtermFlag() as sigterm:
         for step in range(start, total):
             batch = source.next(data_gen).to(device)
             with autocast(device, precision):
