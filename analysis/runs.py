@@ -1,9 +1,11 @@
 """Load a folder of runs (a sweep's out_root) into tidy DataFrames.
 
 A run is any directory holding ``run.json`` (written by otter_exp.rundir). Its state comes from
-``status.json`` (written by the pipeline) and the presence of ``eval/episodes.csv``; a run that failed
+``status.json`` (written by the pipeline) and the presence of a finished evaluation; a run that failed
 or never finished is kept as a row with its reason, so that tables can report it instead of averaging it
-away.
+away. A run may hold several evaluations (``otter_exp.evaluation.results``: one folder each); the
+latest finished one is read unless ``evaluation`` names an eval option (``paper``) or a folder, and its
+own settings (``eval.*``, ``tasks.*`` from its ``eval_key.json``) replace the run config's in the row.
 """
 
 from __future__ import annotations
@@ -15,7 +17,11 @@ from pathlib import Path
 import pandas as pd
 from omegaconf import OmegaConf
 
+from otter_exp.evaluation.results import EPISODES, KEY_FILE, find_eval
+
 EPISODE_COLUMNS = ("task", "split", "score", "success", "length")
+EVAL_HELP = ("which evaluation of each run: an eval option name (e.g. paper) or an eval/ folder name; "
+             "default: each run's latest finished one")
 
 
 @dataclass
@@ -50,19 +56,30 @@ def run_label(cfg: dict) -> str:
     return label
 
 
-def _state(run_dir: Path) -> tuple[str, str]:
+def _state(run_dir: Path, ev: Path | None, evaluation: str | None) -> tuple[str, str]:
     status = run_dir / "status.json"
     if status.exists():
         s = json.loads(status.read_text())
         state, error = s.get("state", "unknown"), s.get("error") or ""
     else:
         state, error = "unknown", "no status.json"
-    if state == "done" and not (run_dir / "eval" / "episodes.csv").exists():
-        state, error = "incomplete", "no eval/episodes.csv"
+    if state == "done" and ev is None:
+        which = f"evaluation {evaluation!r}" if evaluation else "finished evaluation"
+        state, error = "incomplete", f"no {which} (eval/index.json, eval/episodes.csv)"
     return state, error
 
 
-def load_runs(root: str | Path) -> Runs:
+def _evaluated_settings(ev: Path) -> dict:
+    """The eval.* and tasks.* an evaluation ran with (its eval_key.json), flattened; {} if unknown."""
+    f = ev / KEY_FILE
+    if not f.is_file():
+        return {}
+    key = json.loads(f.read_text())
+    return flatten({k: key[k] for k in ("eval", "tasks") if isinstance(key.get(k), dict)})
+
+
+def load_runs(root: str | Path, evaluation: str | None = None) -> Runs:
+    """Every run under ``root``; ``evaluation`` picks which evaluation of each run (see the module)."""
     root = Path(root)
     run_dirs = sorted(p.parent for p in root.rglob("run.json"))
     if not run_dirs:
@@ -75,12 +92,16 @@ def load_runs(root: str | Path) -> Runs:
             continue
         cfg = OmegaConf.to_container(OmegaConf.load(cfg_file), resolve=False)
         configs[str(run_dir)] = cfg
-        state, error = _state(run_dir)
-        row = {"run_dir": str(run_dir), "state": state, "error": error, "label": run_label(cfg)}
+        ev = find_eval(run_dir, evaluation)
+        state, error = _state(run_dir, ev, evaluation)
+        row = {"run_dir": str(run_dir), "state": state, "error": error, "label": run_label(cfg),
+               "eval_dir": str(ev) if ev else None}
         row.update(flatten(cfg))
+        if ev is not None:
+            row.update(_evaluated_settings(ev))
         rows.append(row)
-        ep_file = run_dir / "eval" / "episodes.csv"
-        if state == "done" and ep_file.exists():
+        ep_file = ev / EPISODES if ev else None
+        if state == "done" and ep_file is not None:
             ep = pd.read_csv(ep_file)
             missing = [c for c in EPISODE_COLUMNS if c not in ep.columns]
             if missing:
@@ -111,6 +132,7 @@ def check_comparable(runs: pd.DataFrame, allowed: tuple[str, ...] = ROW_KEYS) ->
         "state",
         "error",
         "label",
+        "eval_dir",
         "out_root",
         "out_dir",
         "stage",

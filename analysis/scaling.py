@@ -19,13 +19,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from analysis.plots import save_figure  # noqa: E402
-from analysis.runs import SCALING_KEYS, check_comparable, load_runs  # noqa: E402
+from analysis.runs import EVAL_HELP, SCALING_KEYS, check_comparable, load_runs  # noqa: E402
 from analysis.stats import aggregate  # noqa: E402
 
 
-def run_gflops(run_dir: str, cfg: dict) -> float:
-    """GFLOPs per image as the run recorded it (results.json), else computed from the encoder config."""
-    results = Path(run_dir) / "results.json"
+def run_gflops(run_dir: str, cfg: dict, eval_dir: str | None = None) -> float:
+    """GFLOPs per image as the run recorded it (its evaluation's results.json, or the run's own in runs
+    of the old layout), else computed from the encoder config."""
+    results = Path(eval_dir) / "results.json" if eval_dir else Path(run_dir) / "results.json"
+    if not results.exists():
+        results = Path(run_dir) / "results.json"
     if results.exists():
         value = json.loads(results.read_text()).get("gflops_per_image")
         if value:
@@ -37,13 +40,13 @@ def run_gflops(run_dir: str, cfg: dict) -> float:
     return float(image_gflops(OmegaConf.create(cfg["encoder"])))
 
 
-def scaling_frame(root: str | Path, metric: str = "score") -> pd.DataFrame:
-    runs = load_runs(root)
+def scaling_frame(root: str | Path, metric: str = "score", evaluation: str | None = None) -> pd.DataFrame:
+    runs = load_runs(root, evaluation)
     done = runs.runs[runs.runs["state"] == "done"]
     if done.empty:
         raise ValueError(f"no finished runs under {root}")
     check_comparable(done, SCALING_KEYS)
-    gflops = {r: run_gflops(r, runs.configs[r]) for r in done["run_dir"]}
+    gflops = {r: run_gflops(r, runs.configs[r], e) for r, e in zip(done["run_dir"], done["eval_dir"])}
     eps = runs.episodes.assign(gflops=runs.episodes["run_dir"].map(gflops))
     return aggregate(eps, ["encoder.name", "gflops", "split"], metric).sort_values("gflops")
 
@@ -81,11 +84,12 @@ def main(argv: list[str] | None = None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("root")
     ap.add_argument("--metric", default="score", choices=["score", "success"])
+    ap.add_argument("--eval", default=None, help=EVAL_HELP)
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     out = Path(args.out) if args.out else Path(args.root) / "analysis"
     out.mkdir(parents=True, exist_ok=True)
-    frame = scaling_frame(args.root, args.metric)
+    frame = scaling_frame(args.root, args.metric, args.eval)
     frame.to_csv(out / "scaling.csv", index=False)
     plot(frame, out, args.metric)
     print(frame.to_string(index=False))

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from analysis.runs import ROW_KEYS, SCALING_KEYS, Runs, check_comparable, load_runs
+from analysis.runs import EVAL_HELP, ROW_KEYS, SCALING_KEYS, Runs, check_comparable, load_runs
 from analysis.stats import aggregate, fmt_pct
 from otter_exp.evaluation.metrics import REASONS, failure_stats, reason_column
 
@@ -135,9 +135,10 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("--columns", default="split", help="episode column for the table's columns")
     ap.add_argument("--metric", default="score", choices=["score", "success"])
     ap.add_argument("--scaling", action="store_true", help="allow encoders to differ between rows")
+    ap.add_argument("--eval", default=None, help=EVAL_HELP)
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    runs = load_runs(args.root)
+    runs = load_runs(args.root, args.eval)
     done = runs.runs[runs.runs["state"] == "done"]
     check_comparable(done if not done.empty else runs.runs, SCALING_KEYS if args.scaling else ROW_KEYS)
     if args.scaling:  # one row per encoder

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -50,3 +52,30 @@ def tiny_run(tmp_path_factory):
     cfg = compose_config([*TINY, f"out_dir={root / 'run'}", f"data_root={root / 'data'}"])
     result = pipeline.run(cfg)
     return root, cfg, result
+
+
+@pytest.fixture
+def small_tmpfs(tmp_path):
+    """mount(size) -> a tmpfs of that size, unmounted afterwards; mount.read_only(d) remounts it read-only.
+    Real full disks and read-only shares for tests; mounting needs root (skipped otherwise)."""
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a real full disk needs a small tmpfs, and mounting one needs root")
+    mounted = []
+
+    def mount(size: str) -> Path:
+        d = tmp_path / f"fs{len(mounted)}"
+        d.mkdir()
+        p = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(d)],
+                           capture_output=True, text=True)
+        if p.returncode:
+            pytest.skip(f"cannot mount a tmpfs here: {p.stderr.strip()}")
+        mounted.append(d)
+        return d
+
+    def read_only(d: Path) -> None:
+        subprocess.run(["mount", "-o", "remount,ro", str(d)], check=True)
+
+    mount.read_only = read_only
+    yield mount
+    for d in mounted:
+        subprocess.run(["umount", "-l", str(d)], check=False)

@@ -12,6 +12,7 @@ import pytest
 from otter_exp import pipeline
 from otter_exp.data import collect as C
 from otter_exp.data.dataset import DatasetWriter, synthetic_episode
+from otter_exp.evaluation.results import find_eval
 from tests.conftest import TINY
 from tests.conftest import compose_config as compose
 
@@ -61,14 +62,15 @@ def test_tiny_oracle_run_skips_the_cache_and_records_end_reasons(tmp_path, capsy
     run = tmp_path / "run"
     products = json.loads((run / "products.json").read_text())
     assert products["cache"]["path"] is None and not (tmp_path / "data" / "features").exists()
-    eps = pd.read_csv(run / "eval" / "episodes.csv")
+    ev = find_eval(run)
+    eps = pd.read_csv(ev / "episodes.csv")
     assert {"end_reason", "lifted", "lift_step", "grasp_xy"} <= set(eps.columns)
     assert eps["end_reason"].isin(["success", "never lifted", "lifted and dropped", "wrong object",
                                    "time limit after lift", "physics failure"]).all()
-    summary = pd.read_csv(run / "eval" / "summary.csv")
+    summary = pd.read_csv(ev / "summary.csv")
     split = summary[summary["level"] == "split"].iloc[0]
     shares = [c for c in summary.columns if c.startswith("reason_")]
     assert split[shares].sum() == pytest.approx(1.0)
-    res = json.loads((run / "results.json").read_text())
+    res = json.loads((ev / "results.json").read_text())
     assert res["gflops_per_image"] == 0.0 and sum(res["end_reasons"]["train"].values()) == pytest.approx(1.0)
     assert "train: " in capsys.readouterr().out

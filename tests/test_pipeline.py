@@ -13,6 +13,7 @@ import torch
 from hydra.errors import MissingConfigException
 
 from otter_exp import pipeline
+from otter_exp.evaluation.results import find_eval
 from otter_exp.rundir import RunDirError
 from tests.conftest import CONF, TINY
 from tests.conftest import compose_config as compose
@@ -28,15 +29,19 @@ def _files(d: Path) -> dict[str, bytes]:
 def test_end_to_end_tiny_run_writes_every_product(tiny_run, capsys):
     root, cfg, result = tiny_run
     run = root / "run"
-    for f in ("run.json", "config.yaml", "products.json", "status.json", "results.json", "metrics.csv",
-              "eval/episodes.csv", "eval/summary.csv"):
+    ev = find_eval(run)  # the evaluation's own folder, eval/<eval name>-<key>
+    assert ev is not None and ev.parent == run / "eval" and ev.name.startswith("tiny-")
+    for f in ("run.json", "config.yaml", "products.json", "status.json", "metrics.csv"):
         assert (run / f).is_file(), f
+    for f in ("results.json", "episodes.csv", "summary.csv", "eval_key.json"):
+        assert (ev / f).is_file(), f
+    assert not (run / ".lock").exists()  # the run lock is gone with its holder
     assert json.loads((run / "status.json").read_text())["state"] == "done"
-    eps = pd.read_csv(run / "eval" / "episodes.csv")
+    eps = pd.read_csv(ev / "episodes.csv")
     assert list(eps.columns) == EPISODE_COLUMNS
     assert set(eps["split"]) == {"train", "unseen"} and len(eps) == 10 + 7  # one episode per task
     assert eps["length"].between(1, cfg.tasks.max_steps).all()
-    summ = pd.read_csv(run / "eval" / "summary.csv")
+    summ = pd.read_csv(ev / "summary.csv")
     assert {"split", "success_mean", "success_stderr", "success_ci95_low"} <= set(summ.columns)
     assert result == pytest.approx(eps.loc[eps["split"] == "train", "success"].mean())
     m = pd.read_csv(run / "metrics.csv")
@@ -44,7 +49,7 @@ def test_end_to_end_tiny_run_writes_every_product(tiny_run, capsys):
     products = json.loads((run / "products.json").read_text())
     assert {"collect", "cache", "train", "eval"} <= set(products)
     assert products["cache"]["bytes"] > 0
-    results = json.loads((run / "results.json").read_text())
+    results = json.loads((ev / "results.json").read_text())
     assert results["gflops_per_image"] > 0 and set(results["success"]) == {"train", "unseen"}
 
     # Rerunning the same command reuses every product: no step trained, no episode rolled out again.

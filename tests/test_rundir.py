@@ -51,3 +51,35 @@ def test_atomic_write_leaves_no_temp(tmp_path):
     atomic_write_text(tmp_path / "a.txt", "hello")
     assert (tmp_path / "a.txt").read_text() == "hello"
     assert [p.name for p in tmp_path.iterdir()] == ["a.txt"]
+
+
+def test_evaluation_settings_are_not_part_of_the_run(compose, tmp_path):
+    """Which suites are evaluated (and how) is no part of the identity; what trains is."""
+    base = compose([f"out_root={tmp_path}"])
+    same = [compose([f"out_root={tmp_path}", o]) for o in
+            ("tasks.unseen_suites=[]", "tasks.train_suites=[pnp_combo]", "eval=paper",
+             "tasks.distractors=[1,1]")]
+    assert {resolve_run_dir(c) for c in same} == {resolve_run_dir(base)}
+    other = [compose([f"out_root={tmp_path}", o]) for o in
+             ("data.mixture=[{suite: pnp_train, episodes: 3}]", "tasks.max_steps=50")]
+    assert resolve_run_dir(base) not in {resolve_run_dir(c) for c in other}
+
+
+def test_a_run_named_under_the_old_identity_is_found_and_reopened(compose, tmp_path):
+    """Runs made while the evaluation's tasks keys were hashed into the name keep being found."""
+    import json
+
+    from otter_exp.rundir import VOLATILE_KEYS, run_name, stable_hash
+
+    cfg = compose([f"out_root={tmp_path}"])
+    old = {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items()
+           if k not in (*VOLATILE_KEYS, "eval")}
+    name = resolve_run_dir(cfg).name.rsplit("-", 1)[0] + "-" + stable_hash(old)
+    legacy = tmp_path / name
+    legacy.mkdir()
+    (legacy / "run.json").write_text(json.dumps({"hash": stable_hash(old, 40), "identity": old}))
+    assert legacy.name != run_name(cfg)  # today's name hashes less
+    for c in (cfg, compose([f"out_root={tmp_path}", "tasks.unseen_suites=[]"])):
+        assert resolve_run_dir(c) == legacy and prepare_run_dir(c) == legacy
+    with pytest.raises(RunDirError, match="seed"):
+        prepare_run_dir(compose([f"out_dir={legacy}", "seed=3"]))

@@ -60,17 +60,17 @@ def record(run_dir: str | Path, key: dict, state: str, **info) -> None:
     index = read_index(run_dir)
     folder = folder_name(key)
     tasks = key.get("tasks") or {}
-    entry = index["evaluations"].get(folder, {})
-    entry.update({
-        "key": stable_hash(key), "state": state, "time": time.time(),
-        "eval": (key.get("eval") or {}).get("name"),
-        "episodes_per_task": (key.get("eval") or {}).get("episodes_per_task"),
-        "train_suites": tasks.get("train_suites"), "unseen_suites": tasks.get("unseen_suites"),
-        "precision": key.get("precision", "fp32"), "weights": key.get("weights"), **info,
-    })
-    index["evaluations"][folder] = entry
-    if state == "done":
-        index["latest"] = folder
+    old = index["evaluations"].get(folder, {})
+    entry = {**old, "key": stable_hash(key), "state": state,
+             "eval": (key.get("eval") or {}).get("name"),
+             "episodes_per_task": (key.get("eval") or {}).get("episodes_per_task"),
+             "train_suites": tasks.get("train_suites"), "unseen_suites": tasks.get("unseen_suites"),
+             "precision": key.get("precision", "fp32"), "weights": key.get("weights"), **info}
+    latest = folder if state == "done" else index.get("latest")
+    if entry == old and latest == index.get("latest"):
+        return  # a reused evaluation: the index stays as it is, its time included
+    index["evaluations"][folder] = {**entry, "time": time.time()}  # when it reached this state
+    index["latest"] = latest
     out = Path(run_dir) / EVAL_DIR
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / INDEX, json.dumps(index, indent=1, sort_keys=True))

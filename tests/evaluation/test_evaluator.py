@@ -24,7 +24,7 @@ def _run(tmp_path, plan, make_env=None, key=None, num_envs=3, groups=1, policy=N
         built.append(env)
         return env
 
-    eps, summ = evaluate(pol, plan, make_env=make, out_dir=tmp_path, eval_key=key or {"k": 1},
+    eps, summ = evaluate(pol, plan, make_env=make, out_dir=tmp_path / "eval", eval_key=key or {"k": 1},
                          num_envs=num_envs, cameras=["primary", "wrist"], max_steps=8,
                          device=torch.device("cpu"), show_progress=False, log=lambda *_: None, groups=groups)
     return eps, summ, built
@@ -170,3 +170,37 @@ def test_summary_statistics():
     assert whole["success_ci95_low"] >= 0 and whole["success_ci95_high"] <= 1
     with pytest.raises(ValueError, match="lacks columns"):
         summarize(df.drop(columns="success"))
+
+
+def test_sigterm_ends_the_evaluation_after_its_wave_and_a_rerun_resumes(tmp_path):
+    """SIGTERM (cluster preemption) keeps the finished wave, raises EvalPreempted; the rerun only
+    rolls out the episodes still missing."""
+    import os
+    import signal
+
+    from otter_exp.evaluation.evaluator import EvalPreempted
+    from otter_exp.training.trainer import Preempted
+
+    plan = plan_episodes({"train": [("suiteA", 3)]}, episodes_per_task=2, seed=1, videos_per_task=0)
+    waves = {"n": 0}
+
+    def terminated(n):
+        env = make_fake_batched(n)
+        real = env.rollout
+
+        def rollout(*a, **k):
+            waves["n"] += 1
+            if waves["n"] == 1:
+                os.kill(os.getpid(), signal.SIGTERM)  # arrives mid-wave
+            return real(*a, **k)
+
+        env.rollout = rollout
+        return env
+
+    previous = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(EvalPreempted, match="after 3 of 6 episodes") as err:
+        _run(tmp_path, plan, make_env=terminated)
+    assert isinstance(err.value, Preempted) and signal.getsignal(signal.SIGTERM) == previous
+    assert len(pd.read_csv(tmp_path / "eval" / "episodes.partial.csv")) == 3
+    eps, _, _ = _run(tmp_path, plan, make_env=terminated)
+    assert len(eps) == 6 and waves["n"] == 2  # one more wave: the three missing episodes
