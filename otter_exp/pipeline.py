@@ -550,7 +550,8 @@ def _results(cfg, encoder, policy, summary, run_dir: Path, key: dict, products: 
                           if "grasp_xy_mean" in split.columns},
     }
     out = R.eval_dir(run_dir, key)
-    atomic_write_text(out / R.RESULTS, json.dumps(res, indent=1))
+    if _read_json(out / R.RESULTS) != res:  # a reused evaluation keeps its file as it is
+        atomic_write_text(out / R.RESULTS, json.dumps(res, indent=1))
     R.record(run_dir, key, "done")
     _log(f"\nresults ({out}):\n" + format_table(summary))
     sys.stdout.flush()
