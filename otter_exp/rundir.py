@@ -75,11 +75,17 @@ def resolve_run_dir(cfg: DictConfig) -> Path:
 
 
 def _stored_identity(run_dir: Path) -> dict | None:
-    """The identity recorded in ``run_dir/run.json`` under today's rule (None if unreadable)."""
+    """The identity recorded in ``run_dir/run.json`` under today's rule, with the defaults of keys
+    added since it was written (what that run computed with: ``config.fill_defaults``); None if
+    unreadable."""
+    from otter_exp.config import fill_defaults
+
     try:
-        return _strip(json.loads((run_dir / IDENTITY_FILE).read_text()).get("identity", {}))
+        stored = json.loads((run_dir / IDENTITY_FILE).read_text()).get("identity", {})
     except (OSError, ValueError, AttributeError):
         return None
+    filled = OmegaConf.to_container(fill_defaults(OmegaConf.create(stored)))
+    return _strip(filled)
 
 
 def prepare_run_dir(cfg: DictConfig, write: bool = True) -> Path:

@@ -83,3 +83,18 @@ def test_a_run_named_under_the_old_identity_is_found_and_reopened(compose, tmp_p
         assert resolve_run_dir(c) == legacy and prepare_run_dir(c) == legacy
     with pytest.raises(RunDirError, match="seed"):
         prepare_run_dir(compose([f"out_dir={legacy}", "seed=3"]))
+
+
+def test_a_run_made_before_a_key_existed_is_the_same_run(compose, tmp_path):
+    """A key added to a schema since (its default is what the old run computed with) changes nothing."""
+    import json
+
+    cfg = compose([f"out_dir={tmp_path / 'run'}"])
+    run = prepare_run_dir(cfg)
+    record = json.loads((run / "run.json").read_text())
+    del record["identity"]["policy"]["pos_scale"]
+    record["hash"] = "written-before-pos_scale"
+    (run / "run.json").write_text(json.dumps(record))
+    assert prepare_run_dir(cfg) == run
+    with pytest.raises(RunDirError, match="policy.pos_scale"):
+        prepare_run_dir(compose([f"out_dir={tmp_path / 'run'}", "policy.pos_scale=2.0"]))
