@@ -52,14 +52,34 @@ def test_a_second_command_on_a_busy_run_is_refused_and_writes_nothing(run_copy, 
     assert f"left by pid {holder.pid}" in out and "eval: reusing" in out
 
 
-def test_another_eval_setting_writes_its_own_results_and_overwrites_none(run_copy, capsys):
+def test_another_eval_setting_writes_its_own_results_and_sigterm_in_it_is_a_resumable_preemption(
+        run_copy, capsys):
+    """Other suites are another evaluation of the same trained run (not "a different run"): its own
+    folder, nothing of the first overwritten. SIGTERM while it runs: status "preempted", the rerun
+    resumes it."""
     from analysis.runs import load_runs
+    from otter_exp.evaluation.evaluator import EvalPreempted
 
     run, over = run_copy
     first = find_eval(run)
     before, identity = _files(first), (run / "run.json").read_bytes()
-    # Other suites are another evaluation of the same trained run (not "a different run").
-    pipeline.run(compose([*over, "tasks.unseen_suites=[]"]))
+    cfg = compose([*over, "tasks.unseen_suites=[]"])  # 10 episodes, 2 per wave
+    real = pipeline._make_env_factory(cfg)
+
+    def make_env(suite, n):
+        os.kill(os.getpid(), signal.SIGTERM)  # the job is preempted while its first wave runs
+        return real(suite, n)
+
+    with pytest.raises(EvalPreempted, match="after 2 of 10 episodes"):
+        pipeline.run(cfg, make_env=make_env)
+    assert json.loads((run / "status.json").read_text())["state"] == "preempted"
+    (entry,) = [e for e in read_index(run)["evaluations"].values() if e["state"] != "done"]
+    assert entry["state"] == "preempted" and entry["episodes"] == 2
+    capsys.readouterr()
+    pipeline.run(cfg)
+    assert "resuming, 2 of 10 episodes already done" in capsys.readouterr().out
+    assert json.loads((run / "status.json").read_text())["state"] == "done"
+
     second = find_eval(run)
     assert second != first and second.parent == run / EVAL_DIR
     assert _files(first) == before and (run / "run.json").read_bytes() == identity
@@ -92,30 +112,6 @@ def test_an_evaluation_of_the_old_layout_is_read_then_adopted(run_copy, capsys):
     out = capsys.readouterr().out
     assert "moved the earlier evaluation" in out and "eval: reusing" in out  # not evaluated again
     assert find_eval(run) == ev and _files(ev) == kept and not (run / "results.json").exists()
-
-
-def test_sigterm_during_eval_records_preempted_and_the_rerun_resumes(run_copy, capsys):
-    from otter_exp.evaluation.evaluator import EvalPreempted
-
-    run, over = run_copy
-    over = [*over, "tasks.unseen_suites=[]"]  # an evaluation not made yet: 10 episodes, 2 per wave
-    cfg = compose(over)
-    real = pipeline._make_env_factory(cfg)
-
-    def make_env(suite, n):
-        os.kill(os.getpid(), signal.SIGTERM)  # the job is preempted while its first wave runs
-        return real(suite, n)
-
-    with pytest.raises(EvalPreempted, match="after 2 of 10 episodes"):
-        pipeline.run(cfg, make_env=make_env)
-    assert json.loads((run / "status.json").read_text())["state"] == "preempted"
-    (entry,) = [e for e in read_index(run)["evaluations"].values() if e["state"] != "done"]
-    assert entry["state"] == "preempted" and entry["episodes"] == 2
-    capsys.readouterr()
-    pipeline.run(cfg)
-    assert "resuming, 2 of 10 episodes already done" in capsys.readouterr().out
-    assert json.loads((run / "status.json").read_text())["state"] == "done"
-    assert len(json.loads((find_eval(run) / "results.json").read_text())["success"]) == 1
 
 
 def test_a_read_only_data_root_with_complete_products_is_usable(tiny_run, small_tmpfs, tmp_path):
