@@ -174,8 +174,8 @@ def train(
     log_path: str | Path | None = None,
     tokenizer: WordTokenizer | None = None,
 ) -> tuple[torch.nn.Module, dict]:
-    """Train ``s.model`` from ``s.init`` (random init by default) on ``corpus``. Returns (model, summary). Runs on
-    ``s.threads`` torch threads and gives the caller its own thread count back."""
+    """Train ``s.model`` from ``s.init`` (random init by default) on ``corpus``. Returns (model,
+    summary). Runs on ``s.threads`` torch threads and gives the caller its own thread count back."""
     previous = torch.get_num_threads()
     torch.set_num_threads(s.threads)
     try:

@@ -66,3 +66,24 @@ def test_unknown_dense_settings_are_refused(train_corpus):
         )
     with pytest.raises(ValueError, match="readout"):
         train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, readout="cls"))
+
+
+def test_init_fine_tunes_from_given_weights(train_corpus, tmp_path):
+    """train.init=<path> starts from those weights (a fine-tune), not from a random init."""
+    from otter_exp.pretrain.weights import save_fp16
+
+    corpus = Corpus(train_corpus)
+    marked = create_embedded("otter-emb-tiny", "none")
+    with torch.no_grad():  # weights no random init gives: a logit scale of 50, a doubled projection
+        marked.logit_scale.fill_(torch.log(torch.tensor(50.0)))
+        marked.visual.proj.mul_(2.0)
+    path = save_fp16(marked, tmp_path / "tiny.safetensors")
+    s = TrainSettings(model="otter-emb-tiny", steps=1, batch_size=24, lr=1e-9, warmup_steps=1, threads=1)
+    tuned, summary = train(corpus, TrainSettings(**{**s.__dict__, "init": str(path)}))
+    scratch, _ = train(corpus, s)
+    assert summary["steps_done"] == 1
+    assert abs(tuned.logit_scale.exp().item() - 50.0) < 0.1  # one step at lr 1e-9: the file's weights
+    assert torch.allclose(tuned.visual.proj, marked.visual.proj.half().float(), atol=1e-4)
+    assert abs(scratch.logit_scale.exp().item() - 50.0) > 10
+    with pytest.raises(FileNotFoundError, match="not found"):
+        train(corpus, TrainSettings(**{**s.__dict__, "init": str(tmp_path / "missing.safetensors")}))
