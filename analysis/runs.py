@@ -53,7 +53,10 @@ def run_label(cfg: dict) -> str:
 def _state(run_dir: Path) -> tuple[str, str]:
     status = run_dir / "status.json"
     if status.exists():
-        s = json.loads(status.read_text())
+        try:
+            s = json.loads(status.read_text())
+        except json.JSONDecodeError as e:
+            return "broken", f"{status} is not valid JSON ({e}): rerun the run's command to rewrite it"
         state, error = s.get("state", "unknown"), s.get("error") or ""
     else:
         state, error = "unknown", "no status.json"

@@ -10,8 +10,11 @@ config), the feature cache (keyed by encoder weights, dataset hash and augmentat
 latest checkpoint of the run directory, so a rerun resumes a killed run) and evaluation (the key of the
 final weights and the eval config). The run directory's ``products.json`` records each product's key
 and content hash; a rerun whose dataset or cache no longer has the recorded hash is refused instead of
-continuing a run on other data. Only rank 0 writes. ``status.json`` tells analysis what state the run
-is in (running, done, failed, preempted).
+continuing a run on other data. A run verifies the bytes of a dataset or cache in full when it first
+adopts it and records cheap stamps (``integrity.verify_on_reuse``); ``stage=eval`` checks the final
+weights against the hash recorded when training ended. Damage is an error naming the file and the fix.
+Only rank 0 writes. ``status.json`` tells analysis what state the run is in (running, done, failed,
+preempted).
 
 Inputs that replace a stage's own product: ``data.path`` (use this existing dataset directory; it must
 match the config) and ``train.init_from`` (initialise the policy from a checkpoint directory or a run
@@ -22,7 +25,6 @@ by Hydra, ``data@pretrain_data=pretrain``) adds OTTER-Pre's pretraining stage be
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import sys
 import time
@@ -33,8 +35,10 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from otter_exp.appfiles import read_csv, read_json
 from otter_exp.config import validate
-from otter_exp.rundir import atomic_write_text, prepare_run_dir, stable_hash
+from otter_exp.integrity import IntegrityError, file_digest, stable_hash, verify_on_reuse
+from otter_exp.rundir import atomic_write_text, prepare_run_dir
 from otter_exp.training import distributed as D
 from otter_exp.training.csvlog import interactive
 from otter_exp.training.device import resolve_device
@@ -60,16 +64,13 @@ def _log(*args) -> None:
         print(*args, flush=True)
 
 
-def _read_json(path: Path) -> dict:
-    return json.loads(path.read_text()) if path.is_file() else {}
-
-
 class Products:
     """products.json: what each stage made, under which key and content hash (rank 0 writes)."""
 
     def __init__(self, run_dir: Path, write: bool):
         self.path, self.write = run_dir / PRODUCTS, write
-        self.data = _read_json(self.path)
+        self.data = read_json(self.path, "remove it and rerun: every product is verified again and "
+                              "recorded anew", default={})
 
     def get(self, stage: str) -> dict:
         return self.data.get(stage, {})
@@ -121,10 +122,22 @@ def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo, data_cf
             ds = DemoDataset.open(C.dataset_dir(cfg.data_root, data_cfg, fields["key"]), expect=fields)
     _check_dataset_state(cfg, ds, name)
     products.require_same(name, "content_hash", ds.manifest["content_hash"], "dataset content")
+    fix = (f"restore {ds.path}, or drop data.path so that the pipeline collects its own dataset" if explicit
+           else f"delete {ds.path} and rerun this command: the dataset is collected again")
+    stamps = _verified_stamps(products.get(name), ds.files(), lambda: ds.verify(fix), ds.verified, dist,
+                              f"{name}: dataset {ds.path}")
     products.set(name, {"path": str(ds.path), "key": fields["key"], "episodes": ds.n_episodes,
-                        "content_hash": ds.manifest["content_hash"], "steps": len(ds)})
+                        "content_hash": ds.manifest["content_hash"], "steps": len(ds), "stamps": stamps})
     _log(f"{name}: dataset {ds.path} ({ds.n_episodes} episodes, {len(ds)} steps)")
     return ds
+
+
+def _verified_stamps(record: dict, files: dict, full_check, fresh: bool, dist: D.DistInfo, what: str):
+    """Rank 0 verifies a product in full when this run adopts it or its files' stamps changed since the
+    run recorded them (see integrity.verify_on_reuse) -> the stamps to record; other ranks: None."""
+    if not dist.is_main:
+        return None
+    return verify_on_reuse(files, record.get("stamps"), full_check, fresh=fresh, log=_log, what=what)
 
 
 def _augment_params(cfg: DictConfig):
@@ -157,7 +170,15 @@ def stage_cache(cfg: DictConfig, encoder, ds, products: Products, dist: D.DistIn
         cache = build_cache(encoder, ds, progress=False, **{**kw, "log": lambda *_: None})
     key = cache.path.name
     products.require_same(name, "key", key, "feature cache")
-    products.set(name, {"path": str(cache.path), "key": key, "bytes": cache.nbytes, "views": views})
+    stamps = None
+    if cache.files():
+        stamps = _verified_stamps(products.get(name), cache.files(), cache.verify, cache.verified, dist,
+                                  f"{name}: feature cache {cache.path}")
+    else:
+        _log(f"{name}: feature cache {cache.path} was built before content hashes were recorded, so its "
+             "content cannot be verified; delete it to rebuild it with hashes")
+    products.set(name, {"path": str(cache.path), "key": key, "bytes": cache.nbytes, "views": views,
+                        "stamps": stamps})
     _log(f"{name}: {cache.path} ({cache.nbytes / 2**20:.1f} MiB, {views} views per frame)")
     return cache
 
@@ -192,11 +213,9 @@ def build_policy(cfg: DictConfig, encoder):
 
 
 def _weights_hash(ckpt_dir: Path) -> str:
-    h = hashlib.sha256()
-    with open(ckpt_dir / "weights.safetensors", "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:16]
+    from otter_exp.training.checkpoint import WEIGHTS
+
+    return file_digest(ckpt_dir / WEIGHTS, "sha256", 16)
 
 
 def _init_from(policy, source: str) -> Path:
@@ -217,13 +236,13 @@ def _fit(cfg, train_cfg, policy, encoder, ds, cache, out_dir: Path, dist: D.Dist
     gets the data's normalisation stats, then ``init(policy)`` may load weights (finetuning)."""
     from otter_exp.data.augment import Augment
     from otter_exp.training.batches import BatchSource
-    from otter_exp.training.checkpoint import latest_checkpoint
+    from otter_exp.training.checkpoint import has_checkpoint, latest_checkpoint
     from otter_exp.training.trainer import CKPT_DIR, train
 
     world = dist.world_size
     if train_cfg.batch_size % world:
         raise PipelineError(f"train.batch_size={train_cfg.batch_size} is not divisible by {world} processes")
-    if latest_checkpoint(out_dir / CKPT_DIR) is None:
+    if not has_checkpoint(out_dir / CKPT_DIR):
         if init is not None:
             init(policy)
         policy.set_stats(chunk_stats(ds, int(cfg.policy.horizon)))  # this data's statistics
@@ -322,28 +341,45 @@ def _make_env_factory(cfg: DictConfig):
 def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.device, make_env=None):
     from otter_exp.envs.tasks import get_suite
     from otter_exp.evaluation.evaluator import EVAL_DIR, SUMMARY, evaluate, plan_episodes
-    from otter_exp.training.checkpoint import latest_checkpoint, load_checkpoint
+    from otter_exp.training.checkpoint import (
+        STATE,
+        WEIGHTS,
+        DamagedCheckpointError,
+        latest_checkpoint,
+        load_checkpoint,
+    )
     from otter_exp.training.trainer import CKPT_DIR
 
     ckpt = latest_checkpoint(run_dir / CKPT_DIR)
-    state = _read_json(ckpt / "state.json") if ckpt else {}
+    fix = (f"delete {ckpt} and rerun with stage=train (or all): training resumes from the previous kept "
+           "checkpoint and trains the remaining steps again")
+    state = read_json(ckpt / STATE, fix, default={}) if ckpt else {}
     if not state.get("final"):
         raise PipelineError(f"{run_dir} has no final checkpoint to evaluate: run stage=train (or all) first")
-    load_checkpoint(ckpt, policy=policy)
+    weights = _weights_hash(ckpt)  # a full read of the weights, compared with the hash recorded by training
+    recorded = products.get("train")
+    same_ckpt = Path(recorded.get("checkpoint") or "").name == ckpt.name
+    if same_ckpt and recorded.get("weights") not in (None, weights):
+        raise IntegrityError(f"the final weights {ckpt / WEIGHTS} are damaged: sha256 {weights}... differs "
+                             f"from {recorded['weights']}... recorded in {products.path} when training "
+                             f"ended; {fix}")
+    try:
+        load_checkpoint(ckpt, policy=policy)  # also checks the files against state.json's digests
+    except DamagedCheckpointError as err:
+        raise DamagedCheckpointError(f"{err}; {fix}") from err
     policy.to(device)
     e = cfg.eval
-    key = {"weights": _weights_hash(ckpt), "eval": OmegaConf.to_container(e, resolve=True),
+    key = {"weights": weights, "eval": OmegaConf.to_container(e, resolve=True),
            "tasks": OmegaConf.to_container(cfg.tasks, resolve=True), "seed": int(cfg.seed)}
     if cfg.precision != "fp32":  # in the key only when set: float32 evaluations keep their keys
         policy.set_inference_dtype(cfg.precision)
         key["precision"] = cfg.precision
     summary_file = run_dir / EVAL_DIR / SUMMARY
     if products.get("eval").get("key") == stable_hash(key) and summary_file.is_file():
-        import pandas as pd
-
         _log(f"eval: reusing {summary_file}")
-        episodes = pd.read_csv(run_dir / EVAL_DIR / "episodes.csv", keep_default_na=False)
-        return episodes, pd.read_csv(summary_file)
+        redo = f"remove {run_dir / EVAL_DIR} and rerun: the evaluation runs again"
+        return (read_csv(run_dir / EVAL_DIR / "episodes.csv", redo, keep_default_na=False),
+                read_csv(summary_file, redo))
     splits = {"train": [(s, len(get_suite(s))) for s in cfg.tasks.train_suites],
               "unseen": [(s, len(get_suite(s))) for s in cfg.tasks.unseen_suites]}
     plan = plan_episodes({k: v for k, v in splits.items() if v}, episodes_per_task=int(e.episodes_per_task),

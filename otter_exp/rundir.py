@@ -8,13 +8,15 @@ rank of one DDP job computes the same one. A directory that already holds a diff
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
+
+from otter_exp.appfiles import read_json
+from otter_exp.integrity import stable_hash
 
 # Keys that select what to do or where, not what is computed.
 VOLATILE_KEYS = ("stage", "device", "out_root", "out_dir", "data_root", "precision")
@@ -24,12 +26,6 @@ IDENTITY_FILE = "run.json"
 
 class RunDirError(RuntimeError):
     pass
-
-
-def stable_hash(obj: Any, n: int = 10) -> str:
-    """Hash of a JSON-able object, independent of key order."""
-    blob = json.dumps(obj, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:n]
 
 
 def identity(cfg: DictConfig) -> dict:
@@ -61,7 +57,8 @@ def prepare_run_dir(cfg: DictConfig, write: bool = True) -> Path:
     ident_hash = stable_hash(ident, 40)
     id_file = run_dir / IDENTITY_FILE
     if id_file.exists():
-        old = json.loads(id_file.read_text())
+        old = read_json(id_file, f"it records which run {run_dir} holds: restore it, or choose another "
+                        "out_dir (or remove the run directory) to start the run over")
         if old.get("hash") != ident_hash:
             diff = _diff_keys(old.get("identity", {}), ident)
             raise RunDirError(

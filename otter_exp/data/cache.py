@@ -11,13 +11,15 @@ Layout of ``<root>/features/<encoder>-<key>/``::
     cls_<cam>.npy      fp16 (N, K, D)      the pooled/CLS feature of each view
     text.safetensors   features fp32 (U, L, D), mask bool (U, L): one row per distinct instruction
     progress.json      frames encoded so far (the build resumes from it after a crash)
-    meta.json          the key fields, shapes, size and ``complete: true``, written last
+    meta.json          the key fields, shapes, size, each file's bytes and sha256, and ``complete: true``,
+                       written last
 
 The key hashes everything that changes the stored numbers: the encoder's ``weights_id`` and readout,
 the dataset's content hash, the cameras, the augmentation parameters and the number of views. A
 directory whose ``meta.json`` disagrees with the expected key fields is refused, never used. Each
 chunk of frames draws its augmentation from a generator seeded by (key, chunk), so a resumed build
-writes exactly the bytes an uninterrupted one would.
+writes exactly the bytes an uninterrupted one would. ``FeatureCache.verify`` compares the files with
+the sha256 digests recorded when the build finished (the pipeline does so when a run adopts the cache).
 """
 
 from __future__ import annotations
@@ -30,11 +32,14 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
+from otter_exp.appfiles import AppFileError, read_json
 from otter_exp.data.augment import Augment, AugmentParams
-from otter_exp.rundir import atomic_write_text, stable_hash
+from otter_exp.integrity import IntegrityError, check_digests, file_digest, stable_hash
+from otter_exp.rundir import atomic_write_text
 
 FORMAT_VERSION = 1
 META = "meta.json"
@@ -46,6 +51,10 @@ CHUNK_FRAMES = 128
 
 class CacheError(RuntimeError):
     """A feature cache that cannot be used for this config (incomplete, mismatching or corrupt)."""
+
+
+class DamagedCacheError(CacheError, IntegrityError):
+    """A cache file's bytes differ from the digest recorded when the build finished."""
 
 
 def key_fields(encoder, dataset, *, views: int, augment: AugmentParams | None, readout: str) -> dict:
@@ -81,6 +90,7 @@ class FeatureCache:
     text: torch.Tensor  # (U, L, D) float32
     text_mask: torch.Tensor  # (U, L) bool
     instructions: list[str]
+    verified: bool = False  # set when this process built it or ran verify()
 
     @property
     def views(self) -> int:
@@ -103,6 +113,19 @@ class FeatureCache:
             out["cls", cam] = c.reshape(*frames.shape, c.shape[-1])
         return out
 
+    def files(self) -> dict[str, Path]:
+        """The files whose digests meta.json records ({} for a cache built before digests were)."""
+        return {name: self.path / name for name in self.meta.get("files", {})}
+
+    def verify(self, fix: str | None = None) -> None:
+        """Recompute every file's sha256 (a full read, ~1 s per GB); raise DamagedCacheError naming the
+        first damaged file and ``fix`` (default: delete the cache, the next run encodes it again)."""
+        fix = fix or f"delete {self.path} and rerun: the cache is encoded again"
+        digests = {name: rec["sha256"] for name, rec in self.meta.get("files", {}).items()}
+        check_digests(self.files(), digests, algo="sha256", what=f"feature cache {self.path}", fix=fix,
+                      error=DamagedCacheError)
+        self.verified = True
+
     def text_index(self, instructions: list[str]) -> torch.Tensor:
         pos = {s: i for i, s in enumerate(self.instructions)}
         missing = [s for s in instructions if s not in pos]
@@ -117,7 +140,11 @@ def open_cache(path: str | Path, expect: dict[str, Any]) -> FeatureCache:
     meta_file = path / META
     if not meta_file.is_file():
         raise CacheError(f"{path} holds no {META}: the cache is missing or its build did not finish")
-    meta = json.loads(meta_file.read_text())
+    fix = f"delete {path} and rerun: the cache is encoded again"
+    try:
+        meta = read_json(meta_file, fix)
+    except AppFileError as e:
+        raise CacheError(str(e)) from None
     if meta.get("complete") is not True:
         raise CacheError(f"{path} is not marked complete")
     found = meta.get("key", {})
@@ -127,13 +154,21 @@ def open_cache(path: str | Path, expect: dict[str, Any]) -> FeatureCache:
         raise CacheError(f"feature cache {path} does not match the config ({detail})")
     patches, cls = {}, {}
     n, k = expect["n_frames"], expect["views"]
-    for cam in expect["cameras"]:
-        patches[cam] = np.load(path / f"patches_{cam}.npy", mmap_mode="r")
-        cls[cam] = np.load(path / f"cls_{cam}.npy", mmap_mode="r")
-        if patches[cam].shape[:2] != (n, k) or cls[cam].shape[:2] != (n, k):
-            raise CacheError(f"{path}: arrays of camera {cam} have shape {patches[cam].shape}, "
-                             f"expected ({n}, {k}, ...)")
-    text = load_file(str(path / TEXT))
+    sizes = {name: rec["bytes"] for name, rec in meta.get("files", {}).items()}
+    wrong = [n for n, b in sizes.items() if not (path / n).is_file() or (path / n).stat().st_size != b]
+    if wrong:
+        raise DamagedCacheError(f"feature cache {path} is damaged: {', '.join(wrong)} not of the size "
+                                f"recorded when built; {fix}")
+    try:
+        for cam in expect["cameras"]:
+            patches[cam] = np.load(path / f"patches_{cam}.npy", mmap_mode="r")
+            cls[cam] = np.load(path / f"cls_{cam}.npy", mmap_mode="r")
+            if patches[cam].shape[:2] != (n, k) or cls[cam].shape[:2] != (n, k):
+                raise CacheError(f"{path}: arrays of camera {cam} have shape {patches[cam].shape}, "
+                                 f"expected ({n}, {k}, ...); {fix}")
+        text = load_file(str(path / TEXT))
+    except (OSError, ValueError, SafetensorError) as e:
+        raise DamagedCacheError(f"feature cache {path} is damaged ({type(e).__name__}: {e}); {fix}") from e
     return FeatureCache(path, meta, patches, cls, text["features"].float(), text["mask"].bool(),
                         list(meta["instructions"]))
 
@@ -166,7 +201,7 @@ def build_cache(
 
     done = 0
     if (path / PROGRESS).is_file():
-        prog = json.loads((path / PROGRESS).read_text())
+        prog = read_json(path / PROGRESS, f"delete {path} to encode the cache from the start")
         if prog.get("key") != fields:
             raise CacheError(f"{path} holds a partial build for another key; remove the directory")
         done = int(prog["done"])
@@ -217,9 +252,13 @@ def build_cache(
     save_file({"features": f_l.float().cpu().contiguous(), "mask": mask.bool().cpu().contiguous()}, str(tmp))
     os.replace(tmp, path / TEXT)
     nbytes = sum(f.stat().st_size for f in path.iterdir() if f.is_file())
+    names = [f"{k}.npy" for k in sorted(arrays)] + [TEXT]
+    files = {n: {"bytes": (path / n).stat().st_size, "sha256": file_digest(path / n)} for n in names}
     meta = {"key": fields, "instructions": instructions, "bytes": nbytes, "complete": True,
-            "shapes": {k: list(a.shape) for k, a in arrays.items()}}
+            "shapes": {k: list(a.shape) for k, a in arrays.items()}, "files": files}
     atomic_write_text(path / META, json.dumps(meta, indent=1))
     log(f"feature cache: built {path} ({nbytes / 2**20:.1f} MiB: {n} frames x {views} views x "
         f"{len(cams)} cameras)")
-    return open_cache(path, fields)
+    cache = open_cache(path, fields)
+    cache.verified = True  # hashed just now, after the build
+    return cache

@@ -49,6 +49,7 @@ from otter_exp.data.mixtures import SuiteCount, as_records, cfg_get, check_mixtu
 from otter_exp.envs import catalog
 from otter_exp.envs.catalog import DEFAULT_SPLIT
 from otter_exp.envs.tasks import get_suite
+from otter_exp.integrity import stable_hash
 
 log = logging.getLogger(__name__)
 
@@ -58,10 +59,6 @@ MAX_ATTEMPTS = 5  # per kept episode; more failures than this means the expert o
 
 # ----------------------------------------------------------------------------------------------
 # Keys
-
-
-def _hash(obj: Any, n: int = 12) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:n]
 
 
 def env_version() -> str:
@@ -88,7 +85,7 @@ def tasks_version(mixture: list[SuiteCount]) -> str:
     suites = {sc.suite: [asdict(t) for t in get_suite(sc.suite, DEFAULT_SPLIT).tasks] for sc in mixture}
     tables = {"colors": catalog.COLORS, "container_colors": catalog.CONTAINER_COLORS,
               "shapes": catalog.SHAPES, "sizes": catalog.SIZES, "containers": catalog.CONTAINERS}
-    return _hash({"suites": suites, "catalog": tables})
+    return stable_hash({"suites": suites, "catalog": tables}, 12)
 
 
 def _embodiment_override(embodiment: str) -> str | None:
@@ -141,7 +138,7 @@ def key_fields(data_cfg: Any, image_size: int, cameras: list[str], max_steps: in
         if not 0 <= lo <= hi:
             raise ValueError(f"data.distractors must be [lo, hi] with 0 <= lo <= hi, got {list(distractors)}")
         fields["distractors"] = [lo, hi]
-    fields["key"] = _hash(fields)
+    fields["key"] = stable_hash(fields, 12)
     return fields
 
 

@@ -26,7 +26,6 @@ which never loads.
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import math
 import os
@@ -45,6 +44,7 @@ import torch
 from tensordict import MemoryMappedTensor, TensorDict
 
 from otter_exp import geometry
+from otter_exp.integrity import IntegrityError, check_digests, hasher
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
@@ -67,6 +67,10 @@ _CAMERA_RE = re.compile(r"^[A-Za-z0-9_]+$")
 
 class DatasetError(RuntimeError):
     """A dataset directory that cannot be used as asked: missing, incomplete or mismatching."""
+
+
+class DamagedDatasetError(DatasetError, IntegrityError):
+    """A file's bytes differ from the digest the writer recorded in the manifest."""
 
 
 class IncompleteDatasetError(DatasetError):
@@ -137,11 +141,17 @@ class _RunningStats:
         }
 
 
+def _blake2b(data: bytes) -> str:
+    h = hasher("blake2b")
+    h.update(data)
+    return h.hexdigest()
+
+
 def _combine_digests(digests: Mapping[str, str], episodes_csv: bytes) -> str:
-    h = hashlib.blake2b(digest_size=16)
+    h = hasher("blake2b")
     for name in sorted(digests):
         h.update(f"{name}={digests[name]};".encode())
-    h.update(hashlib.blake2b(episodes_csv, digest_size=16).hexdigest().encode())
+    h.update(_blake2b(episodes_csv).encode())
     return h.hexdigest()
 
 
@@ -205,7 +215,7 @@ class DatasetWriter:
         self.staging = self.path.parent / f"{STAGING_PREFIX}{self.path.name}-{uuid.uuid4().hex[:8]}"
         self.staging.mkdir()
         self._files: dict[str, Any] = {}
-        self._hash = {_key_name(k): hashlib.blake2b(digest_size=16) for k in self.keys}
+        self._hash = {_key_name(k): hasher("blake2b") for k in self.keys}
         try:
             for k in self.keys:
                 f = _key_file(self.staging / TD_DIR, k)
@@ -318,7 +328,7 @@ class DatasetWriter:
             self.keys = step_keys(self.cameras, dim)
             f = _key_file(self.staging / TD_DIR, STATE_KEY)
             self._files[STATE_KEY] = open(f, "wb")
-            self._hash[STATE_KEY] = hashlib.blake2b(digest_size=16)
+            self._hash[STATE_KEY] = hasher("blake2b")
 
     def abort(self) -> None:
         """Close files and remove the staging directory. Safe to call twice."""
@@ -357,7 +367,8 @@ class DatasetWriter:
         csv_bytes = table.to_csv(index=False, quoting=csv.QUOTE_NONNUMERIC).encode()
         (self.staging / EPISODES).write_bytes(csv_bytes)
         stats = {k: st.as_dict() for k, st in self._stats.items()}
-        (self.staging / STATS).write_text(json.dumps(stats, indent=1))
+        stats_bytes = json.dumps(stats, indent=1).encode()
+        (self.staging / STATS).write_bytes(stats_bytes)
         digests = {name: h.hexdigest() for name, h in self._hash.items()}
         manifest = {
             "format_version": FORMAT_VERSION,
@@ -374,12 +385,15 @@ class DatasetWriter:
             **dict(extra or {}),
             "key_digests": digests,
             "content_hash": _combine_digests(digests, csv_bytes),
+            "stats_digest": _blake2b(stats_bytes),
             "complete": True,
         }
         _write_json_durable(self.staging / MANIFEST, manifest)
         _replace_dir(self.staging, self.path)
         self._done = True
-        return DemoDataset.open(self.path)
+        ds = DemoDataset.open(self.path)
+        ds.verified = True  # every byte was hashed as it was written
+        return ds
 
 
 def _write_json_durable(path: Path, obj: Any) -> None:
@@ -465,6 +479,7 @@ class DemoDataset:
     td: TensorDict
     episodes: pd.DataFrame
     stats: dict[str, dict[str, list[float]]]
+    verified: bool = False  # set when this process wrote it (hashed while writing) or ran verify()
 
     @classmethod
     def open(cls, path: str | Path, expect: Mapping[str, Any] | None = None) -> DemoDataset:
@@ -542,20 +557,28 @@ class DemoDataset:
         """Steps of episode ``i`` (a view on the memmap, nothing copied)."""
         return self.td[self.episode_slices()[i]]
 
-    def verify(self, chunk_bytes: int = 1 << 24) -> None:
-        """Recompute the content hash from the files; raise DatasetError if the data changed."""
-        digests = {}
-        for k in step_keys(self.cameras, self.state_dim):
-            h = hashlib.blake2b(digest_size=16)
-            with open(_key_file(self.path / TD_DIR, k), "rb") as f:
-                while buf := f.read(chunk_bytes):
-                    h.update(buf)
-            digests[_key_name(k)] = h.hexdigest()
-        got = _combine_digests(digests, (self.path / EPISODES).read_bytes())
-        if got != self.manifest["content_hash"]:
-            bad = [k for k, d in digests.items() if d != self.manifest["key_digests"].get(k)]
-            raise DatasetError(f"{self.path}: content hash {got} != manifest {self.manifest['content_hash']}"
-                               f" (changed: {bad or [EPISODES]})")
+    def files(self) -> dict[str, Path]:
+        """The files the manifest's digests cover, by name: each td key, the episode table, the stats."""
+        keys = step_keys(self.cameras, self.state_dim)
+        out = {_key_name(k): _key_file(self.path / TD_DIR, k) for k in keys}
+        out[EPISODES] = self.path / EPISODES
+        if "stats_digest" in self.manifest:  # datasets written before it have none
+            out[STATS] = self.path / STATS
+        return out
+
+    def verify(self, fix: str | None = None) -> None:
+        """Recompute every file's digest (a full read, ~1.4 s per GB); raise DamagedDatasetError naming
+        the first damaged file and ``fix`` (default: delete the dataset and collect it again)."""
+        fix = fix or f"delete {self.path} and collect it again (rerun the command that made it)"
+        m, files = self.manifest, self.files()
+        episodes_csv = files.pop(EPISODES).read_bytes()
+        if _combine_digests(m["key_digests"], episodes_csv) != m["content_hash"]:
+            raise DamagedDatasetError(f"dataset {self.path} is damaged: {self.path / EPISODES} (or the "
+                                      f"digests of {MANIFEST}) differ from what was written; {fix}")
+        digests = {**m["key_digests"], STATS: m.get("stats_digest")}
+        check_digests(files, digests, algo="blake2b", what=f"dataset {self.path}", fix=fix,
+                      error=DamagedDatasetError)
+        self.verified = True
 
 
 # ----------------------------------------------------------------------------------------------

@@ -3,8 +3,9 @@
 Layout seeds are derived from (run seed, suite, task, episode) with a tag that keeps them apart from
 the demo seeds, so evaluation scenes are never training scenes. Finished waves are appended to
 ``eval/episodes.partial.csv`` (tagged with the evaluation key: checkpoint and eval config), so a
-crashed evaluation resumes with the episodes it still lacks; ``eval/episodes.csv`` and
-``eval/summary.csv`` are written atomically once every episode is in.
+crashed evaluation resumes with the episodes it still lacks (a torn last line, from a kill while a wave
+was appended, is dropped and its episode run again); ``eval/episodes.csv`` and ``eval/summary.csv`` are
+written atomically once every episode is in.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from otter_exp.appfiles import AppFileError, drop_torn_tail, read_csv, read_json
 from otter_exp.evaluation.metrics import EPISODE_COLUMNS, summarize
 from otter_exp.evaluation.rollout import EpisodeSpec, PolicyShare, run_wave
 from otter_exp.evaluation.video import side_by_side, write_video
@@ -121,6 +123,33 @@ def _spec_key(r) -> tuple:
     return (str(r["split"]), str(r["suite"]), int(r["task_index"]), int(r["episode"]), int(r["seed"]))
 
 
+_RESTART = "delete {} and rerun: the evaluation starts over"
+
+
+def _same_key(key_file: Path, eval_key: dict, log) -> bool:
+    """Whether the partial file belongs to this evaluation; an unreadable key file means start over."""
+    try:
+        return read_json(key_file, "starting the evaluation over") == eval_key
+    except AppFileError as e:
+        log(f"eval: {e}")
+        return False
+
+
+def _done_episodes(partial: Path, log) -> set[tuple]:
+    """The episodes the partial file holds, after dropping a torn last line (a kill mid-append)."""
+    dropped = drop_torn_tail(partial)
+    if dropped:
+        log(f"eval: dropped the torn last line of {partial} ({dropped} bytes); its episode runs again")
+    if partial.stat().st_size == 0:
+        return set()
+    prev = read_csv(partial, _RESTART.format(partial), keep_default_na=False)
+    try:
+        return {_spec_key(r) for _, r in prev.iterrows()}
+    except (KeyError, ValueError) as e:
+        fix = _RESTART.format(partial)
+        raise AppFileError(f"{partial} is damaged ({type(e).__name__}: {e}); {fix}") from e
+
+
 def evaluate(
     policy,
     plan: list[EpisodeSpec],
@@ -149,9 +178,8 @@ def evaluate(
     partial = out / PARTIAL
     key_file = out / KEY_FILE
     done: set[tuple] = set()
-    if partial.exists() and key_file.exists() and json.loads(key_file.read_text()) == eval_key:
-        prev = pd.read_csv(partial, keep_default_na=False)
-        done = {_spec_key(r) for _, r in prev.iterrows()}
+    if partial.exists() and key_file.exists() and _same_key(key_file, eval_key, log):
+        done = _done_episodes(partial, log)
         log(f"eval: resuming, {len(done)} of {len(plan)} episodes already done")
     else:
         partial.unlink(missing_ok=True)
@@ -192,7 +220,7 @@ def evaluate(
             envs.close()
     bar.close()
 
-    episodes = pd.read_csv(partial, keep_default_na=False)
+    episodes = read_csv(partial, _RESTART.format(partial), keep_default_na=False)
     order = {_spec_key(s.__dict__): i for i, s in enumerate(plan)}
     episodes = episodes[[(_spec_key(r) in order) for _, r in episodes.iterrows()]]
     episodes = episodes.assign(_o=[order[_spec_key(r)] for _, r in episodes.iterrows()]).sort_values("_o")

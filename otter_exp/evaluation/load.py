@@ -6,14 +6,14 @@ and the final checkpoint (or the latest, with ``final_only=False``) supplies the
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from otter_exp.appfiles import read_json
 from otter_exp.config import fill_defaults
-from otter_exp.training.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from otter_exp.training.checkpoint import STATE, CheckpointError, latest_checkpoint, load_checkpoint
 from otter_exp.training.device import resolve_device
 
 
@@ -46,7 +46,7 @@ def load_policy(run_dir: str | Path, device: str = "auto", final_only: bool = Tr
     ckpt = latest_checkpoint(run_dir / "checkpoints")
     if ckpt is None:
         raise CheckpointError(f"{run_dir} has no checkpoint: train it first")
-    if final_only and not json.loads((ckpt / "state.json").read_text()).get("final"):
+    if final_only and not read_json(ckpt / STATE, "the checkpoint cannot be used").get("final"):
         raise CheckpointError(f"{ckpt} is not the final checkpoint of {run_dir} (training did not finish); "
                               "pass final_only=False to use it anyway")
     dev = resolve_device(device)

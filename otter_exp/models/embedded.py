@@ -13,13 +13,14 @@ of the project treats it exactly as any open_clip model. The tokenizer is word-l
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from otter_exp.integrity import file_digest
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 MODEL_CONFIG_DIR = ASSETS / "model_configs"
@@ -101,11 +102,7 @@ def regenerate_command(model: str) -> str:
 
 
 def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return file_digest(path, "sha256")
 
 
 def read_manifest() -> dict[str, Any]:

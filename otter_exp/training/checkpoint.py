@@ -3,7 +3,10 @@ and a JSON of step, RNG states, scheduler state and trainer counters.
 
 A checkpoint is written into a hidden temporary directory, fsynced, then renamed to
 ``checkpoints/step_<N>``; ``checkpoints/latest.json`` is replaced atomically afterwards. A crash at
-any point leaves either the previous checkpoint or the new one, never a half-written one. Weights hold
+any point leaves either the previous checkpoint or the new one, never a half-written one. ``state.json``
+records the sha256 of the weights and optimizer files; loading checks them first (a full read: a few
+MB for the CPU policies, ~1 s per GB), so damage is reported by path before anything is loaded, and
+``load_latest`` falls back to the previous kept checkpoint when the latest is damaged. Weights hold
 only what the policy's ``checkpoint_state()`` returns (its trainable tensors and whatever
 architecture description it adds): the frozen encoder is reloaded from its own source.
 """
@@ -13,6 +16,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import pickle
 import random
 import shutil
 from pathlib import Path
@@ -20,8 +24,11 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from otter_exp.appfiles import AppFileError, read_json
+from otter_exp.integrity import IntegrityError, check_digests, file_digest
 from otter_exp.rundir import atomic_write_text
 
 LATEST = "latest.json"
@@ -33,6 +40,10 @@ SEP = "/"
 
 class CheckpointError(RuntimeError):
     """A checkpoint that cannot be loaded into this model (another architecture, corrupt, missing)."""
+
+
+class DamagedCheckpointError(CheckpointError, IntegrityError):
+    """A checkpoint whose files are unreadable or differ from the digests recorded when it was saved."""
 
 
 # -- nested policy state <-> flat tensors + JSON -----------------------------------------------------
@@ -75,8 +86,31 @@ def policy_state_to_files(state: dict, directory: Path) -> dict[str, Any]:
 
 def load_policy_state(directory: str | Path) -> dict:
     directory = Path(directory)
-    meta = json.loads((directory / STATE).read_text())
-    return _unflatten(load_file(str(directory / WEIGHTS)), meta["policy_meta"])
+    meta = _read_state(directory)
+    try:
+        tensors = load_file(str(directory / WEIGHTS))
+    except (OSError, SafetensorError) as e:
+        raise DamagedCheckpointError(f"checkpoint {directory} is damaged: {directory / WEIGHTS} cannot be "
+                                     f"read ({type(e).__name__}: {e})") from e
+    return _unflatten(tensors, meta["policy_meta"])
+
+
+def _read_state(directory: Path) -> dict:
+    try:
+        return read_json(directory / STATE, "the checkpoint cannot be used")
+    except (OSError, AppFileError) as e:
+        raise DamagedCheckpointError(f"checkpoint {directory} is damaged: {e}") from e
+
+
+def verify_checkpoint(directory: str | Path, state: dict | None = None) -> None:
+    """Compare the weights and optimizer files with the sha256 recorded in state.json (checkpoints saved
+    before digests were recorded are checked by parsing only); raise DamagedCheckpointError."""
+    directory = Path(directory)
+    state = _read_state(directory) if state is None else state
+    digests = state.get("files") or {}
+    check_digests({name: directory / name for name in digests}, digests, algo="sha256",
+                  what=f"checkpoint {directory}", fix="this checkpoint cannot be used",
+                  error=DamagedCheckpointError)
 
 
 def check_compatible(policy, state: dict, where: Path) -> None:
@@ -163,6 +197,7 @@ def save_checkpoint(
     state = {
         "step": step,
         "final": final,
+        "files": {name: file_digest(tmp / name) for name in (WEIGHTS, OPTIM)},
         "policy_meta": policy_meta,
         "scheduler": scheduler.state_dict(),
         "rng": rng_state(generators),
@@ -187,10 +222,17 @@ def _json_default(o):
     raise TypeError(f"cannot store {type(o).__name__} in a checkpoint's JSON")
 
 
+def _is_final(ckpt: Path) -> bool:
+    try:
+        return bool(json.loads((ckpt / STATE).read_text()).get("final"))
+    except (OSError, ValueError):  # a damaged checkpoint counts as periodic: pruned in its turn
+        return False
+
+
 def _prune(root: Path, keep: int) -> None:
     latest = json.loads((root / LATEST).read_text())["dir"]
     ckpts = sorted(p for p in root.glob("step_*") if p.is_dir())
-    periodic = [p for p in ckpts if not json.loads((p / STATE).read_text()).get("final")]
+    periodic = [p for p in ckpts if not _is_final(p)]
     for p in periodic[:-keep] if keep > 0 else periodic:
         if p.name != latest:
             shutil.rmtree(p, ignore_errors=True)
@@ -198,14 +240,68 @@ def _prune(root: Path, keep: int) -> None:
         shutil.rmtree(p, ignore_errors=True)
 
 
-def latest_checkpoint(ckpt_root: str | Path) -> Path | None:
-    f = Path(ckpt_root) / LATEST
+def _latest_name(ckpt_root: Path) -> str | None:
+    f = ckpt_root / LATEST
     if not f.is_file():
         return None
-    d = Path(ckpt_root) / json.loads(f.read_text())["dir"]
+    fix = ("rerun training (stage=train): it falls back to the newest intact checkpoint and rewrites it, "
+           f"or remove {f} to start over")
+    try:
+        return str(read_json(f, fix)["dir"])
+    except (KeyError, TypeError) as e:
+        raise CheckpointError(f"{f} is damaged (no 'dir'); {fix}") from e
+
+
+def latest_checkpoint(ckpt_root: str | Path) -> Path | None:
+    """The checkpoint ``latest.json`` names (None if there is none); raises if it is missing."""
+    name = _latest_name(Path(ckpt_root))
+    if name is None:
+        return None
+    d = Path(ckpt_root) / name
     if not (d / STATE).is_file():
-        raise CheckpointError(f"{f} names {d}, which is missing; remove {f} to start over")
+        raise CheckpointError(f"{Path(ckpt_root) / LATEST} names {d}, which is missing; remove "
+                              f"{Path(ckpt_root) / LATEST} to start over")
     return d
+
+
+def checkpoint_candidates(ckpt_root: str | Path, log=print) -> list[Path]:
+    """Every checkpoint of ``ckpt_root``, newest first: the one ``latest.json`` names, then the others
+    by decreasing step. A damaged or missing ``latest.json`` is reported and skipped."""
+    root = Path(ckpt_root)
+    try:
+        name = _latest_name(root)
+    except (CheckpointError, AppFileError) as e:
+        log(f"train: {e}")
+        name = None
+    rest = sorted((p for p in root.glob("step_*") if p.is_dir() and p.name != name), reverse=True)
+    first = [root / name] if name is not None and (root / name).is_dir() else []
+    return first + rest
+
+
+def has_checkpoint(ckpt_root: str | Path) -> bool:
+    root = Path(ckpt_root)
+    return (root / LATEST).is_file() or any(p.is_dir() for p in root.glob("step_*"))
+
+
+def load_latest(ckpt_root: str | Path, *, log=print, **objects) -> tuple[Path | None, dict | None]:
+    """Load the newest intact checkpoint of ``ckpt_root`` into ``objects`` (``load_checkpoint``'s
+    keywords) -> (its directory, its JSON state), or (None, None) when there is none. A damaged one is
+    reported by path and the previous kept one is tried, saying so; if every one is damaged, raise."""
+    damaged = []
+    for ckpt in checkpoint_candidates(ckpt_root, log=log):
+        try:
+            state = load_checkpoint(ckpt, **objects)
+        except DamagedCheckpointError as e:
+            damaged.append(str(e))
+            log(f"train: {e}; trying the previous kept checkpoint")
+            continue
+        if damaged:
+            log(f"train: fell back to {ckpt} (step {state['step']}): the newer checkpoint is damaged")
+        return ckpt, state
+    if damaged:
+        raise CheckpointError(f"every checkpoint under {ckpt_root} is damaged ({'; '.join(damaged)}); "
+                              f"remove {ckpt_root} to train from the start")
+    return None, None
 
 
 def _policy_load(policy, state: dict, directory: Path) -> None:
@@ -225,10 +321,11 @@ def load_checkpoint(
 ) -> dict[str, Any]:
     """Restore what was saved into the given objects; returns the JSON state (step, extra ...)."""
     directory = Path(directory)
+    state = _read_state(directory)
+    verify_checkpoint(directory, state)  # before anything is loaded: damage leaves the objects as they were
     try:
-        state = json.loads((directory / STATE).read_text())
         policy_state = load_policy_state(directory)
-    except (OSError, json.JSONDecodeError, ValueError) as e:
+    except (OSError, ValueError) as e:
         raise CheckpointError(f"cannot read checkpoint {directory}: {e}") from e
     try:
         check_compatible(policy, policy_state, directory)
@@ -237,7 +334,12 @@ def load_checkpoint(
         raise
     _policy_load(policy, policy_state, directory)
     if optimizer is not None:
-        optimizer.load_state_dict(torch.load(directory / OPTIM, weights_only=True))
+        try:
+            optim_state = torch.load(directory / OPTIM, weights_only=True)
+        except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as e:
+            raise DamagedCheckpointError(f"checkpoint {directory} is damaged: {directory / OPTIM} cannot be "
+                                         f"read ({type(e).__name__}: {e})") from e
+        optimizer.load_state_dict(optim_state)
     if scheduler is not None:
         scheduler.load_state_dict(state["scheduler"])
     if generators is not None:

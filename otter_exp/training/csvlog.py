@@ -1,8 +1,9 @@
 """Training metrics to CSV with pandas, and progress bars that stay quiet in cluster logs.
 
 Each row is appended and flushed to disk as it is written, so a crash loses at most the row being
-written. On resume, rows logged after the checkpoint being resumed are dropped first (the run will
-log them again), so that a resumed run's CSV equals an uninterrupted run's.
+written (its torn line is dropped on resume). On resume, rows logged after the checkpoint being resumed
+are dropped first (the run will log them again), so that a resumed run's CSV equals an uninterrupted
+run's.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 import pandas as pd
 from tqdm.auto import tqdm
 
+from otter_exp.appfiles import drop_torn_tail, read_csv
 from otter_exp.rundir import atomic_write_text
 
 
@@ -33,8 +35,11 @@ class MetricsCSV:
     def __init__(self, path: str | Path, resume_step: int = 0):
         self.path = Path(path)
         self.columns: list[str] | None = None
+        if self.path.exists():
+            drop_torn_tail(self.path)  # a kill while a row was written
         if self.path.exists() and self.path.stat().st_size > 0:
-            old = pd.read_csv(self.path)
+            old = read_csv(self.path, "remove it: the run logs its rows again from the resumed step "
+                           "(earlier rows are lost)")
             if "step" not in old.columns:
                 raise ValueError(f"{self.path} has no 'step' column: not a metrics file of this app")
             kept = old[old["step"] <= resume_step]

@@ -24,8 +24,7 @@ from otter_exp.training.batches import BatchSource
 from otter_exp.training.checkpoint import (
     b64decode_tensor,
     b64encode_tensor,
-    latest_checkpoint,
-    load_checkpoint,
+    load_latest,
     save_checkpoint,
 )
 from otter_exp.training.csvlog import MetricsCSV, progress
@@ -119,12 +118,12 @@ def train(
 
     ckpt_root = run_dir / CKPT_DIR
     start, sums = 0, {}
-    latest = latest_checkpoint(ckpt_root)
+    # Every rank saved its own generator under its own name; rank 0's file holds them all.
+    generators_all = {f"data_rank{r}": torch.Generator() for r in range(dist.world_size)}
+    # The newest intact checkpoint: a damaged latest one is reported and the previous kept one used.
+    latest, state = load_latest(ckpt_root, policy=policy, optimizer=opt, scheduler=sched,
+                                generators=generators_all, log=log if dist.is_main else lambda *_: None)
     if latest is not None:
-        # Every rank saved its own generator under its own name; rank 0's file holds them all.
-        generators_all = {f"data_rank{r}": torch.Generator() for r in range(dist.world_size)}
-        state = load_checkpoint(latest, policy=policy, optimizer=opt, scheduler=sched,
-                                generators=generators_all)
         if state["extra"].get("world_size", 1) != dist.world_size:
             raise RuntimeError(f"{latest} was written with world size {state['extra'].get('world_size')}, "
                                f"this job has {dist.world_size}; resume with the same number of processes")
