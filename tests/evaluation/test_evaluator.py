@@ -161,6 +161,34 @@ def test_crashed_evaluation_resumes_with_the_missing_episodes(tmp_path):
     assert len(eps2) == 8
 
 
+@pytest.mark.parametrize("damage", ["torn_line", "torn_header", "broken_key"])
+def test_torn_partial_file_is_cut_back_and_the_evaluation_resumes(tmp_path, damage):
+    """A kill while a wave was appended leaves a torn last line: it is dropped (its episode runs again)
+    and the result equals an uninterrupted evaluation's; an unreadable key file starts over."""
+    plan = plan_episodes({"train": [("suiteA", 4)]}, episodes_per_task=2, seed=1, videos_per_task=0)
+    ref, _, _ = _run(tmp_path / "ref", plan)
+    out = tmp_path / "run" / "eval"
+    out.mkdir(parents=True)
+    (out / "eval_key.json").write_text('{"k": 1}' if damage != "broken_key" else '{"k": 1')
+    text = (tmp_path / "ref" / "eval" / "episodes.csv").read_text()
+    lines = text.splitlines(keepends=True)
+    torn = lines[0][:7] if damage == "torn_header" else "".join(lines[:3]) + lines[3][: len(lines[3]) // 2]
+    (out / "episodes.partial.csv").write_text(torn)
+    logs = []
+    torch.manual_seed(0)  # the policy _run made
+    eps, _ = evaluate(FakePolicy(FakeEncoder(), ["primary", "wrist"], exec_horizon=2), plan,
+                      make_env=lambda suite, n: make_fake_batched(n), out_dir=tmp_path / "run",
+                      eval_key={"k": 1}, num_envs=3, cameras=["primary", "wrist"], max_steps=8,
+                      device=torch.device("cpu"), show_progress=False, log=logs.append)
+    pd.testing.assert_frame_equal(eps.reset_index(drop=True).drop(columns="wall_s"),
+                                  ref.reset_index(drop=True).drop(columns="wall_s"))
+    log = "\n".join(logs)
+    if damage == "torn_line":
+        assert "dropped the torn last line" in log and "2 of 8 episodes already done" in log
+    elif damage == "broken_key":
+        assert "eval_key.json is damaged" in log and "resuming" not in log
+
+
 def test_summary_statistics():
     df = pd.DataFrame({"split": ["train"] * 4, "task": ["a", "a", "b", "b"], "score": [1, 0.5, 0, 1],
                        "success": [True, False, False, True], "length": [3, 4, 5, 6]})

@@ -154,3 +154,54 @@ def test_bf16_training_runs(ds, tmp_path):
     res = train(pol, src, _cfg(steps=2, log_every=1), tmp_path / "r", seed=0, precision="bf16",
                 log=lambda *_: None)
     assert res.step == 2 and pd.read_csv(tmp_path / "r" / "metrics.csv")["loss"].notna().all()
+
+
+@pytest.mark.parametrize("damage", ["weights", "optim", "weights_unrecorded"])
+def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(ds, tmp_path, damage):
+    """A truncated file of the latest checkpoint is reported by path and training resumes from the
+    previous kept checkpoint, ending where an uninterrupted run ends (also for a checkpoint saved
+    before digests were recorded: the file's parse error is what finds it)."""
+    import json
+
+    pol, src = _setup(ds, tmp_path)
+    train(pol, src, _cfg(), tmp_path / "ref", seed=0, log=lambda *_: None)
+    ref_w = _weights(pol)
+
+    def kill(step):
+        if step == 5:
+            raise KeyboardInterrupt
+
+    pol, src = _setup(ds, tmp_path)
+    with pytest.raises(KeyboardInterrupt):  # a checkpoint every step, the newest two kept: 4 and 5
+        train(pol, src, _cfg(ckpt_every=1), tmp_path / "r", seed=0, on_step=kill, log=lambda *_: None)
+    ckpts = tmp_path / "r" / "checkpoints"
+    latest = latest_checkpoint(ckpts)
+    assert latest.name == "step_0000005" and (ckpts / "step_0000004").is_dir()
+    f = latest / ("optim.pt" if damage == "optim" else "weights.safetensors")
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    if damage == "weights_unrecorded":
+        state = json.loads((latest / "state.json").read_text())
+        del state["files"]
+        (latest / "state.json").write_text(json.dumps(state))
+    lines = []
+    pol, src = _setup(ds, tmp_path)
+    res = train(pol, src, _cfg(ckpt_every=1), tmp_path / "r", seed=0, log=lines.append)
+    out = "\n".join(lines)
+    assert str(f if damage != "weights_unrecorded" else latest) in out and "damaged" in out
+    assert f"fell back to {ckpts / 'step_0000004'}" in out and res.resumed_from == 4 and res.step == 6
+    got = pd.read_csv(tmp_path / "r" / "metrics.csv")
+    assert list(got["step"]) == [2, 4, 6]
+    for k, v in _weights(pol).items():
+        assert torch.equal(v, ref_w[k]), k
+
+
+def test_every_checkpoint_damaged_is_an_error_naming_them(ds, tmp_path):
+    pol, src = _setup(ds, tmp_path)
+    train(pol, src, _cfg(steps=3, ckpt_every=3), tmp_path / "r", seed=0, log=lambda *_: None)
+    f = tmp_path / "r" / "checkpoints" / "step_0000003" / "weights.safetensors"
+    b = bytearray(f.read_bytes())
+    b[-3] ^= 0xFF  # a flipped bit in the data: found by the digest, not by parsing
+    f.write_bytes(bytes(b))
+    pol, src = _setup(ds, tmp_path)
+    with pytest.raises(CheckpointError, match=r"every checkpoint.*weights\.safetensors.*remove"):
+        train(pol, src, _cfg(steps=6), tmp_path / "r", seed=0, log=lambda *_: None)
