@@ -5,9 +5,10 @@ file, in ``manifest.json``), feature caches (sha256 per array file, in ``meta.js
 (sha256 of the weights and optimizer files, in ``state.json``) and a run's final weights (in the run's
 ``products.json``). Checking them comes at two prices:
 
-- **full** (``file_digest``): every byte streamed through the hash. Measured here
-  (``benchmarks/bench_integrity.py``, files in the page cache, 2-core CPU with SHA instructions):
-  sha256 about 1.0 s per GB, blake2b about 1.4 s per GB; from a cold disk add the disk's read time.
+- **full** (``file_digest``): every byte streamed through the hash. Measured with
+  ``benchmarks/bench_integrity.py`` (512 MiB in the page cache, the 2 shared cores at load average ~6):
+  sha256 1.8-2.3 s per GB, blake2b 2.0-2.7 s per GB (sha256 uses the CPU's SHA instructions); a
+  product read from a cold disk adds the disk's own read time.
 - **cheap** (``stamp``): the size, the modification time and a sampled digest of ``SAMPLES`` blocks of
   ``SAMPLE_BYTES`` spread over the file (1 MiB read per file whatever its size): milliseconds.
 

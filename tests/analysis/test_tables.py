@@ -62,6 +62,15 @@ def test_table_means_stderr_and_failures(compose, tmp_path):
     assert sorted(status["state"]) == ["done", "done", "done", "failed"]
 
 
+def test_broken_status_file_lists_the_run_as_broken_naming_it(compose, tmp_path):
+    fake_run(compose, tmp_path, ["variant=otter", "seed=0"], {"train": [1, 0]})
+    bad = fake_run(compose, tmp_path, ["variant=otter", "seed=1"], {"train": [1, 1]})
+    (bad / "status.json").write_text('{"state": "do')  # torn
+    runs = load_runs(tmp_path).runs.set_index("run_dir")
+    assert runs.loc[str(bad), "state"] == "broken"
+    assert f"{bad / 'status.json'} is not valid JSON" in runs.loc[str(bad), "error"]
+
+
 def test_mixed_configs_refused(compose, tmp_path):
     fake_run(compose, tmp_path, ["variant=otter"], {"train": [1], "unseen": [0]})
     fake_run(compose, tmp_path, ["variant=dfp", "train.steps=7"], {"train": [1], "unseen": [0]})
