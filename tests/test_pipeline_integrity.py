@@ -4,6 +4,7 @@ and the fix (each test damages a copy, so the session's tiny run stays intact)."
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -48,13 +49,17 @@ def test_eval_refuses_final_weights_with_flipped_bytes(tiny_run, tmp_path, recor
     assert json.loads((run / "status.json").read_text())["state"] == "failed"
 
 
-def test_damaged_dataset_is_refused_on_adoption_and_on_reuse(tiny_run, tmp_path):
+def test_damaged_dataset_is_refused_on_adoption_and_on_reuse(tiny_run, tmp_path, capsys):
     """Finite garbage in a memmap: a new run adopting the dataset verifies it in full; the run that
     adopted it before notices the changed file (its stamp) and verifies again."""
-    root = _copy(tiny_run, tmp_path, "data")
+    _copy(tiny_run, tmp_path, "data")
     data = tmp_path / "data"
     args = [*TINY, f"data_root={data}", "stage=collect"]
-    pipeline.run(compose([*args, f"out_dir={tmp_path / 'a'}"]))  # adopts the intact copy
+    capsys.readouterr()
+    pipeline.run(compose([*args, f"out_dir={tmp_path / 'a'}"]))  # adopts the intact copy: reads it all
+    assert re.search(r"collect: dataset .*: verified \d+ files", capsys.readouterr().out)
+    pipeline.run(compose([*args, f"out_dir={tmp_path / 'a'}"]))  # unchanged: the stamps suffice
+    assert "verified" not in capsys.readouterr().out
     ds_path = Path(json.loads((tmp_path / "a" / "products.json").read_text())["collect"]["path"])
     action = ds_path / "td" / "action.memmap"
     a = np.fromfile(action, dtype=np.float32)
