@@ -45,6 +45,17 @@ def stable_hash(obj: Any, n: int = 10) -> str:
     return hashlib.sha256(blob).hexdigest()[:n]
 
 
+def sources_hash(files, n: int, names: bool = True) -> str:
+    """sha256 of several small files in the given order (source code: the world's version), with each
+    file's name before its bytes when ``names``; the first ``n`` hex digits."""
+    h = hashlib.sha256()
+    for f in files:
+        if names:
+            h.update(Path(f).name.encode())
+        h.update(Path(f).read_bytes())
+    return h.hexdigest()[:n]
+
+
 def hasher(algo: str):
     """A new hashlib object: ``blake2b`` is the datasets' 16-byte blake2b, else any hashlib name."""
     if algo == "blake2b":  # the datasets' digests (16 bytes)

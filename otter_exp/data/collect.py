@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import fcntl
-import hashlib
 import json
 import logging
 import shutil
@@ -49,7 +48,7 @@ from otter_exp.data.mixtures import SuiteCount, as_records, cfg_get, check_mixtu
 from otter_exp.envs import catalog
 from otter_exp.envs.catalog import DEFAULT_SPLIT
 from otter_exp.envs.tasks import get_suite
-from otter_exp.integrity import stable_hash
+from otter_exp.integrity import sources_hash, stable_hash
 
 log = logging.getLogger(__name__)
 
@@ -72,11 +71,8 @@ def env_version() -> str:
     declared = getattr(envs, "VERSION", None)
     if declared is not None:
         return f"v{declared}"
-    h = hashlib.sha256()
-    for f in sorted(ENVS_DIR.glob("*.py")) + [ENVS_DIR.parent / "geometry.py"]:  # the env's pose maths too
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return "src-" + h.hexdigest()[:12]
+    files = sorted(ENVS_DIR.glob("*.py")) + [ENVS_DIR.parent / "geometry.py"]  # the env's pose maths too
+    return "src-" + sources_hash(files, 12)
 
 
 def tasks_version(mixture: list[SuiteCount]) -> str:

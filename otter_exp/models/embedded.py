@@ -101,10 +101,6 @@ def regenerate_command(model: str) -> str:
     return f"python -m otter_exp.pretrain_encoder size={size}"
 
 
-def sha256_file(path: str | Path) -> str:
-    return file_digest(path, "sha256")
-
-
 def read_manifest() -> dict[str, Any]:
     return json.loads(MANIFEST.read_text()) if MANIFEST.exists() else {}
 
@@ -121,7 +117,7 @@ def shipped_weights(model: str) -> Path:
     path = ASSETS / entry["file"]
     if not path.is_file():
         raise FileNotFoundError(f"shipped weights {path} are missing; {fix}")
-    digest = sha256_file(path)
+    digest = file_digest(path, "sha256")
     if digest != entry["sha256"]:
         raise ValueError(
             f"shipped weights {path} are corrupt: sha256 {digest[:16]}... != recorded "

@@ -495,14 +495,10 @@ def generate(
 
 def world_hash() -> str:
     """Hash of the world's scene sources: renders made under another hash look different."""
-    import hashlib
-
     from otter_exp.envs import scene, scene_model
+    from otter_exp.integrity import sources_hash
 
-    h = hashlib.sha256()
-    for mod in (scene, scene_model, catalog):
-        h.update(Path(mod.__file__).read_bytes())
-    return h.hexdigest()[:16]
+    return sources_hash([mod.__file__ for mod in (scene, scene_model, catalog)], 16, names=False)
 
 
 def load_records(path: str | Path) -> list[dict]:

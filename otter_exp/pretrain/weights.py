@@ -15,7 +15,8 @@ from pathlib import Path
 import torch
 from safetensors.torch import save_file
 
-from otter_exp.models.embedded import ASSETS, MANIFEST, WEIGHTS_DIR, sha256_file
+from otter_exp.integrity import file_digest
+from otter_exp.models.embedded import ASSETS, MANIFEST, WEIGHTS_DIR
 
 
 def save_fp16(model: torch.nn.Module, path: str | Path) -> Path:
@@ -34,7 +35,7 @@ def ship(weights: str | Path, model: str, provenance: dict) -> dict:
     shutil.copyfile(weights, dest)
     entry = {
         "file": str(dest.relative_to(ASSETS)),
-        "sha256": sha256_file(dest),
+        "sha256": file_digest(dest, "sha256"),
         "bytes": dest.stat().st_size,
         "dtype": "float16",
         **provenance,
