@@ -352,7 +352,7 @@ def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.dev
 
     ckpt = latest_checkpoint(run_dir / CKPT_DIR)
     fix = (f"delete {ckpt} and rerun with stage=train (or all): training resumes from the previous kept "
-           "checkpoint and trains the remaining steps again")
+           "checkpoint (from the start if none is left) and trains the remaining steps again")
     state = read_json(ckpt / STATE, fix, default={}) if ckpt else {}
     if not state.get("final"):
         raise PipelineError(f"{run_dir} has no final checkpoint to evaluate: run stage=train (or all) first")

@@ -13,7 +13,7 @@ import pytest
 
 from otter_exp import pipeline
 from otter_exp.appfiles import AppFileError
-from otter_exp.integrity import IntegrityError
+from otter_exp.integrity import IntegrityError, file_digest
 from tests.conftest import TINY
 from tests.conftest import compose_config as compose
 
@@ -32,7 +32,7 @@ def _flip(f: Path, offset: int) -> None:
 
 
 @pytest.mark.parametrize("record", ["products", "state"])
-def test_eval_refuses_final_weights_with_flipped_bytes(tiny_run, tmp_path, record):
+def test_eval_refuses_final_weights_with_flipped_bytes(tiny_run, tmp_path, record, capsys):
     """The hash training recorded in products.json, and the one in the checkpoint's state.json (when
     products.json has none), are compared with the weights eval loads."""
     root = _copy(tiny_run, tmp_path, "run")
@@ -47,6 +47,13 @@ def test_eval_refuses_final_weights_with_flipped_bytes(tiny_run, tmp_path, recor
     with pytest.raises(IntegrityError, match=rf"{weights}.*delete .*step_0000006 and rerun with stage=train"):
         pipeline.run(cfg)
     assert json.loads((run / "status.json").read_text())["state"] == "failed"
+    if record == "products":  # the fix works: training redoes steps 4-6 from the kept step-3 checkpoint
+        shutil.rmtree(weights.parent)
+        capsys.readouterr()
+        pipeline.run(compose([*TINY, f"out_dir={run}", f"data_root={root / 'data'}", "stage=train"]))
+        assert f"resumed from {run / 'checkpoints' / 'step_0000003'} (step 3/6)" in capsys.readouterr().out
+        products = json.loads((run / "products.json").read_text())
+        assert products["train"]["weights"] == file_digest(weights, n=16) and products["train"]["step"] == 6
 
 
 def test_damaged_dataset_is_refused_on_adoption_and_on_reuse(tiny_run, tmp_path, capsys):

@@ -202,7 +202,7 @@ class DatasetWriter:
             raise ValueError(f"image_size must be positive, got {image_size}")
         self.meta = dict(meta or {})
         reserved = {"format_version", "complete", "content_hash", "n_episodes", "n_steps", "cameras",
-                    "image_size", "tasks", "state_dim"}
+                    "image_size", "tasks", "state_dim", "key_digests", "stats_digest"}
         clash = reserved & set(self.meta)
         if clash:
             raise ValueError(f"meta may not set writer-owned manifest fields: {sorted(clash)}")

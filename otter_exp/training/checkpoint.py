@@ -279,8 +279,8 @@ def checkpoint_candidates(ckpt_root: str | Path, log=print) -> list[Path]:
 
 
 def has_checkpoint(ckpt_root: str | Path) -> bool:
-    root = Path(ckpt_root)
-    return (root / LATEST).is_file() or any(p.is_dir() for p in root.glob("step_*"))
+    """Whether training would resume (or fail on damage) rather than start: a checkpoint folder exists."""
+    return any(p.is_dir() for p in Path(ckpt_root).glob("step_*"))
 
 
 def load_latest(ckpt_root: str | Path, *, log=print, **objects) -> tuple[Path | None, dict | None]:

@@ -156,7 +156,7 @@ def test_bf16_training_runs(ds, tmp_path):
     assert res.step == 2 and pd.read_csv(tmp_path / "r" / "metrics.csv")["loss"].notna().all()
 
 
-@pytest.mark.parametrize("damage", ["weights", "optim", "weights_unrecorded"])
+@pytest.mark.parametrize("damage", ["weights", "optim", "weights_unrecorded", "optim_unrecorded"])
 def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(ds, tmp_path, damage):
     """A truncated file of the latest checkpoint is reported by path and training resumes from the
     previous kept checkpoint, ending where an uninterrupted run ends (also for a checkpoint saved
@@ -177,9 +177,9 @@ def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(ds, tmp_path, 
     ckpts = tmp_path / "r" / "checkpoints"
     latest = latest_checkpoint(ckpts)
     assert latest.name == "step_0000005" and (ckpts / "step_0000004").is_dir()
-    f = latest / ("optim.pt" if damage == "optim" else "weights.safetensors")
+    f = latest / ("optim.pt" if damage.startswith("optim") else "weights.safetensors")
     f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
-    if damage == "weights_unrecorded":
+    if damage.endswith("_unrecorded"):
         state = json.loads((latest / "state.json").read_text())
         del state["files"]
         (latest / "state.json").write_text(json.dumps(state))
@@ -187,7 +187,7 @@ def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(ds, tmp_path, 
     pol, src = _setup(ds, tmp_path)
     res = train(pol, src, _cfg(ckpt_every=1), tmp_path / "r", seed=0, log=lines.append)
     out = "\n".join(lines)
-    assert str(f if damage != "weights_unrecorded" else latest) in out and "damaged" in out
+    assert str(f) in out and "damaged" in out
     assert f"fell back to {ckpts / 'step_0000004'}" in out and res.resumed_from == 4 and res.step == 6
     got = pd.read_csv(tmp_path / "r" / "metrics.csv")
     assert list(got["step"]) == [2, 4, 6]
