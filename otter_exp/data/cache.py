@@ -118,7 +118,7 @@ class FeatureCache:
         return {name: self.path / name for name in self.meta.get("files", {})}
 
     def verify(self, fix: str | None = None) -> None:
-        """Recompute every file's sha256 (a full read, ~1 s per GB); raise DamagedCacheError naming the
+        """Recompute every file's sha256 (a full read, ~2 s per GB); raise DamagedCacheError naming the
         first damaged file and ``fix`` (default: delete the cache, the next run encodes it again)."""
         fix = fix or f"delete {self.path} and rerun: the cache is encoded again"
         digests = {name: rec["sha256"] for name, rec in self.meta.get("files", {}).items()}

@@ -567,7 +567,7 @@ class DemoDataset:
         return out
 
     def verify(self, fix: str | None = None) -> None:
-        """Recompute every file's digest (a full read, ~1.4 s per GB); raise DamagedDatasetError naming
+        """Recompute every file's digest (a full read, ~2-2.7 s per GB); raise DamagedDatasetError naming
         the first damaged file and ``fix`` (default: delete the dataset and collect it again)."""
         fix = fix or f"delete {self.path} and collect it again (rerun the command that made it)"
         m, files = self.manifest, self.files()

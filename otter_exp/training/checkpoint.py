@@ -5,7 +5,7 @@ A checkpoint is written into a hidden temporary directory, fsynced, then renamed
 ``checkpoints/step_<N>``; ``checkpoints/latest.json`` is replaced atomically afterwards. A crash at
 any point leaves either the previous checkpoint or the new one, never a half-written one. ``state.json``
 records the sha256 of the weights and optimizer files; loading checks them first (a full read: a few
-MB for the CPU policies, ~1 s per GB), so damage is reported by path before anything is loaded, and
+MB for the CPU policies, ~2 s per GB), so damage is reported by path before anything is loaded, and
 ``load_latest`` falls back to the previous kept checkpoint when the latest is damaged. Weights hold
 only what the policy's ``checkpoint_state()`` returns (its trainable tensors and whatever
 architecture description it adds): the frozen encoder is reloaded from its own source.
@@ -259,8 +259,8 @@ def latest_checkpoint(ckpt_root: str | Path) -> Path | None:
         return None
     d = Path(ckpt_root) / name
     if not (d / STATE).is_file():
-        raise CheckpointError(f"{Path(ckpt_root) / LATEST} names {d}, which is missing; remove "
-                              f"{Path(ckpt_root) / LATEST} to start over")
+        raise CheckpointError(f"{Path(ckpt_root) / LATEST} names {d}, which is missing; rerun training "
+                              "(stage=train): it resumes from the newest checkpoint left, or starts over")
     return d
 
 
