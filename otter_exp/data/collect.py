@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import fcntl
-import hashlib
 import json
 import logging
 import shutil
@@ -49,6 +48,7 @@ from otter_exp.data.mixtures import SuiteCount, as_records, cfg_get, check_mixtu
 from otter_exp.envs import catalog
 from otter_exp.envs.catalog import DEFAULT_SPLIT
 from otter_exp.envs.tasks import get_suite
+from otter_exp.integrity import sources_hash, stable_hash
 
 log = logging.getLogger(__name__)
 
@@ -58,10 +58,6 @@ MAX_ATTEMPTS = 5  # per kept episode; more failures than this means the expert o
 
 # ----------------------------------------------------------------------------------------------
 # Keys
-
-
-def _hash(obj: Any, n: int = 12) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:n]
 
 
 def env_version() -> str:
@@ -75,11 +71,8 @@ def env_version() -> str:
     declared = getattr(envs, "VERSION", None)
     if declared is not None:
         return f"v{declared}"
-    h = hashlib.sha256()
-    for f in sorted(ENVS_DIR.glob("*.py")) + [ENVS_DIR.parent / "geometry.py"]:  # the env's pose maths too
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return "src-" + h.hexdigest()[:12]
+    files = sorted(ENVS_DIR.glob("*.py")) + [ENVS_DIR.parent / "geometry.py"]  # the env's pose maths too
+    return "src-" + sources_hash(files, 12)
 
 
 def tasks_version(mixture: list[SuiteCount]) -> str:
@@ -88,7 +81,7 @@ def tasks_version(mixture: list[SuiteCount]) -> str:
     suites = {sc.suite: [asdict(t) for t in get_suite(sc.suite, DEFAULT_SPLIT).tasks] for sc in mixture}
     tables = {"colors": catalog.COLORS, "container_colors": catalog.CONTAINER_COLORS,
               "shapes": catalog.SHAPES, "sizes": catalog.SIZES, "containers": catalog.CONTAINERS}
-    return _hash({"suites": suites, "catalog": tables})
+    return stable_hash({"suites": suites, "catalog": tables}, 12)
 
 
 def _embodiment_override(embodiment: str) -> str | None:
@@ -141,7 +134,7 @@ def key_fields(data_cfg: Any, image_size: int, cameras: list[str], max_steps: in
         if not 0 <= lo <= hi:
             raise ValueError(f"data.distractors must be [lo, hi] with 0 <= lo <= hi, got {list(distractors)}")
         fields["distractors"] = [lo, hi]
-    fields["key"] = _hash(fields)
+    fields["key"] = stable_hash(fields, 12)
     return fields
 
 
