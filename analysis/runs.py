@@ -17,6 +17,7 @@ from pathlib import Path
 import pandas as pd
 from omegaconf import OmegaConf
 
+from otter_exp.appfiles import AppFileError
 from otter_exp.evaluation.results import EPISODES, KEY_FILE, find_eval
 
 EPISODE_COLUMNS = ("task", "split", "score", "success", "length")
@@ -59,7 +60,10 @@ def run_label(cfg: dict) -> str:
 def _state(run_dir: Path, ev: Path | None, evaluation: str | None) -> tuple[str, str]:
     status = run_dir / "status.json"
     if status.exists():
-        s = json.loads(status.read_text())
+        try:
+            s = json.loads(status.read_text())
+        except json.JSONDecodeError as e:
+            return "broken", f"{status} is not valid JSON ({e}): rerun the run's command to rewrite it"
         state, error = s.get("state", "unknown"), s.get("error") or ""
     else:
         state, error = "unknown", "no status.json"
@@ -92,7 +96,12 @@ def load_runs(root: str | Path, evaluation: str | None = None) -> Runs:
             continue
         cfg = OmegaConf.to_container(OmegaConf.load(cfg_file), resolve=False)
         configs[str(run_dir)] = cfg
-        ev = find_eval(run_dir, evaluation)
+        try:
+            ev = find_eval(run_dir, evaluation)
+        except AppFileError as e:  # a damaged eval/index.json: the run is listed with the fix
+            rows.append({"run_dir": str(run_dir), "state": "broken", "error": str(e),
+                         "label": run_label(cfg)})
+            continue
         state, error = _state(run_dir, ev, evaluation)
         row = {"run_dir": str(run_dir), "state": state, "error": error, "label": run_label(cfg),
                "eval_dir": str(ev) if ev else None}

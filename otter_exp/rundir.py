@@ -9,7 +9,6 @@ computes the same one. A directory that already holds a different run is refused
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -17,6 +16,8 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from otter_exp.appfiles import read_json
+from otter_exp.integrity import stable_hash
 from otter_exp.locks import RUN_LOCK
 
 # Keys that select what to do or where, not what is computed.
@@ -27,12 +28,6 @@ IDENTITY_FILE = "run.json"
 
 class RunDirError(RuntimeError):
     pass
-
-
-def stable_hash(obj: Any, n: int = 10) -> str:
-    """Hash of a JSON-able object, independent of key order."""
-    blob = json.dumps(obj, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:n]
 
 
 # tasks.* keys that choose what is evaluated, not what is trained: the training data is data.*
@@ -75,15 +70,21 @@ def resolve_run_dir(cfg: DictConfig) -> Path:
 
 
 def _stored_identity(run_dir: Path) -> dict | None:
-    """The identity recorded in ``run_dir/run.json`` under today's rule, with the defaults of keys
-    added since it was written (what that run computed with: ``config.fill_defaults``); None if
-    unreadable."""
-    from otter_exp.config import fill_defaults
-
+    """The identity recorded in ``run_dir/run.json`` under today's rule; None if unreadable (a
+    candidate of ``resolve_run_dir``, which passes over it)."""
     try:
-        stored = json.loads((run_dir / IDENTITY_FILE).read_text()).get("identity", {})
+        record = json.loads((run_dir / IDENTITY_FILE).read_text())
+        return _identity_under_today_rule(record)
     except (OSError, ValueError, AttributeError):
         return None
+
+
+def _identity_under_today_rule(record: dict) -> dict:
+    """A run.json record's identity under today's rule, with the defaults of keys added since it was
+    written (what that run computed with: ``config.fill_defaults``)."""
+    from otter_exp.config import fill_defaults
+
+    stored = record.get("identity", {})
     filled = OmegaConf.to_container(fill_defaults(OmegaConf.create(stored)))
     return _strip(filled)
 
@@ -98,8 +99,9 @@ def prepare_run_dir(cfg: DictConfig, write: bool = True) -> Path:
     ident_hash = stable_hash(ident, 40)
     id_file = run_dir / IDENTITY_FILE
     if id_file.exists():
-        old = json.loads(id_file.read_text())
-        stored = _stored_identity(run_dir) or {}
+        old = read_json(id_file, f"it records which run {run_dir} holds: restore it, or choose another "
+                        "out_dir (or remove the run directory) to start the run over")
+        stored = _identity_under_today_rule(old)
         if old.get("hash") != ident_hash and stable_hash(stored, 40) != ident_hash:
             diff = _diff_keys(stored, ident)
             raise RunDirError(

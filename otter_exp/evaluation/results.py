@@ -23,7 +23,9 @@ import os
 import time
 from pathlib import Path
 
-from otter_exp.rundir import atomic_write_text, stable_hash
+from otter_exp.appfiles import read_json
+from otter_exp.integrity import stable_hash
+from otter_exp.rundir import atomic_write_text
 
 EVAL_DIR = "eval"
 INDEX = "index.json"
@@ -45,14 +47,8 @@ def eval_dir(run_dir: str | Path, key: dict) -> Path:
 
 
 def read_index(run_dir: str | Path) -> dict:
-    f = Path(run_dir) / EVAL_DIR / INDEX
-    if not f.is_file():
-        return {"latest": None, "evaluations": {}}
-    try:
-        return json.loads(f.read_text())
-    except ValueError as e:
-        raise ValueError(f"{f} is not valid JSON ({e}); delete it: the next evaluation of the run "
-                         "writes it again (its evaluation folders are kept)") from e
+    fix = "delete it: the next evaluation of the run writes it again (its evaluation folders are kept)"
+    return read_json(Path(run_dir) / EVAL_DIR / INDEX, fix, default={"latest": None, "evaluations": {}})
 
 
 def record(run_dir: str | Path, key: dict, state: str, **info) -> None:

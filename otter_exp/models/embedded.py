@@ -13,13 +13,14 @@ of the project treats it exactly as any open_clip model. The tokenizer is word-l
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from otter_exp.integrity import file_digest
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 MODEL_CONFIG_DIR = ASSETS / "model_configs"
@@ -100,14 +101,6 @@ def regenerate_command(model: str) -> str:
     return f"python -m otter_exp.pretrain_encoder size={size}"
 
 
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def read_manifest() -> dict[str, Any]:
     return json.loads(MANIFEST.read_text()) if MANIFEST.exists() else {}
 
@@ -124,7 +117,7 @@ def shipped_weights(model: str) -> Path:
     path = ASSETS / entry["file"]
     if not path.is_file():
         raise FileNotFoundError(f"shipped weights {path} are missing; {fix}")
-    digest = sha256_file(path)
+    digest = file_digest(path, "sha256")
     if digest != entry["sha256"]:
         raise ValueError(
             f"shipped weights {path} are corrupt: sha256 {digest[:16]}... != recorded "
