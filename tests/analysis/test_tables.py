@@ -62,13 +62,19 @@ def test_table_means_stderr_and_failures(compose, tmp_path):
     assert sorted(status["state"]) == ["done", "done", "done", "failed"]
 
 
-def test_broken_status_file_lists_the_run_as_broken_naming_it(compose, tmp_path):
-    fake_run(compose, tmp_path, ["variant=otter", "seed=0"], {"train": [1, 0]})
+def test_broken_status_or_eval_index_lists_the_run_as_broken_naming_it(compose, tmp_path):
+    good = fake_run(compose, tmp_path, ["variant=otter", "seed=0"], {"train": [1, 0]})
     bad = fake_run(compose, tmp_path, ["variant=otter", "seed=1"], {"train": [1, 1]})
+    torn_index = fake_run(compose, tmp_path, ["variant=otter", "seed=2"], {"train": [1, 1]})
     (bad / "status.json").write_text('{"state": "do')  # torn
+    (torn_index / "eval" / "index.json").write_text('{"latest": ')
     runs = load_runs(tmp_path).runs.set_index("run_dir")
+    assert runs.loc[str(good), "state"] == "done"
     assert runs.loc[str(bad), "state"] == "broken"
     assert f"{bad / 'status.json'} is not valid JSON" in runs.loc[str(bad), "error"]
+    assert runs.loc[str(torn_index), "state"] == "broken"
+    assert f"{torn_index / 'eval' / 'index.json'} is damaged" in runs.loc[str(torn_index), "error"]
+    assert "delete it" in runs.loc[str(torn_index), "error"]
 
 
 def test_mixed_configs_refused(compose, tmp_path):
