@@ -97,13 +97,12 @@ def mass_on_object(att: np.ndarray, mask: np.ndarray) -> float:
 
 def finetuned_encoder(run_dir: Path):
     """The encoder of a finetune_clip run, with the weights its checkpoint holds."""
-    from omegaconf import OmegaConf
-
+    from otter_exp.config import load_run_config
     from otter_exp.models.encoders import build_encoder
     from otter_exp.models.policy import OtterPolicy
     from otter_exp.training.checkpoint import latest_checkpoint, load_policy_state
 
-    cfg = OmegaConf.load(run_dir / "config.yaml")
+    cfg = load_run_config(run_dir)
     if not cfg.ablation.finetune_encoder:
         raise ValueError(f"{run_dir} is not a finetune_clip run (ablation={cfg.ablation.name})")
     ckpt = latest_checkpoint(run_dir / "checkpoints")

@@ -48,19 +48,19 @@ class RunData:
 def open_run(run_dir: str | Path) -> RunData:
     """The run's config, dataset (with privileged state) and feature cache, or a LocaliseError naming
     the stage to run."""
-    from otter_exp.config import fill_defaults
+    from otter_exp.appfiles import AppFileError, read_json
+    from otter_exp.config import load_run_config
     from otter_exp.data.cache import META, CacheError, open_cache
     from otter_exp.data.dataset import STATE_KEY, DatasetError, DemoDataset
 
     run_dir = Path(run_dir)
-    cfg_file, products_file = run_dir / "config.yaml", run_dir / "products.json"
-    if not cfg_file.is_file():
-        raise LocaliseError(f"{run_dir} is not a run directory (no config.yaml)")
-    cfg = fill_defaults(OmegaConf.load(cfg_file))
     try:
-        products = json.loads(products_file.read_text()) if products_file.is_file() else {}
-    except json.JSONDecodeError as e:
-        raise LocaliseError(f"{products_file} is damaged ({e}); rerun the run's command to rewrite it") from e
+        cfg = load_run_config(run_dir)
+        products = read_json(run_dir / "products.json", "rerun the run's command to rewrite it", default={})
+    except FileNotFoundError:
+        raise LocaliseError(f"{run_dir} is not a run directory (no config.yaml)") from None
+    except (ValueError, AppFileError) as e:
+        raise LocaliseError(str(e)) from None
     if "collect" not in products:
         raise LocaliseError(f"{run_dir} has no dataset yet: run `python -m otter_exp stage=collect` with the "
                             "run's overrides first")

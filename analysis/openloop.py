@@ -12,7 +12,6 @@ writes DIR/openloop.csv (one row per chunk index) and prints it.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +67,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     products = run / "products.json"
     if not products.is_file():
         raise SystemExit(f"{run} has no products.json: not a trained run directory")
-    ds = DemoDataset.open(json.loads(products.read_text())["collect"]["path"])
+    from otter_exp.appfiles import read_json
+
+    ds = DemoDataset.open(read_json(products, "rerun the run's command to rewrite it")["collect"]["path"])
     policy, _, ckpt = load_policy(run, device="cpu")
     eps = list(range(min(args.episodes, ds.n_episodes)))
     df = chunk_errors(policy, ds, eps, stride=args.stride)

@@ -316,6 +316,22 @@ def fill_defaults(cfg: Any) -> Any:
     return cfg
 
 
+def load_run_config(run_dir: str | Path) -> Any:
+    """A run directory's saved config.yaml with the defaults of keys added since (fill_defaults); a
+    missing or damaged file is a FileNotFoundError / ValueError naming it and the fix."""
+    import yaml
+
+    path = Path(run_dir) / "config.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} holds no config.yaml: not a run directory")
+    try:
+        return fill_defaults(OmegaConf.load(path))
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
+        reason = " ".join(str(e).split())  # the parser's message on one line
+        raise ValueError(f"{path} is damaged (not valid YAML: {reason}); rerun the run's command, which "
+                         "rewrites it, or restore it from the run's Hydra output folder") from e
+
+
 def validate(cfg: Any) -> None:
     """Checks a schema cannot express: keys forced in with ``+``, the device, cross-group rules.
     (Enumerations are Choice fields: Hydra refuses a value outside them when it composes.)"""

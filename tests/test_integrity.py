@@ -64,3 +64,19 @@ def test_read_json_names_the_file_and_the_fix(tmp_path):
     f.write_text('{"state": "run')
     with pytest.raises(AppFileError, match=rf"{f} is damaged \(not valid JSON.*; rerun it"):
         read_json(f, "rerun it")
+
+
+def test_a_damaged_run_config_names_the_file(tmp_path):
+    """config.yaml is read by eval, the probes and the analysis: a torn one says which file and what to do."""
+    from analysis.localise import LocaliseError, open_run
+    from otter_exp.config import load_run_config
+    from otter_exp.evaluation.load import load_policy
+
+    (tmp_path / "config.yaml").write_text("policy: {name: base\n  horizon: [1, 2\n")  # torn mid-write
+    for read in (load_run_config, load_policy):
+        with pytest.raises(ValueError, match=r"config\.yaml is damaged .*rerun the run's command"):
+            read(tmp_path)
+    with pytest.raises(LocaliseError, match="config.yaml is damaged"):
+        open_run(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no config.yaml"):
+        load_run_config(tmp_path / "absent")

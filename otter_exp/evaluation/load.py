@@ -9,10 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from otter_exp.appfiles import read_json
-from otter_exp.config import fill_defaults
+from otter_exp.config import load_run_config
 from otter_exp.training.checkpoint import STATE, CheckpointError, latest_checkpoint, load_checkpoint
 from otter_exp.training.device import resolve_device
 
@@ -39,10 +39,7 @@ def load_policy(run_dir: str | Path, device: str = "auto", final_only: bool = Tr
     """-> (policy in eval mode on ``device``, the run's config, the checkpoint directory used).
     ``precision="bf16"`` runs its encoder and transformer in bfloat16 (``set_inference_dtype``)."""
     run_dir = Path(run_dir)
-    cfg_file = run_dir / "config.yaml"
-    if not cfg_file.is_file():
-        raise FileNotFoundError(f"{run_dir} holds no config.yaml: not a run directory")
-    cfg = fill_defaults(OmegaConf.load(cfg_file))
+    cfg = load_run_config(run_dir)
     ckpt = latest_checkpoint(run_dir / "checkpoints")
     if ckpt is None:
         raise CheckpointError(f"{run_dir} has no checkpoint: train it first")
