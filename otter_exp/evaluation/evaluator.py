@@ -31,7 +31,6 @@ from otter_exp.rundir import atomic_write_text
 from otter_exp.training.csvlog import progress
 from otter_exp.training.trainer import Preempted, SigtermFlag
 
-EVAL_DIR = "eval"
 EPISODES = "episodes.csv"
 SUMMARY = "summary.csv"
 PARTIAL = "episodes.partial.csv"
