@@ -58,6 +58,11 @@ class Readout(Choice):
 PosEmbed = Choice("PosEmbed", [("2d", "2d"), ("1d", "1d")], module=__name__)
 
 
+class TimeEmbed(Choice):
+    absolute = "absolute"
+    rope = "rope"
+
+
 class Ensemble(Choice):
     exp = "exp"
     uniform = "uniform"
@@ -120,6 +125,9 @@ class PolicyConfig:
     pos_embed: PosEmbed = PosEmbed["2d"]  # sin-cos patch embedding in Eq. 4
     pos_base: float = 10000.0  # slowest sin-cos frequency 1/pos_base rad per patch (MAE's table)
     pos_scale: float = 1.0  # multiplies the table (row norm sqrt(D/2) against unit-norm patches)
+    # time in the causal transformer: absolute sin-cos added to the tokens, or rotary (queries and keys
+    # rotated; the closed loop's KV cache then survives window slides: models/transformer.py)
+    time_embed: TimeEmbed = TimeEmbed.absolute
     tau_init: float = 0.07  # initial temperature; parametrised as logit scale, clipped at 100
     # execution
     exec_horizon: int = 8  # receding horizon: actions executed per inference (with ensembling)

@@ -1,20 +1,31 @@
-"""Closed-loop inference for ``OtterPolicy``: per-episode caches, the incremental path and the naive one.
+"""Closed-loop inference for ``OtterPolicy``: an explicit per-environment state and one step function.
 
-State lives in one ``Episode`` per batch of environments. The incremental path keeps the instruction's
-features and pooled token from ``reset()``, encodes each frame once, and keeps each step's token in a
-left-aligned window; the transformer advances one token at a time with a KV cache until the window is
-full. After that every new step slides the window, which changes every step's position (and, past the
-first layer, every state), so the window is recomputed from the cached step tokens, on steps that need
-a chunk only. Frames are encoded for the one output the policy reads (patches, or CLS for dfp_cls).
+The model holds no episode state. ``init_state`` makes a ``TensorDict`` (batch = environments) and
+``step(obs, state) -> (action, state)`` advances it by one observation; several batches of
+environments (evaluation groups in their own threads, a TorchRL rollout) each keep their own state,
+with no lock and no swapping. The LeRobot-style ``reset`` / ``select_action`` is a thin wrapper that
+keeps one state on the module; ``actor.ClosedLoopActor`` is the ``TensorDictModule`` form.
 
-The naive paths, for benchmarks, in increasing cost: "tokens" is the public OTTER inference
-(``OtterInference.__call__`` -> ``OTTER.forward_inference``): every step re-encodes and re-pools the
-instruction, encodes the new frame through the whole image tower (as ``CLIP.encode_image`` does, the
-last block's MLP and the CLS head included), turns it into a step token with that text, appends the
-token to a window of step tokens and reruns the transformer over the whole window (all positions),
-reading the newest; "features" keeps each frame's features and reruns extraction and pooling of all T
-steps as well; "frames" keeps raw frames and re-encodes all T of them every step. All feed
-``ensemble.TemporalEnsembler``, and all give the incremental path's actions within float tolerance.
+State keys (B environments; T = context, W = step-token width, L layers, h heads, hd head width):
+
+    "step"        int64 (B,)            steps taken in this episode
+    "text", "text_mask"  (B, K, D) float32, (B, K) bool  the instruction's token features f_l
+    "text_token"  (B, tw)               its pooled token f'_l (use_fl)
+    "text_stale"  bool (B,)             rows whose text comes from the next observation
+    "keys", "values"  (B, L, h, T, hd)  every layer's KV cache (the transformer's dtype)
+    "tokens"      (B, T, W)             absolute time only: the left-aligned window of step tokens
+    "cache_len"   int64 (B,)            absolute time only: cached positions valid for this window
+    ("ensemble", "targets" | "age" | "valid")  the ``TemporalEnsembler``'s store
+
+Each step encodes the new frame once (only the output the policy reads), turns it into a step token
+with the episode's cached text, and advances the causal transformer by that one token with the KV
+cache. With ``policy.time_embed=rope`` that is all, at every step (cached keys carry their absolute
+step and the cache is a ring buffer of T slots). With absolute time embeddings a full window's
+slide changes every step's position: the window is then recomputed from the cached step tokens (the
+encoder, extraction and pooling never rerun), on steps that need a chunk only.
+
+``step`` replaces the small entries of the state with new tensors but writes the new token's keys
+and values into the cache in place: hand the returned state to the next step, not the old one.
 """
 
 from __future__ import annotations
@@ -22,28 +33,10 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+from tensordict import TensorDict
 
 from otter_exp import geometry
 from otter_exp.models.batch import as_strings, lookup
-from otter_exp.models.ensemble import TemporalEnsembler
-
-
-class Episode:
-    """Closed-loop state of a batch of environments (see the module docstring)."""
-
-    def __init__(self, batch: int, naive: str):
-        self.batch, self.naive = batch, naive  # "" incremental | "tokens" | "features" | "frames"
-        self.n: torch.Tensor | None = None  # (B,) valid steps in the window
-        self.text: tuple[torch.Tensor, torch.Tensor] | None = None  # (B, K, D), (B, K)
-        self.text_token: torch.Tensor | None = None  # (B, tw) pooled f'_l (incremental path)
-        self.text_stale: torch.Tensor | None = None  # (B,) rows whose text comes from the next obs
-        self.instructions: list[str] | None = None
-        self.tokens: torch.Tensor | None = None  # (B, T, W) step tokens (incremental, naive "tokens")
-        self.caches: list | None = None  # per layer (k, v) (B, h, T, hd)
-        self.cache_len: torch.Tensor | None = None  # (B,) cached positions valid for this window
-        self.latest: torch.Tensor | None = None  # (B, W) transformer output of the newest step
-        self.frames: dict[str, torch.Tensor] = {}  # naive: cam -> (B, T, ...) features or raw frames
-        self.proprio: torch.Tensor | None = None  # naive: (B, T, 10)
 
 
 def push(buf: torch.Tensor, value: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
@@ -60,255 +53,229 @@ def push(buf: torch.Tensor, value: torch.Tensor, n: torch.Tensor) -> torch.Tenso
     return buf
 
 
+def _caches(state: TensorDict) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """The state's KV cache as per-layer (k, v) views (B, h, T, hd): writes go into the state."""
+    keys, values = state["keys"], state["values"]
+    return [(keys[:, i], values[:, i]) for i in range(keys.shape[1])]
+
+
 class ClosedLoop:
-    """Mixin of ``OtterPolicy``'s closed-loop methods (see the policy's module docstring for the API)."""
+    """Mixin of ``OtterPolicy``'s closed-loop methods (see the module docstring)."""
 
-    # ----------------------------------------------------------------- closed loop
-    def episode_state(self) -> tuple[Episode | None, TemporalEnsembler]:
-        """The closed-loop state (episode caches and ensembler), to be handed back to
-        ``set_episode_state``: one policy can then drive several batches of environments in turn
-        (e.g. two halves of the envs, one stepping its physics while the policy acts for the other)."""
-        return self._episode, self.ensembler
+    # ----------------------------------------------------------------- explicit state
+    def init_state(
+        self,
+        instructions: list[str] | None = None,
+        text: torch.Tensor | None = None,
+        text_mask: torch.Tensor | None = None,
+        batch: int | None = None,
+    ) -> TensorDict:
+        """A fresh closed-loop state for B environments: B from ``instructions`` (encoded here, once per
+        episode), ``text`` features (B, K, D) with optional ``text_mask`` (B, K), or ``batch`` (the
+        text then comes from the first observation's "text"/"instruction")."""
+        with torch.inference_mode():
+            text_pair = self._given_text(instructions, text, text_mask)
+            b = text_pair[0].shape[0] if text_pair is not None else batch
+            if b is None:
+                raise ValueError("init_state needs instructions, text features or batch")
+            if batch is not None and batch != b:
+                raise ValueError(f"init_state(batch={batch}) but the text has {b} rows")
+            dev, tf = self.action_mean.device, self.transformer
+            shape, dtype = tf.cache_shape(b), tf.cache_dtype(self.action_mean)
+            state = TensorDict(
+                {
+                    "step": torch.zeros(b, dtype=torch.long, device=dev),
+                    "text_stale": torch.zeros(b, dtype=torch.bool, device=dev),
+                    "keys": torch.zeros(shape, dtype=dtype, device=dev),
+                    "values": torch.zeros(shape, dtype=dtype, device=dev),
+                },
+                batch_size=[b],
+                device=dev,
+            )
+            if not tf.rope:
+                state["tokens"] = torch.zeros(b, self.context, self.token_width, device=dev)
+                state["cache_len"] = torch.zeros(b, dtype=torch.long, device=dev)
+            ens = self.ensembler.bind()
+            ens.reset(b, self.action_mean)
+            state["ensemble"] = TensorDict(ens.buffers(), batch_size=[b], device=dev)
+            if self.needs_text and text_pair is not None:
+                self._set_text(state, text_pair, None)
+        return state
 
-    def set_episode_state(self, state: tuple[Episode | None, TemporalEnsembler] | None = None) -> None:
-        """Restore a state from ``episode_state``, or (None) start a fresh one with no episode yet."""
-        if state is None:
-            e = self.ensembler
-            state = (None, TemporalEnsembler(e.horizon, e.exec_horizon, e.mode, e.k))
-        self._episode, self.ensembler = state
+    def reset_state(
+        self,
+        state: TensorDict,
+        done: torch.Tensor,
+        instructions: list[str] | None = None,
+        text: torch.Tensor | None = None,
+        text_mask: torch.Tensor | None = None,
+    ) -> TensorDict:
+        """Start new episodes in the rows where ``done`` (B,) is True. ``instructions`` / ``text`` list
+        every row (only the done rows are read); without either, those rows take their text from the
+        next observation."""
+        b = state.batch_size[0]
+        done = torch.as_tensor(done).bool().to(self.action_mean.device)
+        if done.shape != (b,):
+            raise ValueError(f"done must be ({b},), got {tuple(done.shape)}")
+        with torch.inference_mode():
+            state = state.copy()  # the caller's TensorDict keeps its entries
+            state["step"] = torch.where(done, 0, state["step"])
+            if "cache_len" in state.keys():
+                state["cache_len"] = torch.where(done, 0, state["cache_len"])
+            ens = self.ensembler.bind(state["ensemble"])
+            ens.reset(b, self.action_mean, done)
+            state["ensemble"] = TensorDict(ens.buffers(), batch_size=[b], device=state.device)
+            if not self.needs_text:
+                return state
+            if instructions is not None:
+                instructions = as_strings(instructions)
+                if len(instructions) != b:
+                    raise ValueError(f"reset with done needs all {b} instructions, got {len(instructions)}")
+                picked = [s for s, r in zip(instructions, done.tolist()) if r]
+                new = self.encode_text(picked) if picked else None
+            elif text is not None:
+                t, m = self._given_text(None, text, text_mask)
+                new = (t[done], m[done])
+            else:
+                state["text_stale"] = state["text_stale"] | done
+                return state
+            if new is not None:
+                self._set_text(state, new, done if "text" in state.keys() else None)
+        return state
 
-    @torch.inference_mode()
+    def _given_text(self, instructions, text, text_mask) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(f_l (B, K, D) float32, mask (B, K) bool) from instruction strings or features, or None."""
+        if instructions is not None:
+            return self.encode_text(as_strings(instructions)) if self.needs_text else None
+        if text is None:
+            return None
+        mask = torch.ones(text.shape[:2], dtype=torch.bool, device=text.device) if text_mask is None else text_mask
+        return text.float(), mask.bool()
+
+    def _set_text(self, state: TensorDict, text: tuple[torch.Tensor, torch.Tensor], rows) -> None:
+        """Cache f_l and f'_l for all rows (rows=None) or scatter a subset's (text has rows.sum() rows)."""
+        token = self.text_token(text)
+        new = {"text": text[0], "text_mask": text[1]} | ({"text_token": token} if token is not None else {})
+        if rows is None:
+            if text[0].shape[0] != state.batch_size[0]:
+                raise ValueError(f"the state has {state.batch_size[0]} environments, the text {text[0].shape[0]}")
+            state.update(new)
+            state["text_stale"] = torch.zeros_like(state["text_stale"])
+            return
+        if text[0].shape[1:] != state["text"].shape[1:]:
+            raise ValueError("text features changed shape between episodes")
+        for key, val in new.items():
+            full = state[key].clone()
+            full[rows] = val.to(full.dtype)
+            state[key] = full
+        state["text_stale"] = state["text_stale"] & ~rows
+
+    def _state_text(self, obs: Any, state: TensorDict) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The episode's cached text, filled from obs where the state has none (or rows went stale)."""
+        if not self.needs_text:
+            return None
+        missing = "text" not in state.keys()
+        if missing or bool(state["text_stale"].any()):
+            new = self.text_features(obs)
+            if new is None:
+                raise KeyError("no instruction: pass it to init_state/reset or put 'text'/'instruction' in obs")
+            rows = None if missing else state["text_stale"]
+            self._set_text(state, new if missing else (new[0][rows], new[1][rows]), rows)
+        return state["text"], state["text_mask"]
+
+    # ----------------------------------------------------------------- the step
+    def step(self, obs: Any, state: TensorDict) -> tuple[torch.Tensor, TensorDict]:
+        """obs holds one step: per camera ``("pixels", cam)`` (B, H, W, 3) uint8 or ``("patches", cam)``
+        (B, N, D) / ``("cls", cam)`` (B, D) features, ``"proprio"`` (B, 10) (oracle_state: ``"state"``
+        (B, S)) -> the (B, 10) delta action and the next state. Runs under ``torch.inference_mode``
+        (no autograd bookkeeping at all; about 10% of a batch-1 step at the embedded default); the
+        action comes back as an ordinary tensor, so callers may modify it in place."""
+        with torch.inference_mode():
+            action, state = self._step(obs, state)
+        return action.clone(), state
+
+    def _step(self, obs: Any, state: TensorDict) -> tuple[torch.Tensor, TensorDict]:
+        ee = lookup(obs, "proprio")
+        if ee is None or ee.dim() != 2:
+            raise ValueError(f"obs['proprio'] must be (B, {self.proprio_dim}) for one step")
+        ee = ee.float()
+        b = ee.shape[0]
+        if state.batch_size[0] != b:
+            raise ValueError(f"the state has {state.batch_size[0]} environments, obs has {b}")
+        state = state.copy()  # new entries below; the cache tensors are shared and written in place
+        text = self._state_text(obs, state)
+        frames = {c: f[:, None] for c, f in self.frame_features(obs, 1).items()}  # (B, 1, ...)
+        text_token = state.get("text_token", None) if self.use_fl else None
+        token = self.step_tokens(frames, text, text_token, ee[:, None])[:, 0]  # (B, W)
+        ens = self.ensembler.bind(state["ensemble"])
+        need = ens.needs_chunk()  # (B,)
+        if self.transformer.rope:  # one token, whatever the step: the cache is a ring buffer
+            latest = self.transformer.step(token, state["step"], _caches(state))
+        else:
+            latest = self._absolute_advance(token, state, bool(need.any()))
+        if bool(need.any()):
+            ens.add(self.chunk_targets(latest, ee), need)
+        action = ens.act(ee)
+        state["step"] = state["step"] + 1
+        state["ensemble"] = TensorDict(ens.buffers(), batch_size=[b], device=state.device)
+        return action, state
+
+    def chunk_targets(self, h: torch.Tensor, ee: torch.Tensor) -> torch.Tensor:
+        """h: (B, W) transformer output of the newest step, ee (B, 10) its pose -> the chunk's absolute
+        targets (B, H, 10), as the ensembler takes them."""
+        chunk = self.unnormalize_action(self.head(h).view(-1, self.horizon, self.action_dim))  # (B, H, A)
+        return geometry.absolute_target(ee[:, None, :9].expand(-1, self.horizon, -1), chunk)
+
+    def _absolute_advance(self, token: torch.Tensor, state: TensorDict, needed: bool) -> torch.Tensor | None:
+        """Absolute time: push the token into the window and advance by the cache while no row has slid;
+        otherwise recompute the window (only when a chunk is ``needed``). -> (B, W) newest output."""
+        t = self.context
+        n = state["step"].clamp(max=t)  # (B,) valid steps in the window before this one
+        pos = n.clamp(max=t - 1)  # (B,) slot of the new token
+        tokens = push(state["tokens"], token, n)
+        state["tokens"] = tokens
+        cache_len = torch.where(n >= t, -1, state["cache_len"])  # a row that slides loses its cache
+        n = (n + 1).clamp(max=t)
+        if bool((cache_len == pos).all()):
+            state["cache_len"] = pos + 1
+            return self.transformer.step(token, pos, _caches(state))
+        state["cache_len"] = cache_len
+        if not needed:
+            return None
+        full = bool((n >= t).all())
+        valid = None if full else torch.arange(t, device=n.device)[None] < n[:, None]  # (B, T)
+        latest, kv = self.transformer(tokens, valid, only=n - 1)  # (B, W)
+        if bool((n < t).all()):  # the next step can advance by the cache alone
+            state["keys"] = torch.stack([k for k, _ in kv], 1).to(state["keys"].dtype)
+            state["values"] = torch.stack([v for _, v in kv], 1).to(state["values"].dtype)
+            state["cache_len"] = n.clone()
+        else:  # a full row slides at its next step, which invalidates every cached position
+            state["cache_len"] = torch.full_like(n, -1)
+        return latest
+
+    # ----------------------------------------------------------------- LeRobot-style wrapper
     def reset(
         self,
         instructions: list[str] | None = None,
         done: torch.Tensor | None = None,
         text: torch.Tensor | None = None,
         text_mask: torch.Tensor | None = None,
-        naive: bool | str = False,
     ) -> None:
-        naive = {False: "", True: "features"}.get(naive, naive)
-        if naive not in ("", "tokens", "features", "frames"):
-            raise ValueError(f"naive={naive!r}: use False, 'tokens', True/'features' or 'frames'")
-        ep = self._episode
-        if done is not None and ep is not None and ep.naive == naive:
-            done = done.bool().to(self.action_mean.device)
-            if done.shape != (ep.batch,):
-                raise ValueError(f"done must be ({ep.batch},), got {tuple(done.shape)}")
+        """Start episodes for all rows, or (``done`` (B,) bool) only for those rows, in the state this
+        module keeps for ``select_action`` (see ``init_state`` / ``reset_state``)."""
+        state = getattr(self, "_state", None)
+        if done is not None and state is not None and state.batch_size[0] == len(done):
+            self._state = self.reset_state(state, done, instructions, text, text_mask)
+        elif instructions is None and text is None:
+            self._state = None if done is None else self.init_state(batch=len(done))  # batch from obs
         else:
-            batch = (
-                len(instructions) if instructions is not None else (None if text is None else text.shape[0])
-            )
-            if batch is None and done is not None:
-                batch = done.shape[0]
-            self._episode = ep = Episode(batch or 0, naive)
-            done = None
-        if ep.n is not None and done is not None:
-            ep.n = torch.where(done, 0, ep.n)
-            if ep.cache_len is not None:
-                ep.cache_len = torch.where(done, 0, ep.cache_len)
-            ep.latest = None
-            self.ensembler.reset(ep.batch, self.action_mean, done)
-        if not self.needs_text:
-            return
-        if instructions is not None:
-            instructions = as_strings(instructions)
-            if ep.naive:
-                ep.instructions = instructions
-                return
-            if done is not None and ep.text is not None:  # ``instructions`` lists every row
-                if len(instructions) != ep.batch:
-                    raise ValueError(
-                        f"reset(done=...) needs all {ep.batch} instructions, got {len(instructions)}"
-                    )
-                picked = [s for s, r in zip(instructions, done.tolist()) if r]
-                self._set_text(self._encode_text(picked), done)
-            else:
-                self._set_text(self._encode_text(instructions), None)
-        elif text is not None:
-            mask = (
-                torch.ones(text.shape[:2], dtype=torch.bool, device=text.device)
-                if text_mask is None
-                else text_mask
-            )
-            text, mask = text.float(), mask.bool()  # like instructions: one row per environment
-            if done is not None and ep.text is not None:
-                self._set_text((text[done], mask[done]), done)
-            else:
-                self._set_text((text, mask), None)
-        elif ep.text is not None and done is not None:
-            ep.text_stale = done if ep.text_stale is None else ep.text_stale | done
-
-    def _set_text(self, text: tuple[torch.Tensor, torch.Tensor], rows: torch.Tensor | None) -> None:
-        """Cache f_l and f'_l for all rows (rows=None) or scatter a subset's (text has rows.sum() rows)."""
-        ep = self._episode
-        token = self._text_token(text)
-        if rows is None or ep.text is None:
-            ep.text, ep.text_token = text, token
-            ep.batch = ep.batch or text[0].shape[0]
-        else:
-            if text[0].shape[1:] != ep.text[0].shape[1:]:
-                raise ValueError("text features changed shape between episodes")
-            f_l, mask = ep.text[0].clone(), ep.text[1].clone()
-            f_l[rows], mask[rows] = text[0], text[1]
-            ep.text = (f_l, mask)
-            if token is not None:
-                t = ep.text_token.clone()
-                t[rows] = token
-                ep.text_token = t
-        ep.text_stale = None if rows is None or ep.text_stale is None else ep.text_stale & ~rows
-
-    def _episode_text(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """Incremental path: cached text, filled from obs when reset() had none (or rows went stale)."""
-        ep = self._episode
-        if not self.needs_text:
-            return None
-        stale = ep.text is None or (ep.text_stale is not None and bool(ep.text_stale.any()))
-        if stale:
-            new = self._text(obs)
-            if new is None:
-                raise KeyError("no instruction: pass it to reset() or put 'text'/'instruction' in obs")
-            if ep.text is None:
-                self._set_text(new, None)
-            else:
-                rows = ep.text_stale
-                self._set_text((new[0][rows], new[1][rows]), rows)
-        return ep.text
-
-    def _start_state(self, b: int, device: torch.device) -> None:
-        ep = self._episode
-        if ep is None:
-            self._episode = ep = Episode(b, naive="")
-        if ep.n is None:
-            if ep.batch and ep.batch != b:
-                raise ValueError(f"reset() was given {ep.batch} environments, obs has {b}")
-            ep.batch = b
-            ep.n = torch.zeros(b, dtype=torch.long, device=device)
-            self.ensembler.reset(b, self.action_mean)
-        if ep.batch != b:
-            raise ValueError(f"the episode has {ep.batch} environments, obs has {b}")
+            self._state = self.init_state(instructions, text, text_mask)
 
     def select_action(self, obs: Any) -> torch.Tensor:
-        """Runs under ``torch.inference_mode`` (no autograd bookkeeping at all; about 10% of a batch-1
-        step at the embedded default); the episode state never leaves it, and the action is returned
-        as an ordinary tensor, so callers may modify it in place."""
-        with torch.inference_mode():
-            action = self._select_action(obs)
-        return action.clone()
-
-    def _select_action(self, obs: Any) -> torch.Tensor:
-        ee = lookup(obs, "proprio")
-        if ee is None or ee.dim() != 2:
-            raise ValueError(f"obs['proprio'] must be (B, {self.proprio_dim}) for one step")
-        ee = ee.float()
-        b = ee.shape[0]
-        self._start_state(b, ee.device)
-        need = self.ensembler.needs_chunk()  # (B,)
-        if self._episode.naive:
-            self._naive_observe(obs, ee)
-            if bool(need.any()):
-                self._add_chunk(self._naive_latest(obs), ee, need)
-        else:
-            self._incremental_observe(obs, ee)
-            if bool(need.any()):
-                self._add_chunk(self._incremental_latest(), ee, need)
-        return self.ensembler.act(ee)
+        """One step of the module's own state (``step``); a fresh state at the first call."""
+        if getattr(self, "_state", None) is None:
+            self._state = self.init_state(batch=lookup(obs, "proprio").shape[0])
+        action, self._state = self.step(obs, self._state)
+        return action
 
     act = select_action
-
-    def _add_chunk(self, h: torch.Tensor, ee: torch.Tensor, rows: torch.Tensor) -> None:
-        """h: (B, W) transformer output of the newest step -> absolute targets into the ensembler."""
-        chunk = self.unnormalize_action(self.head(h).view(-1, self.horizon, self.action_dim))  # (B, H, A)
-        targets = geometry.absolute_target(ee[:, None, :9].expand(-1, self.horizon, -1), chunk)
-        self.ensembler.add(targets, rows)
-
-    def _incremental_observe(self, obs: Any, ee: torch.Tensor) -> None:
-        ep = self._episode
-        text = self._episode_text(obs)
-        frames = {c: f[:, None] for c, f in self._frames(obs, 1).items()}  # (B, 1, ...)
-        token = self._tokens(frames, text, ep.text_token, ee[:, None])[:, 0]  # (B, W)
-        t = self.context
-        if ep.tokens is None:
-            ep.tokens = token.new_zeros(ep.batch, t, token.shape[-1])
-            ep.caches = self.transformer.empty_cache(ep.batch, token)
-            ep.cache_len = torch.zeros_like(ep.n)
-        pos = ep.n.clamp(max=t - 1)  # (B,) slot of the new token
-        slid = ep.n >= t
-        ep.tokens = push(ep.tokens, token, ep.n)
-        ep.n = (ep.n + 1).clamp(max=t)
-        ep.cache_len = torch.where(slid, -1, ep.cache_len)
-        if bool((ep.cache_len == pos).all()):
-            ep.latest = self.transformer.step(token, pos, ep.caches)
-            ep.cache_len = pos + 1
-        else:
-            ep.latest = None
-
-    def _incremental_latest(self) -> torch.Tensor:
-        ep = self._episode
-        if ep.latest is None:
-            t = self.context
-            full = bool((ep.n >= t).all())
-            valid = None if full else torch.arange(t, device=ep.n.device)[None] < ep.n[:, None]  # (B, T)
-            ep.latest, kv = self.transformer(ep.tokens, valid, only=ep.n - 1)  # (B, W)
-            if bool((ep.n < t).all()):  # the next step can advance by the cache alone
-                ep.caches = [(k.contiguous(), v.contiguous()) for k, v in kv]
-                ep.cache_len = ep.n.clone()
-            else:  # a full row slides at its next step, which invalidates every cached position
-                ep.cache_len = torch.full_like(ep.n, -1)
-        return ep.latest
-
-    def _naive_text(self, obs: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """The instruction, re-encoded (naive paths; features given to reset() are taken as they are)."""
-        if not self.needs_text:
-            return None
-        ep = self._episode
-        text = self._text(obs)
-        if text is None and ep.instructions is not None:
-            text = self._encode_text(ep.instructions)
-        if text is None:
-            text = ep.text  # features given to reset(): nothing to re-encode
-        if text is None:
-            raise KeyError("no instruction: pass it to reset() or put 'text'/'instruction' in obs")
-        return text
-
-    def _naive_observe(self, obs: Any, ee: torch.Tensor) -> None:
-        """Naive paths: "tokens" turns the new frame into a step token with freshly encoded text and
-        keeps the token; "features" keeps each frame's features (encoded once), "frames" its raw
-        pixels; all keep proprio in the window."""
-        ep = self._episode
-        t = self.context
-        if ep.naive == "tokens":  # the public code, every call: text, text pooling, the new frame
-            text = self._naive_text(obs)
-            frames = {c: f[:, None] for c, f in self._frames(obs, 1).items()}  # (B, 1, ...)
-            token = self._tokens(frames, text, self._text_token(text), ee[:, None])[:, 0]  # (B, W)
-            if ep.tokens is None:
-                ep.tokens = token.new_zeros(ep.batch, t, token.shape[-1])
-            ep.tokens = push(ep.tokens, token, ep.n)
-            ep.n = (ep.n + 1).clamp(max=t)
-            return
-        frames_kept = ep.naive == "frames" and not self.oracle  # the oracle has no frames to keep
-        raw = {c: lookup(obs, ("pixels", c)) for c in self.cameras} if frames_kept else {}
-        frames = raw if raw and all(v is not None for v in raw.values()) else self._frames(obs, 1)
-        for cam, f in frames.items():
-            if cam not in ep.frames:
-                ep.frames[cam] = f.new_zeros(ep.batch, t, *f.shape[1:])
-            ep.frames[cam] = push(ep.frames[cam], f, ep.n)
-        if ep.proprio is None:
-            ep.proprio = ee.new_zeros(ep.batch, t, ee.shape[-1])
-        ep.proprio = push(ep.proprio, ee, ep.n)
-        ep.n = (ep.n + 1).clamp(max=t)
-
-    def _naive_latest(self, obs: Any) -> torch.Tensor:
-        """Rerun the whole window (all positions) and read the newest step; "features" and "frames"
-        also re-encode the instruction and rerun extraction and pooling of every step."""
-        ep = self._episode
-        valid = torch.arange(self.context, device=ep.n.device)[None] < ep.n[:, None]
-        if ep.naive == "tokens":
-            tokens = ep.tokens
-        else:
-            text = self._naive_text(obs)
-            frames = ep.frames
-            if next(iter(frames.values())).dtype == torch.uint8:  # "frames": re-encode the whole window
-                frames = self._encode_frames(frames, 2)
-            tokens = self._tokens(frames, text, self._text_token(text), ep.proprio)  # (B, T, W)
-        h, _ = self.transformer(tokens, valid)
-        return h[torch.arange(ep.batch, device=h.device), ep.n - 1]

@@ -43,6 +43,23 @@ class TemporalEnsembler:
         self.age: torch.Tensor | None = None  # (B, S) steps since each slot's chunk was predicted
         self.valid: torch.Tensor | None = None  # (B, S)
 
+    BUFFERS = ("targets", "age", "valid")
+
+    def buffers(self) -> dict[str, torch.Tensor]:
+        """The per-environment store, as the policy's explicit closed-loop state holds it."""
+        return {"targets": self.targets, "age": self.age, "valid": self.valid}
+
+    def bind(self, buffers=None) -> TemporalEnsembler:
+        """A copy of this rule over ``buffers`` (a mapping as ``buffers()`` returns; None: none yet, for
+        ``reset``). The policy keeps one rule and runs each batch of environments' store through its
+        own bound copy, so that no store lives in the module; the copy replaces its buffers, never
+        writes into them."""
+        ens = TemporalEnsembler.__new__(TemporalEnsembler)
+        ens.horizon, ens.exec_horizon, ens.mode, ens.k = self.horizon, self.exec_horizon, self.mode, self.k
+        ens.slots = self.slots
+        ens.targets, ens.age, ens.valid = (None if buffers is None else buffers[k] for k in self.BUFFERS)
+        return ens
+
     def reset(self, batch: int, like: torch.Tensor, done: torch.Tensor | None = None) -> None:
         """Forget every chunk (done=None) or only those of rows where ``done`` (B,) is True."""
         if done is None or self.targets is None or self.targets.shape[0] != batch:
@@ -50,8 +67,8 @@ class TemporalEnsembler:
             self.age = torch.zeros(batch, self.slots, dtype=torch.long, device=like.device)
             self.valid = torch.zeros(batch, self.slots, dtype=torch.bool, device=like.device)
             return
-        self.valid[done] = False
-        self.age[done] = 0
+        self.valid = self.valid & ~done[:, None]
+        self.age = torch.where(done[:, None], 0, self.age)
 
     def needs_chunk(self) -> torch.Tensor:
         """(B,) bool: rows that must receive a new chunk before ``act`` this step."""

@@ -38,24 +38,22 @@ checkpoint; std is clamped to >= 1e-3.
 with a time axis (B, T', ...) or without one (a single step); returns the un-normalised deltas, relative
 to the ee pose of the latest valid step, that the model predicts at that step.
 
-Closed loop (``closed_loop.py``; batched over environments; call ``eval()`` first):
-- ``reset(instructions=None, done=None, text=None, text_mask=None, naive=False)`` starts episodes for
-  all rows, or only for rows where ``done`` (B,) is True (``instructions`` / ``text`` then still list
-  every row; only the done rows are used). The instruction is encoded here, once per episode; text may
-  instead come as features (B, K, D), or from the first observation's "text"/"instruction".
-- ``select_action(obs) -> (B, 10)``: obs holds one step: per camera ``("pixels", cam)`` (B, H, W, 3)
-  uint8 or ``("patches", cam)`` (B, N, D) / ``("cls", cam)`` (B, D), and ``"proprio"`` (B, 10).
-  Each frame is encoded once; its step token enters a left-aligned window of the last T tokens and the
-  transformer advances by one token with a KV cache. Absolute time embeddings count positions from the
-  window's start, so once the window is full every slide changes every step's position: the cache
-  cannot survive a slide exactly, and the window is then recomputed from the cached step tokens (the
-  encoder, extraction and pooling never rerun), only on steps that need a chunk. Chunks are blended
-  by ``ensemble.TemporalEnsembler`` (exec_horizon, ensemble mode and k from the policy config).
-- ``act(obs)`` is ``select_action``. With ``reset(..., naive=True)`` (or ``"features"``) the same calls
-  take a naive path, for benchmarks: re-encode the instruction every step and rerun extraction, pooling
-  and the whole window from each frame's features (each frame still encoded once); with
-  ``naive="frames"`` the raw frames of the window are kept and all re-encoded at every step as well.
-  Their actions equal the incremental path's within float tolerance.
+Closed loop (``closed_loop.py``; batched over environments; call ``eval()`` first). The model keeps
+no episode state:
+- ``init_state(instructions=None, text=None, text_mask=None, batch=None) -> TensorDict`` (batch =
+  environments: cached text features, KV cache, step counter, ensembler store); the instruction is
+  encoded here, once per episode (or comes from the first observation's "text"/"instruction");
+  ``reset_state(state, done, ...)`` restarts the rows where ``done`` (B,) is True.
+- ``step(obs, state) -> (action (B, 10), state)``: obs holds one step: per camera ``("pixels", cam)``
+  (B, H, W, 3) uint8 or ``("patches", cam)`` (B, N, D) / ``("cls", cam)`` (B, D), and ``"proprio"``
+  (B, 10). Each frame is encoded once and the transformer advances by one token with a KV cache
+  (``policy.time_embed``: with rope always; with absolute embeddings the window is recomputed from
+  cached step tokens once it slides). Chunks are blended by ``ensemble.TemporalEnsembler``
+  (exec_horizon, ensemble mode and k from the policy config). ``actor.ClosedLoopActor`` is the
+  ``TensorDictModule`` form (TorchRL's ``env.rollout`` and collectors).
+- LeRobot style, a thin wrapper keeping one state on the module: ``reset(instructions=None, done=None,
+  text=None, text_mask=None)`` (all rows, or only the ``done`` rows: ``instructions`` / ``text`` then
+  still list every row) and ``select_action(obs) -> (B, 10)`` (``act`` is the same).
 
 Checkpoints: ``checkpoint_state()`` -> {"format", "arch" (JSON), "encoder" (JSON: name, weights_id),
 "weights" {name: tensor}} holds trainable weights and the normalisation buffers only, never a frozen
@@ -74,7 +72,7 @@ import torch
 from torch import nn
 
 from otter_exp.models.batch import as_strings, lookup
-from otter_exp.models.closed_loop import ClosedLoop, Episode
+from otter_exp.models.closed_loop import ClosedLoop
 from otter_exp.models.ensemble import TemporalEnsembler
 from otter_exp.models.extraction import CrossAttentionFusion, TextAwareExtraction, sincos_pos_embed
 from otter_exp.models.pooling import AttentionPooling
@@ -168,14 +166,16 @@ class OtterPolicy(ClosedLoop, nn.Module):
         width += self.text_pool.out_dim if self.use_fl else 0
         width += p.proprio_width if self.use_fe else 0
         self.token_width = width
-        self.transformer = CausalTransformer(width, p.n_layers, p.n_heads, p.mlp_dim, p.context, p.dropout)
+        self.transformer = CausalTransformer(
+            width, p.n_layers, p.n_heads, p.mlp_dim, p.context, p.dropout, str(p.time_embed)
+        )
         self.head = nn.Linear(width, p.horizon * action_dim)
         self.register_buffer("action_mean", torch.zeros(action_dim))
         self.register_buffer("action_std", torch.ones(action_dim))
         self.register_buffer("proprio_mean", torch.zeros(proprio_dim))
         self.register_buffer("proprio_std", torch.ones(proprio_dim))
         self.ensembler = TemporalEnsembler(p.horizon, p.exec_horizon, p.ensemble, p.ensemble_k)
-        self._episode: Episode | None = None
+        self._state = None  # the LeRobot-style wrapper's closed-loop state (closed_loop.py)
         self.inference_dtype = torch.float32  # see set_inference_dtype
 
     # ----------------------------------------------------------------- bookkeeping
@@ -242,14 +242,14 @@ class OtterPolicy(ClosedLoop, nn.Module):
         trainable = self.encoder is not None and getattr(self.encoder, f"{part}_trainable")
         return torch.enable_grad() if trainable and torch.is_grad_enabled() else torch.no_grad()
 
-    def _encode_text(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode_text(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         if self.encoder is None:
             raise ValueError("instruction strings need an encoder; pass text features as 'text' instead")
         with self._grad_ctx("text"):
             f_l, mask = self.encoder.encode_text(instructions)
         return f_l.float(), mask
 
-    def _text(self, batch: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
+    def text_features(self, batch: Any) -> tuple[torch.Tensor, torch.Tensor] | None:
         """-> (f_l (B, K, D), mask (B, K)) from "text" features or "instruction" strings; None if absent."""
         text = lookup(batch, "text")
         if text is not None:
@@ -259,10 +259,10 @@ class OtterPolicy(ClosedLoop, nn.Module):
             return text.float(), mask.bool()
         instr = lookup(batch, "instruction")
         if instr is not None:
-            return self._encode_text(as_strings(instr))
+            return self.encode_text(as_strings(instr))
         return None
 
-    def _frames(self, batch: Any, lead: int) -> dict[str, torch.Tensor]:
+    def frame_features(self, batch: Any, lead: int) -> dict[str, torch.Tensor]:
         """cam -> features (*lead, N, D) or (*lead, D) for dfp_cls; ``lead`` leading axes (1 or 2).
         Cached features are used as given; raw frames of all cameras go through the encoder in one call.
         oracle_state: {"state": (*lead, S)} instead."""
@@ -290,10 +290,10 @@ class OtterPolicy(ClosedLoop, nn.Module):
                 raise KeyError(f"camera {cam!r}: the batch must carry {need}")
             raw[cam] = pix
         if raw:
-            out.update(self._encode_frames(raw, lead))
+            out.update(self.encode_frames(raw, lead))
         return {cam: out[cam] for cam in self.cameras}
 
-    def _encode_frames(self, raw: dict[str, torch.Tensor], lead: int) -> dict[str, torch.Tensor]:
+    def encode_frames(self, raw: dict[str, torch.Tensor], lead: int) -> dict[str, torch.Tensor]:
         """cam -> pixels (*lead, H, W, 3) -> cam -> features; same-sized cameras share one encoder call."""
         if self.encoder is None:
             raise ValueError(f"cameras {sorted(raw)}: raw pixels need an encoder")
@@ -309,12 +309,12 @@ class OtterPolicy(ClosedLoop, nn.Module):
                 out[cam] = f.reshape(*shape[:lead], *f.shape[1:]).float()
         return out
 
-    def _text_token(self, text: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor | None:
+    def text_token(self, text: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor | None:
         if not self.use_fl:
             return None
         return self.text_pool(*text)  # (B, tw)
 
-    def _tokens(
+    def step_tokens(
         self,
         frames: dict[str, torch.Tensor],
         text: tuple[torch.Tensor, torch.Tensor] | None,
@@ -364,10 +364,10 @@ class OtterPolicy(ClosedLoop, nn.Module):
         step_mask = (
             torch.ones(b, t, dtype=torch.bool, device=proprio.device) if step_mask is None else step_mask
         )
-        text = self._text(batch) if self.needs_text else None
+        text = self.text_features(batch) if self.needs_text else None
         if self.needs_text and text is None:
             raise KeyError("the batch must carry 'text' features or 'instruction' strings")
-        tokens = self._tokens(self._frames(batch, 2), text, self._text_token(text), proprio.float())
+        tokens = self.step_tokens(self.frame_features(batch, 2), text, self.text_token(text), proprio.float())
         h, _ = self.transformer(tokens, step_mask.bool())
         return self.head(h).view(b, t, self.horizon, self.action_dim), step_mask.bool()
 
@@ -450,6 +450,8 @@ class OtterPolicy(ClosedLoop, nn.Module):
         )
         if self.oracle:  # only then: checkpoints of the other rows keep their architecture record
             arch.update(step_input="oracle_state", state_dim=self.state_dim)
+        if self.transformer.rope:  # likewise: absolute-time checkpoints keep theirs
+            arch.update(time_embed="rope")
         return arch
 
     def _saved_names(self) -> list[str]:

@@ -1,8 +1,21 @@
 """The causal policy transformer over per-step tokens, with a KV cache for step-by-step inference.
 
 Pre-LN GPT-style blocks (fused q/k/v, output projection, two layer norms, GELU MLP) and a final layer
-norm; time enters once, as a fixed sinusoidal embedding of each step's position in the context window,
-so the module has no parameters beyond the paper's count.
+norm. Time enters in one of two parameter-free ways (``time_embed``, so the module has no parameters
+beyond the paper's count):
+
+- ``"absolute"``: a fixed sinusoidal embedding of each step's position in the context window, added to
+  the tokens once. A window slide changes every step's position, so no KV cache survives it.
+- ``"rope"`` (RoFormer's rotary embedding, the official PyTorch OTTER's choice): queries and keys of
+  every layer are rotated by their step's position, so attention depends on relative positions only.
+  A query attends to the last ``context`` steps (itself included): within a window of at most
+  ``context`` steps that is the plain causal mask, and over a longer sequence (``forward`` accepts
+  one) a sliding window. Keys cached with their absolute step then stay valid as the window slides,
+  and ``step`` advances a ring buffer of ``context`` slots by one token: the closed loop's cost per step
+  is that of one token, and it equals ``forward`` over the whole episode up to float rounding. Past
+  the first slide this is not the window recompute that ``"absolute"`` does: the states of a
+  window's older steps (layers 2 and up) were computed when those steps were newest, with the
+  context they had then, so the deeper layers see up to ``layers x (context - 1)`` steps back.
 
 Positions are counted over *valid* steps: with a (B, L) validity mask, the first valid step is
 position 0 whatever padding precedes it, and padded steps are never attended to. This makes a window
@@ -24,6 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 KV = tuple[torch.Tensor, torch.Tensor]  # (B, heads, S, head_dim) keys and values
+Rot = tuple[torch.Tensor, torch.Tensor] | None  # rotary cos, sin (..., L, head_dim / 2); None: absolute
 
 
 def _onednn_linear_available() -> bool:
@@ -79,6 +93,29 @@ class PackedLinears:
             entry = (weight, stamp, packed)
             self._packs[key] = entry
         return torch.ops.mkldnn._linear_pointwise(x.contiguous(), entry[2], b, "none", [], "")
+
+
+TIME_EMBEDS = ("absolute", "rope")
+
+
+def rope_angles(pos: torch.Tensor, head_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """pos (...) step positions -> cos, sin each (..., head_dim / 2), computed in float64 so that a
+    rotation by a large absolute step is as exact as one by a small in-window position."""
+    if head_dim % 2:
+        raise ValueError(f"policy.time_embed=rope needs an even head width, got {head_dim}")
+    freq = 10000.0 ** (-torch.arange(0, head_dim, 2, dtype=torch.float64, device=pos.device) / head_dim)
+    ang = pos.to(torch.float64)[..., None] * freq  # (..., hd/2)
+    return torch.cos(ang).float(), torch.sin(ang).float()
+
+
+def rotate(x: torch.Tensor, rot: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
+    """x (B, h, L, hd) rotated pairwise (first half with second half of hd) by rot's cos, sin, each
+    broadcastable to (B, h, L, hd / 2); rot None: x unchanged (absolute time embeddings)."""
+    if rot is None:
+        return x
+    cos, sin = (r.to(x.dtype) for r in rot)
+    x1, x2 = x.chunk(2, dim=-1)
+    return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
 
 
 def sinusoidal_embedding(length: int, width: int) -> torch.Tensor:
@@ -137,16 +174,20 @@ class Block(nn.Module):
         h = self.mlp[1](packs.linear(self.ln_2(x), fc.weight, fc.bias))  # (B, L, mlp_dim)
         return packs.linear(h, proj.weight, proj.bias)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, KV]:
-        # x: (B, L, W); mask: (B or 1, 1, L, L)
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, rot: Rot = None) -> tuple[torch.Tensor, KV]:
+        # x: (B, L, W); mask: (B or 1, 1, L, L); rot: cos, sin (B or 1, 1, L, hd/2) or None
         q, k, v = self.attn.project(self.ln_1(x))
+        q, k = rotate(q, rot), rotate(k, rot)
         x = x + self.drop(self.attn.attend(q, k, v, mask))
         x = x + self.drop(self.feed_forward(x))
         return x, (k, v)
 
-    def forward_one(self, x: torch.Tensor, mask: torch.Tensor, idx: torch.Tensor) -> tuple[torch.Tensor, KV]:
+    def forward_one(
+        self, x: torch.Tensor, mask: torch.Tensor, idx: torch.Tensor, rot: Rot = None
+    ) -> tuple[torch.Tensor, KV]:
         """The output at one position per row only (keys/values still for all). x: (B, L, W);
-        mask: (B or 1, 1, L, L); idx: (B,) -> (B, 1, W), (k, v). A last layer needs no more than this."""
+        mask: (B or 1, 1, L, L); idx: (B,); rot as in ``forward`` -> (B, 1, W), (k, v). A last layer
+        needs no more than this."""
         b, n, w = x.shape
         heads = self.attn.heads
         rows = torch.arange(b, device=x.device)
@@ -155,18 +196,25 @@ class Block(nn.Module):
         kv = packs.linear(h, weight, bias, (w, 3 * w)).view(b, n, 2, heads, w // heads)  # (B, L, 2, h, hd)
         k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, h, L, hd)
         q = packs.linear(h[rows, idx], weight, bias, (0, w)).view(b, heads, 1, w // heads)  # (B, h, 1, hd)
+        if rot is not None:
+            k = rotate(k, rot)
+            q = rotate(q, tuple(r.expand(b, 1, n, r.shape[-1])[rows, :, idx][:, :, None] for r in rot))
         m = mask[:, 0].expand(b, n, n)[rows, idx][:, None, None, :]  # (B, 1, 1, L)
         y = x[rows, idx][:, None] + self.drop(self.attn.attend(q, k, v, m))  # (B, 1, W)
         return y + self.drop(self.feed_forward(y)), (k, v)
 
-    def step(self, x: torch.Tensor, pos: torch.Tensor, cache: KV) -> torch.Tensor:
-        """One new token per row. x: (B, 1, W); pos: (B,) slot to write; cache k, v: (B, h, S, hd),
-        updated in place. Slots after ``pos`` are masked, so stale entries there are harmless."""
+    def step(self, x: torch.Tensor, pos: torch.Tensor, cache: KV, rot: Rot = None) -> torch.Tensor:
+        """One new token per row. x: (B, 1, W); pos: (B,) its position, written to slot pos % S (a
+        ring buffer: with absolute embeddings pos < S); cache k, v: (B, h, S, hd), updated in place;
+        rot: cos, sin (B, 1, 1, hd/2) of pos or None. Slots not yet written in this episode (slot >
+        pos) are masked, so stale entries there are harmless."""
         q, k, v = self.attn.project(self.ln_1(x))  # (B, h, 1, hd)
+        q, k = rotate(q, rot), rotate(k, rot)
         ck, cv = cache
         rows = torch.arange(x.shape[0], device=x.device)
-        ck[rows, :, pos] = k[:, :, 0]
-        cv[rows, :, pos] = v[:, :, 0]
+        slot = pos % ck.shape[2]
+        ck[rows, :, slot] = k[:, :, 0].to(ck.dtype)
+        cv[rows, :, slot] = v[:, :, 0].to(cv.dtype)
         slots = torch.arange(ck.shape[2], device=x.device)  # (S,)
         mask = (slots[None, :] <= pos[:, None])[:, None, None, :]  # (B, 1, 1, S)
         x = x + self.drop(self.attn.attend(q, ck, cv, mask))
@@ -174,51 +222,86 @@ class Block(nn.Module):
 
 
 class CausalTransformer(nn.Module):
-    """Causal transformer over at most ``context`` steps of width ``width``."""
+    """Causal transformer over at most ``context`` steps of width ``width`` (``time_embed`` "rope": over
+    any number, each step attending to the last ``context``; see the module docstring)."""
 
-    def __init__(self, width: int, layers: int, heads: int, mlp_dim: int, context: int, dropout: float = 0.0):
+    def __init__(
+        self,
+        width: int,
+        layers: int,
+        heads: int,
+        mlp_dim: int,
+        context: int,
+        dropout: float = 0.0,
+        time_embed: str = "absolute",
+    ):
         super().__init__()
+        if time_embed not in TIME_EMBEDS:
+            raise ValueError(f"policy.time_embed={time_embed!r}: use one of {', '.join(TIME_EMBEDS)}")
         self.context = context
         self.heads = heads
+        self.time_embed_kind = time_embed
         self.blocks = nn.ModuleList(Block(width, heads, mlp_dim, dropout) for _ in range(layers))
         self.ln_f = nn.LayerNorm(width)
-        self.register_buffer("time_embed", sinusoidal_embedding(context, width), persistent=False)
+        if time_embed == "absolute":
+            self.register_buffer("time_embed", sinusoidal_embedding(context, width), persistent=False)
+        else:
+            if width % heads or (width // heads) % 2:
+                raise ValueError(f"policy.time_embed=rope needs an even head width, got {width}/{heads}")
+            self.time_embed = None
         causal = torch.ones(context, context, dtype=torch.bool).tril()
         self.register_buffer("causal", causal, persistent=False)  # (T, T) the all-valid window's mask
+
+    @property
+    def rope(self) -> bool:
+        return self.time_embed_kind == "rope"
+
+    def _rot(self, pos: torch.Tensor) -> Rot:
+        """pos (B or 1, L) -> rotary (cos, sin) (B or 1, 1, L, hd/2), None for absolute embeddings."""
+        if not self.rope:
+            return None
+        cos, sin = rope_angles(pos, self.ln_f.normalized_shape[0] // self.heads)
+        return cos[:, None], sin[:, None]
 
     def forward(
         self, x: torch.Tensor, valid: torch.Tensor | None = None, only: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, list[KV]]:
-        """x: (B, L, W) step tokens, L <= context; valid: (B, L) bool (None: all valid).
+        """x: (B, L, W) step tokens, L <= context (any L with rope); valid: (B, L) bool (None: all valid).
 
-        Returns the outputs (B, L, W) and each layer's keys/values (B, h, L, hd) for a KV cache. With
-        ``only`` (B,) position indices, returns just those rows' outputs (B, W), and the last layer
-        skips the query, attention output and MLP of every other position (about 1/(2 x layers) of the
-        work)."""
+        Returns the outputs (B, L, W) and each layer's keys/values (B, h, L, hd) for a KV cache (with
+        rope, keys rotated by their position). With ``only`` (B,) position indices, returns just those
+        rows' outputs (B, W), and the last layer skips the query, attention output and MLP of every
+        other position (about 1/(2 x layers) of the work)."""
         b, n, _ = x.shape
-        if n > self.context:
+        if n > self.context and not self.rope:
             raise ValueError(f"{n} steps exceed the transformer's context of {self.context}")
         low = self._low_precision()
         x = x.to(low) if low else x
-        if valid is None:  # every step valid: positions 0..L-1, the causal mask, shared by all rows
-            x = x + self.time_embed[:n].to(x.dtype)
+        if valid is None and n <= self.context:  # positions 0..L-1, the causal mask, shared by all rows
+            if not self.rope:
+                x = x + self.time_embed[:n].to(x.dtype)
+            rot = self._rot(torch.arange(n, device=x.device)[None])
             mask = self.causal[None, None, :n, :n]  # (1, 1, L, L)
         else:
+            valid = torch.ones(b, n, dtype=torch.bool, device=x.device) if valid is None else valid
             pos = (valid.long().cumsum(1) - 1).clamp(min=0)  # (B, L) position among valid steps
-            x = x + self.time_embed[pos].to(x.dtype)
+            if not self.rope:
+                x = x + self.time_embed[pos].to(x.dtype)
+            rot = self._rot(pos)
             causal = torch.ones(n, n, dtype=torch.bool, device=x.device).tril()  # (L, L)
             eye = torch.eye(n, dtype=torch.bool, device=x.device)
-            # a padded query attends to itself only, so that no softmax row is empty
-            mask = (causal[None] & valid[:, None, :]) | eye[None]  # (B, L, L)
-            mask = mask[:, None]  # (B, 1, L, L)
+            keep = causal[None] & valid[:, None, :]  # (B, L, L)
+            if n > self.context:  # rope's sliding window: the last ``context`` valid steps
+                keep = keep & ((pos[:, :, None] - pos[:, None, :]) < self.context)
+            mask = (keep | eye[None])[:, None]  # (B, 1, L, L); a padded query attends to itself only
         caches = []
         last = len(self.blocks) - 1
         for i, blk in enumerate(self.blocks):
             if only is not None and i == last:
-                x, kv = blk.forward_one(x, mask, only)
+                x, kv = blk.forward_one(x, mask, only, rot)
                 x = x[:, 0]  # (B, W)
             else:
-                x, kv = blk(x, mask)
+                x, kv = blk(x, mask, rot)
             caches.append(kv)
         out = self.ln_f(x)
         return (out.float() if low else out), caches
@@ -230,22 +313,34 @@ class CausalTransformer(nn.Module):
         dtype = self.ln_f.weight.dtype
         return None if dtype == torch.float32 else dtype
 
+    def cache_shape(self, batch: int) -> tuple[int, ...]:
+        """(B, layers, h, context, hd): every layer's keys (or values) of ``context`` slots."""
+        width = self.ln_f.normalized_shape[0]
+        return (batch, len(self.blocks), self.heads, self.context, width // self.heads)
+
+    def cache_dtype(self, like: torch.Tensor) -> torch.dtype:
+        return self._low_precision() or like.dtype
+
     def empty_cache(self, batch: int, like: torch.Tensor) -> list[KV]:
         """Zeroed per-layer caches of ``context`` slots, dtype and device of ``like``."""
-        width = self.ln_f.normalized_shape[0]
-        shape = (batch, self.heads, self.context, width // self.heads)
-        dtype = self._low_precision() or like.dtype
+        shape = self.cache_shape(batch)[:1] + self.cache_shape(batch)[2:]
+        dtype = self.cache_dtype(like)
         return [(like.new_zeros(shape, dtype=dtype), like.new_zeros(shape, dtype=dtype)) for _ in self.blocks]
 
     def step(self, x: torch.Tensor, pos: torch.Tensor, caches: list[KV]) -> torch.Tensor:
-        """Incremental forward of one token per row. x: (B, W); pos: (B,) its position (< context);
-        caches: per-layer (k, v) holding positions 0..pos-1, updated in place. Returns (B, W)."""
-        if int(pos.max()) >= self.context:
+        """Incremental forward of one token per row. x: (B, W); pos: (B,) its position (< context for
+        absolute embeddings; with rope any step, the cache a ring buffer of the last ``context``);
+        caches: per-layer (k, v) holding the earlier positions, updated in place. Returns (B, W)."""
+        if not self.rope and int(pos.max()) >= self.context:
             raise ValueError(f"position {int(pos.max())} is outside the context of {self.context}")
         low = self._low_precision()
         x = x.to(low) if low else x
-        h = (x + self.time_embed[pos].to(x.dtype))[:, None]  # (B, 1, W)
+        if not self.rope:
+            x = x + self.time_embed[pos].to(x.dtype)
+        rot = self._rot(pos[:, None])
+        rot = None if rot is None else (rot[0][:, None, 0], rot[1][:, None, 0])  # (B, 1, 1, hd/2)
+        h = x[:, None]  # (B, 1, W)
         for blk, cache in zip(self.blocks, caches):
-            h = blk.step(h, pos, cache)
+            h = blk.step(h, pos, cache, rot)
         out = self.ln_f(h[:, 0])  # (B, W)
         return out.float() if low else out
