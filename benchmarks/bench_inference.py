@@ -2,26 +2,30 @@
 
     python -m benchmarks.bench_inference [--threads 1,0] [--contexts 12,4] [--seconds 3]
 
-Ours: the instruction is encoded once per episode (at reset), each new frame once (only the output
-the policy reads), and the causal transformer advances by one token with a KV cache (recomputed from
-cached step tokens once the window slides). Naive (``naive="tokens"``): the public OTTER inference,
-``OtterInference.__call__`` -> ``OTTER.forward_inference``: every step re-encodes and re-pools the
-instruction, encodes the new frame into a step token, appends it to a window of step tokens and reruns
-the transformer over the whole window. Naive-features (``naive="features"``): keeps frame features
-instead of step tokens and reruns extraction and pooling of all T steps too. Naive-window
-(``naive="frames"``): keeps raw frames and re-encodes all T of them every step (a policy that keeps
-images as its history, or the public code's training-time forward); run for the encoders in
-``--window-encoders`` only (at vitb32 one such step encodes 2 x T x batch images). All paths run in
-this process, on the same weights, observations and kernels, for the embedded default and for
-ViT-B/32 (random weights; speed does not depend on the weights), at batch 1 and 8, with 2 cameras,
-for each context length T and torch thread count asked for. Unless ``--no-bf16``, a bfloat16 copy of the
-policy (``set_inference_dtype``: encoder and transformer in bf16) runs our path and the naive one,
-interleaved with the rest: "x fp32 cpu" is our float32 step's CPU time over the bf16 one's.
+Ours: the instruction is encoded once per episode (``init_state``), each new frame once (only the
+output the policy reads), and the causal transformer advances by one token with a KV cache
+(``step``; with absolute time embeddings recomputed from cached step tokens once the window slides).
+"ours_rope": the same weights with ``policy.time_embed=rope``, whose cache survives the slides (one
+transformer token per step, always). The naive baselines are ``benchmarks/naive.py``'s: naive
+(``"tokens"``), the public OTTER inference, ``OtterInference.__call__`` ->
+``OTTER.forward_inference``: every step re-encodes and re-pools the instruction, encodes the new frame
+into a step token, appends it to a window of step tokens and reruns the transformer over the whole
+window. Naive-features (``"features"``): keeps frame features instead of step tokens and reruns
+extraction and pooling of all T steps too. Naive-window (``"frames"``): keeps raw frames and
+re-encodes all T of them every step (a policy that keeps images as its history, or the public code's
+training-time forward); run for the encoders in ``--window-encoders`` only (at vitb32 one such step
+encodes 2 x T x batch images). All paths run in this process, on the same weights, observations and
+kernels, for the embedded default and for ViT-B/32 (random weights; speed does not depend on the
+weights), at batch 1 and 8, with 2 cameras, for each context length T and torch thread count asked
+for. Unless ``--no-bf16``, a bfloat16 copy of the policy (``set_inference_dtype``: encoder and
+transformer in bf16) runs our path and the naive one, interleaved with the rest: "x fp32 cpu" is our
+float32 step's CPU time over the bf16 one's.
 
 Columns: ms/step (median wall time) and Hz of each path, the ratios, our step's median CPU time and
 the naive/ours ratio of CPU times (steadier than wall time on a shared machine), and a breakdown of
 our step measured on the same inputs: the image encoder alone (both cameras in one call computing the
-output the policy reads, as the policy does), the window recompute of the transformer alone, "rest":
+output the policy reads, as the policy does), the window recompute of the transformer alone and
+rope's one-token transformer step alone ("rope transformer"), "rest":
 our whole step given the frames' features instead of pixels (everything but the image encoder,
 measured directly), and the share of the step spent outside the image encoder, rest / ours (CPU).
 """
@@ -36,6 +40,7 @@ import time
 import torch
 
 from benchmarks.common import compose, load, machine, run_grid
+from benchmarks.naive import NaiveLoop
 from otter_exp.models.encoders import build_encoder
 from otter_exp.models.policy import OtterPolicy
 
@@ -43,8 +48,8 @@ INSTRUCTION = "put the red cube in the black bowl"
 BLOCK = 5  # consecutive calls per path in the interleaved timing
 
 
-def build(encoder_option: str, context: int | None = None):
-    over = [f"encoder={encoder_option}", "encoder.pretrained=none"]
+def build(encoder_option: str, context: int | None = None, time_embed: str = "absolute"):
+    over = [f"encoder={encoder_option}", "encoder.pretrained=none", f"policy.time_embed={time_embed}"]
     if context:
         over.append(f"policy.context={context}")
     cfg = compose(over)
@@ -67,60 +72,72 @@ def observation(cfg, batch: int, gen: torch.Generator) -> dict:
     return obs
 
 
+class OwnState:
+    """A policy's closed loop with its own explicit state (``init_state`` / ``step``)."""
+
+    def __init__(self, policy, batch: int):
+        self.policy, self.state = policy, policy.init_state([INSTRUCTION] * batch)
+
+    def select_action(self, obs):
+        action, self.state = self.policy.step(obs, self.state)
+        return action
+
+
 def bench(
     encoder_option: str, batch: int, context: int, seconds: float, window: bool, bf16: bool = True
 ) -> dict:
     """All paths measured interleaved, in blocks of ``BLOCK`` consecutive calls per path (the order
     rotating), so that load changes during the run hit every path alike while each block runs with
     warm caches as a policy alone in its loop does (the first call of each block is not counted).
-    Each path keeps its own closed-loop state (``episode_state``), filled to a full, sliding window
-    before timing."""
+    Each path keeps its own closed-loop state, filled to a full, sliding window before timing. "ours_rope"
+    is the same weights with ``policy.time_embed=rope`` (one transformer token per step, always)."""
     cfg, enc, policy = build(encoder_option, context)
+    _, _, rope = build(encoder_option, context, "rope")
+    rope.load_state_dict(policy.state_dict())
+    rope.encoder = policy.encoder
     t = cfg.policy.context
     gen = torch.Generator().manual_seed(0)
     frames = [observation(cfg, batch, gen) for _ in range(8)]
     with torch.inference_mode():
         feats = []  # the frames' features, as a feature cache would give them
         for o in frames:
-            f = policy._encode_frames({c: o[("pixels", c)] for c in policy.cameras}, 1)
+            f = policy.encode_frames({c: o[("pixels", c)] for c in policy.cameras}, 1)
             feats.append({(policy.frame_key, c): f[c] for c in policy.cameras} | {"proprio": o["proprio"]})
-    paths = [("ours", False, frames, policy), ("rest", False, feats, policy)]
-    paths += [("naive", "tokens", frames, policy), ("naive_features", "features", frames, policy)]
-    paths += [("naive_window", "frames", frames, policy)] if window else []
+    paths = [("ours", OwnState(policy, batch), frames), ("rest", OwnState(policy, batch), feats)]
+    paths += [("ours_rope", OwnState(rope, batch), frames)]
+    paths += [("naive", NaiveLoop(policy, "tokens"), frames), ("naive_features", NaiveLoop(policy), frames)]
+    paths += [("naive_window", NaiveLoop(policy, "frames"), frames)] if window else []
     if bf16:  # a bfloat16 copy (set_inference_dtype), timed interleaved with the float32 paths
         low = copy.deepcopy(policy).set_inference_dtype(torch.bfloat16)
-        paths += [("ours_bf16", False, frames, low), ("naive_bf16", "tokens", frames, low)]
-    states, calls = {}, {}
-    for name, naive, inputs, pol in paths:
-        pol.set_episode_state(None)
-        pol.reset([INSTRUCTION] * batch, naive=naive)
+        paths += [("ours_bf16", OwnState(low, batch), frames), ("naive_bf16", NaiveLoop(low, "tokens"), frames)]
+    calls = {}
+    for name, loop, inputs in paths:
+        if isinstance(loop, NaiveLoop):
+            loop.reset([INSTRUCTION] * batch)
         for i in range(t + 1):  # fill the context window first: every path runs at full T
-            pol.select_action(inputs[i % len(inputs)])
-        states[name] = pol.episode_state()
-
+            loop.select_action(inputs[i % len(inputs)])
         step = iter(range(10**9))
-
-        def call(name=name, inputs=inputs, step=step, pol=pol):
-            pol.set_episode_state(states[name])
-            pol.select_action(inputs[next(step) % len(inputs)])
-            states[name] = pol.episode_state()
-
-        calls[name] = call
-    ep = states["ours"][0]  # full: the recompute sees no padding
+        calls[name] = lambda loop=loop, inputs=inputs, step=step: loop.select_action(inputs[next(step) % len(inputs)])
+    st = paths[0][1].state  # full: the recompute sees no padding
+    n = st["step"].clamp(max=t)
+    rope_state = paths[2][1].state
+    one = torch.randn(batch, policy.token_width)
     pix = torch.cat([frames[0][("pixels", c)] for c in policy.cameras])  # (C * B, S, S, 3)
     with torch.inference_mode():
-        calls["transformer"] = lambda: policy.transformer(ep.tokens, None, only=ep.n - 1)
+        calls["transformer"] = lambda: policy.transformer(st["tokens"], None, only=n - 1)
+        caches = [(k.clone(), v.clone()) for k, v in zip(rope_state["keys"].unbind(1), rope_state["values"].unbind(1))]
+        calls["transformer_rope"] = lambda: rope.transformer.step(one, rope_state["step"], caches)
         calls["image_enc"] = lambda: enc.encode_image(pix, keys=(policy.frame_key,))
-        one = 0.0
+        one_s = 0.0
         for fn in calls.values():  # one warm-up call each, timed, sizes the run
             t0 = time.perf_counter()
             fn()
-            one += time.perf_counter() - t0
-        n = max(2, min(10, int(seconds * len(calls) / max(one * BLOCK, 1e-6))))  # blocks per path
+            one_s += time.perf_counter() - t0
+        n_blocks = max(2, min(10, int(seconds * len(calls) / max(one_s * BLOCK, 1e-6))))  # blocks per path
         wall = {k: [] for k in calls}
         cpu = {k: [] for k in calls}
         names = list(calls)
-        for i in range(n):
+        for i in range(n_blocks):
             for k in names[i % len(names) :] + names[: i % len(names)]:
                 for j in range(BLOCK):
                     c0, t0 = time.thread_time(), time.perf_counter()
@@ -153,6 +170,8 @@ def row(encoder: str, batch: int, context: int, threads: int, r: dict) -> dict:
         "x window": f"{r['naive_window'] / ours:.1f}" if "naive_window" in r else "-",
         "image enc ms": f"{r['image_enc']:.2f}",
         "transformer ms": f"{r['transformer']:.2f}",
+        "rope ms": f"{r['ours_rope']:.2f}",
+        "rope transformer ms": f"{r['transformer_rope']:.2f}",
         "rest ms": f"{r['rest']:.2f}",
         "outside enc": f"{r['rest_cpu'] / r['ours_cpu']:.0%}",
     }

@@ -10,9 +10,9 @@ path (``evaluator.EnvGroups`` + ``rollout.run_wave``: TorchRL SerialEnvs rolled 
 ``env.rollout`` and the policy's ``select_action``), for each ``eval.groups`` value asked for: with 1
 group the envs and the policy take turns in this thread; with 2 each half of the envs is created,
 stepped and rendered by its own worker thread while the policy acts for the other half (MuJoCo and
-torch release the GIL; the policy keeps one closed-loop state per group). Each reports env-steps/s
+torch release the GIL; each group keeps its own closed-loop state). Each reports env-steps/s
 summed over the envs, its ratio to raw (the target: >= 70% at 8 envs), and the share of its wall time
-spent inside the policy's ``select_action``.
+spent inside the policy's ``step``.
 
 With ``--overlap`` two more loops run on the same envs, without TorchRL (the reference the evaluator's
 groups were modelled on): "plain", the policy and the envs in turn in one thread, and "overlap", two
@@ -57,7 +57,7 @@ def raw_rate(suite: str, n: int, steps: int, image_size: int, cameras) -> float:
 
 
 class TimedPolicy:
-    """The policy, adding up the wall time spent in ``select_action`` (the policy's share)."""
+    """The policy, adding up the wall time spent in ``step`` (the policy's share)."""
 
     def __init__(self, policy):
         self.policy, self.seconds = policy, 0.0
@@ -65,9 +65,9 @@ class TimedPolicy:
     def __getattr__(self, name):
         return getattr(self.policy, name)
 
-    def select_action(self, obs):
+    def step(self, obs, state):
         t0 = time.perf_counter()
-        out = self.policy.select_action(obs)
+        out = self.policy.step(obs, state)
         self.seconds += time.perf_counter() - t0
         return out
 
@@ -145,9 +145,7 @@ def split_rate(cfg, suite: str, n: int, steps: int, halves: bool) -> tuple[float
     for g, (pool, first, k) in enumerate(zip(pools, starts, sizes)):
         envs, obs = made[g].result() if pool else _make_envs(suite, first, k, size, cams)
         groups.append(envs)
-        policy.set_episode_state(None)
-        policy.reset([o["instruction"] for o in obs])
-        states.append(policy.episode_state())
+        states.append(policy.init_state([o["instruction"] for o in obs]))
         pending.append(obs)
     in_policy = 0.0
     t0 = time.perf_counter()
@@ -155,9 +153,8 @@ def split_rate(cfg, suite: str, n: int, steps: int, halves: bool) -> tuple[float
         for g, envs in enumerate(groups):
             obs = pending[g] if isinstance(pending[g], list) else pending[g].result()
             t1 = time.perf_counter()
-            policy.set_episode_state(states[g])
-            actions = policy.select_action(_batch_obs(obs, cams)).numpy()
-            states[g] = policy.episode_state()
+            actions, states[g] = policy.step(_batch_obs(obs, cams), states[g])
+            actions = actions.numpy()
             in_policy += time.perf_counter() - t1
             pending[g] = pools[g].submit(_step_envs, envs, actions) if pools[g] else _step_envs(envs, actions)
     for p in pending:

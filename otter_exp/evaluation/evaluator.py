@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import re
-import threading
 import zlib
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -25,7 +24,7 @@ import torch
 
 from otter_exp.appfiles import AppFileError, drop_torn_tail, read_csv, read_json
 from otter_exp.evaluation.metrics import EPISODE_COLUMNS, summarize
-from otter_exp.evaluation.rollout import EpisodeSpec, PolicyShare, run_wave
+from otter_exp.evaluation.rollout import EpisodeSpec, run_wave
 from otter_exp.evaluation.video import side_by_side, write_video
 from otter_exp.rundir import atomic_write_text
 from otter_exp.training.csvlog import progress
@@ -47,8 +46,8 @@ class EnvGroups:
     """``n`` envs of one suite as ``groups`` batched envs (near-equal sizes). With one group the env
     lives in this thread and the policy acts directly, as ``run_wave`` alone does. With more, each
     group's env is created, reset, stepped, rendered and closed by the group's own worker thread (GL
-    contexts belong to the thread that made them) and the policy acts for it through a
-    ``PolicyShare``: while it computes one group's actions the other groups' worlds step. Measured
+    contexts belong to the thread that made them) and the policy acts for it with the group's own
+    closed-loop state (no lock): while it computes one group's actions the other groups' worlds step. Measured
     here (``benchmarks/bench_rollout.py --groups 1,2``, 2 cores): 8 envs at 57-65% of raw
     physics+render with one group, 78-85% with two (docs/performance.md)."""
 
@@ -71,16 +70,15 @@ class EnvGroups:
         except BaseException:
             self.close()
             raise
-        lock = threading.Lock()
-        self.policies = [PolicyShare(policy, lock) for _ in self.sizes] if self.pools else [policy]
+        self.policy = policy
 
     def run_wave(self, specs: list[EpisodeSpec], **kw) -> tuple[list[dict], dict[int, dict]]:
         """``run_wave`` over all groups at once: rows in ``specs`` order, videos keyed by row."""
         if not self.pools:
-            return run_wave(self.envs[0], self.policies[0], specs, **kw)
+            return run_wave(self.envs[0], self.policy, specs, **kw)
         starts = [sum(self.sizes[:j]) for j in range(len(self.sizes))]
-        futures = [pool.submit(run_wave, env, pol, specs[a:a + k], **kw)
-                   for pool, env, pol, a, k in zip(self.pools, self.envs, self.policies, starts, self.sizes)]
+        futures = [pool.submit(run_wave, env, self.policy, specs[a:a + k], **kw)
+                   for pool, env, a, k in zip(self.pools, self.envs, starts, self.sizes)]
         rows, videos = [], {}
         for a, f in zip(starts, futures):
             r, v = f.result()

@@ -6,10 +6,10 @@ stop stepping (and rendering) the sub-envs whose episode ended. Each row records
 ended (``end_reason``, the world's ``scoring.END_REASONS``), the first step the target was lifted
 (``lift_step``, -1: never) and the first grasp's xy distance to the target (``grasp_xy``, metres;
 NaN: the gripper never closed). The policy acts through
-``select_action`` on the whole batch, so its temporal ensembling and receding horizon are the ones
-used in deployment; it is reset with the wave's instructions (text encoded once per episode).
-With several env groups (``evaluator.evaluate(groups=...)``) each group runs its own waves in its own
-thread through a ``PolicyShare``.
+``step`` on the whole batch, so its temporal ensembling and receding horizon are the ones used in
+deployment; each wave starts a closed-loop state from its instructions (text encoded once per
+episode). With several env groups (``evaluator.evaluate(groups=...)``) each group runs its own waves
+in its own thread, with its own state: the policy module holds none.
 """
 
 from __future__ import annotations
@@ -36,12 +36,18 @@ class EpisodeSpec:
 
 
 class PolicyActor:
-    """The policy as the callable ``env.rollout`` expects: reads the step's observation, writes "action"."""
+    """The policy as the callable ``env.rollout`` expects: reads the step's observation, writes "action".
 
-    def __init__(self, policy, cameras: list[str], device: torch.device):
+    It holds this batch of environments' closed-loop state (``policy.init_state`` at the wave's
+    reset, ``policy.step`` at each step); the policy module keeps none, so several actors (env
+    groups in their own threads) share one policy with no lock."""
+
+    def __init__(self, policy, cameras: list[str], device: torch.device, instructions: list[str] | None,
+                 batch: int):
         self.policy, self.cameras, self.device = policy, sorted(cameras), device
-        inner = getattr(policy, "policy", policy)  # a PolicyShare wraps the policy
-        self.state = bool(getattr(inner, "oracle", False))
+        self.state = bool(getattr(policy, "oracle", False))
+        # without instructions (a world that gives none) the text comes from each observation
+        self.closed_loop = policy.init_state(instructions) if instructions else policy.init_state(batch=batch)
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
         # a plain dict with tuple keys (the policy's ``lookup`` reads both): no TensorDict per step
@@ -50,36 +56,9 @@ class PolicyActor:
             obs["pixels", cam] = td["pixels", cam].to(self.device)  # (B, H, W, 3) uint8
         if self.state:
             obs["state"] = td["state"].to(self.device)  # (B, S) privileged state (oracle_state)
-        action = self.policy.select_action(obs)  # (B, 10)
+        action, self.closed_loop = self.policy.step(obs, self.closed_loop)  # (B, 10)
         td["action"] = action.to(td.device if td.device is not None else "cpu", torch.float32)
         return td
-
-
-class PolicyShare:
-    """One policy acting for one group of environments, from the group's own thread.
-
-    Groups step their physics and rendering in worker threads (MuJoCo and torch release the GIL), so
-    one group's world advances while the policy acts for another. The policy is not thread-safe: each
-    call takes the shared lock and swaps this group's closed-loop state in and out
-    (``episode_state`` / ``set_episode_state``), so every group sees the policy as if it were alone."""
-
-    def __init__(self, policy, lock):
-        self.policy, self.lock = policy, lock
-        self.state = None  # None: a fresh closed-loop state at the first call
-
-    def _call(self, method: str, *args, **kwargs):
-        with self.lock:
-            self.policy.set_episode_state(self.state)
-            try:
-                return getattr(self.policy, method)(*args, **kwargs)
-            finally:
-                self.state = self.policy.episode_state()
-
-    def reset(self, *args, **kwargs) -> None:
-        self._call("reset", *args, **kwargs)
-
-    def select_action(self, obs) -> torch.Tensor:
-        return self._call("select_action", obs)
 
 
 def _strings(x) -> list[str]:
@@ -120,10 +99,9 @@ def run_wave(
     td = env.reset(reset)
     instructions = _strings(td.get("instruction")) if "instruction" in td.keys() else None
     tasks = _strings(td.get("task")) if "task" in td.keys() else [str(s.task_index) for s in specs]
-    policy.reset(instructions)
+    actor = PolicyActor(policy, cameras, device, instructions, b)  # the text is encoded here, once
     stamps: list[float] = []
     t0 = time.perf_counter()
-    actor = PolicyActor(policy, cameras, device)
     traj = env.rollout(
         max_steps,
         actor,

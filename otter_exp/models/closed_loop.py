@@ -76,6 +76,7 @@ class ClosedLoop:
         with torch.inference_mode():
             text_pair = self._given_text(instructions, text, text_mask)
             b = text_pair[0].shape[0] if text_pair is not None else batch
+            b = len(instructions) if b is None and instructions is not None else b
             if b is None:
                 raise ValueError("init_state needs instructions, text features or batch")
             if batch is not None and batch != b:

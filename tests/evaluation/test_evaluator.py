@@ -31,25 +31,20 @@ def _run(tmp_path, plan, make_env=None, key=None, num_envs=3, groups=1, policy=N
 
 
 class ThreadRecordingPolicy(FakePolicy):
-    """FakePolicy that notes which thread called it and checks that calls never overlap."""
+    """FakePolicy that notes which thread called it and with how many envs."""
 
     def __init__(self):
         super().__init__(FakeEncoder(), ["primary", "wrist"], exec_horizon=2)
-        self.threads, self.busy, self.batches = set(), False, []
+        self.threads, self.batches = set(), []
 
-    def select_action(self, obs):
+    def step(self, obs, state):
         import threading
         import time
 
-        assert not self.busy, "two env groups inside the policy at once"
-        self.busy = True
-        try:
-            self.threads.add(threading.current_thread().name)
-            self.batches.append(obs["proprio"].shape[0])
-            time.sleep(0.001)  # give another group the chance to (wrongly) enter
-            return super().select_action(obs)
-        finally:
-            self.busy = False
+        self.threads.add(threading.current_thread().name)
+        self.batches.append(obs["proprio"].shape[0])
+        time.sleep(0.001)  # let the other group step meanwhile: each keeps its own state
+        return super().step(obs, state)
 
 
 def test_env_groups_give_the_same_episodes_from_their_own_threads(tmp_path):

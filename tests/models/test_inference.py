@@ -1,8 +1,10 @@
-"""Closed-loop inference: the incremental path equals the naive one; ensembling and receding horizon."""
+"""Closed-loop inference: the incremental path equals the naive one (benchmarks/naive.py); the
+explicit state; rotary time; ensembling and receding horizon."""
 
 import pytest
 import torch
 
+from benchmarks.naive import NaiveLoop
 from otter_exp import geometry
 from otter_exp.models.ensemble import TemporalEnsembler
 from otter_exp.models.policy import OtterPolicy
@@ -46,15 +48,19 @@ def make(ablation="otter", **cfg):
     return policy.eval()
 
 
+def looped(policy, naive):
+    """The policy itself (naive False) or a naive loop over it (True: "features", or the mode named)."""
+    return NaiveLoop(policy, "features" if naive is True else naive) if naive else policy
+
+
 def rollout(policy, obs, naive, reset_at=None):
-    policy.reset(INSTR, naive=naive)
+    loop = looped(policy, naive)
+    loop.reset(INSTR)
     out = []
     for s, o in enumerate(obs):
         if s == reset_at:
-            policy.reset(
-                ["close the drawer", INSTR[1], INSTR[2]], done=torch.tensor([True, False, False]), naive=naive
-            )
-        out.append(policy.select_action(o))
+            loop.reset(["close the drawer", INSTR[1], INSTR[2]], done=torch.tensor([True, False, False]))
+        out.append(loop.select_action(o))
     return torch.stack(out)
 
 
@@ -232,12 +238,13 @@ def test_cached_features_and_text_features_with_a_partial_reset():
     ]
     runs = []
     for naive in (False, True):
-        policy.reset(text=text, text_mask=mask, naive=naive)
+        loop = looped(policy, naive)
+        loop.reset(text=text, text_mask=mask)
         acts = []
         for s, o in enumerate(obs):
             if s == 5:
-                policy.reset(text=new_text, text_mask=mask, done=torch.tensor([False, True]), naive=naive)
-            acts.append(policy.select_action(o))
+                loop.reset(text=new_text, text_mask=mask, done=torch.tensor([False, True]))
+            acts.append(loop.select_action(o))
         runs.append(torch.stack(acts))
     torch.testing.assert_close(runs[0], runs[1], atol=1e-4, rtol=1e-4)
 
@@ -345,32 +352,100 @@ def test_steady_state_keeps_no_kv_copies_and_matches_after_a_partial_reset():
     policy.reset(INSTR)
     for o in obs[:6]:
         policy.select_action(o)
-    assert bool((policy._episode.cache_len == -1).all())
+    assert bool((policy._state["cache_len"] == -1).all())
     inc = rollout(policy, obs, naive=False, reset_at=5)
     naive = rollout(policy, obs, naive="tokens", reset_at=5)
     torch.testing.assert_close(inc, naive, atol=1e-4, rtol=1e-4)
 
 
-def test_two_batches_in_turn_through_episode_states_equal_separate_runs():
+def test_two_batches_in_turn_through_their_own_states_equal_separate_runs():
+    """The model keeps no episode state: two batches of envs stepped in turn through ``step`` with
+    their own states act exactly as each does alone through the LeRobot wrapper."""
     policy = make()
     obs_a, obs_b = episode_obs(7, seed=1), episode_obs(7, batch=2, seed=2)
     alone_a = rollout(policy, obs_a, naive=False)
-    policy.set_episode_state(None)
     policy.reset(INSTR[:2])
     alone_b = torch.stack([policy.select_action(o) for o in obs_b])
-    policy.set_episode_state(None)
-    policy.reset(INSTR)
-    state_a = policy.episode_state()
-    policy.set_episode_state(None)
-    policy.reset(INSTR[:2])
-    state_b = policy.episode_state()
+    state_a, state_b = policy.init_state(INSTR), policy.init_state(INSTR[:2])
     turns_a, turns_b = [], []
     for oa, ob in zip(obs_a, obs_b):
-        policy.set_episode_state(state_a)
-        turns_a.append(policy.select_action(oa))
-        state_a = policy.episode_state()
-        policy.set_episode_state(state_b)
-        turns_b.append(policy.select_action(ob))
-        state_b = policy.episode_state()
+        a, state_a = policy.step(oa, state_a)
+        b, state_b = policy.step(ob, state_b)
+        turns_a.append(a)
+        turns_b.append(b)
     assert torch.equal(torch.stack(turns_a), alone_a)
     assert torch.equal(torch.stack(turns_b), alone_b)
+    assert int(state_a["step"][0]) == 7 and state_a.batch_size == (3,)
+
+
+def test_state_text_from_the_first_observation_and_a_partial_reset_of_stale_rows():
+    """No text at init: it comes from the first obs; a done row without new text takes the next obs's."""
+    policy = make()
+    obs = episode_obs(7)
+    ref = rollout(policy, obs, naive=False, reset_at=4)
+    state = policy.init_state(batch=3)
+    assert "text" not in state.keys()
+    got = []
+    for s, o in enumerate(obs):
+        if s == 4:
+            state = policy.reset_state(state, torch.tensor([True, False, False]))
+            assert state["text_stale"].tolist() == [True, False, False]
+            o = o | {"instruction": ["close the drawer", INSTR[1], INSTR[2]]}
+        elif s == 0:
+            o = o | {"instruction": INSTR}
+        a, state = policy.step(o, state)
+        got.append(a)
+    torch.testing.assert_close(torch.stack(got), ref, atol=1e-6, rtol=1e-6)
+    with pytest.raises(ValueError, match="environments"):
+        policy.step(episode_obs(1, batch=2)[0], state)
+
+
+# ----------------------------------------------------------------------------- rotary time
+
+
+def test_rope_step_equals_the_sliding_forward_over_several_slides():
+    """With rope the KV cache survives window slides: stepping 11 tokens through a ring buffer of 4
+    slots equals the forward over all 11 with each step attending to the last 4, and a window of at
+    most 4 steps is the plain causal forward."""
+    torch.manual_seed(0)
+    tf = CausalTransformer(16, layers=3, heads=2, mlp_dim=32, context=4, time_embed="rope").eval()
+    x = torch.randn(3, 11, 16)
+    with torch.no_grad():
+        full, _ = tf(x)
+        caches = tf.empty_cache(3, x)
+        steps = [tf.step(x[:, i], torch.full((3,), i), caches) for i in range(11)]
+        first, _ = tf(x[:, :4])
+        window, _ = tf(x[:, 5:9])
+        masked, _ = tf(x, torch.ones(3, 11, dtype=torch.bool))
+    torch.testing.assert_close(torch.stack(steps, 1), full, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(masked, full, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(first, full[:, :4], atol=1e-6, rtol=1e-6)  # no slide yet: the window
+    assert not torch.allclose(window[:, -1], full[:, 8], atol=1e-3)  # deeper layers saw further back
+    absolute = CausalTransformer(16, layers=3, heads=2, mlp_dim=32, context=4).eval()
+    with pytest.raises(ValueError, match="context"):
+        absolute(x)
+
+
+def test_rope_closed_loop_equals_the_transformer_over_the_whole_episode():
+    """The rope policy's closed loop (one token per step, every step) reproduces the chunks of the
+    transformer run over the whole episode's step tokens at once, through several slides; a row
+    restarted midway acts as a fresh episode; the architecture record names the time embedding."""
+    policy = make(ensemble="none", exec_horizon=1, time_embed="rope")
+    assert policy.architecture()["time_embed"] == "rope" and "time_embed" not in make().architecture()
+    obs = episode_obs(11)  # context 4: the window slides seven times
+    got = rollout(policy, obs, naive=False)
+    ctx = {k: torch.stack([o[k] for o in obs], 1) for k in obs[0]} | {"instruction": INSTR}
+    with torch.no_grad():
+        text = policy.text_features(ctx)
+        tokens = policy.step_tokens(policy.frame_features(ctx, 2), text, policy.text_token(text), ctx["proprio"])
+        h, _ = policy.transformer(tokens)  # (B, 11, W)
+    for s, o in enumerate(obs):  # exec_horizon 1, no ensembling: a_0 of the step's own chunk
+        target = policy.chunk_targets(h[:, s], o["proprio"])[:, 0]
+        torch.testing.assert_close(got[s], geometry.delta_action(o["proprio"], target), atol=1e-4, rtol=1e-4)
+    state = policy._state
+    assert "tokens" not in state.keys() and int(state["step"][0]) == 11
+    restarted = rollout(policy, obs, naive=False, reset_at=6)[6:, 0]  # row 0: "close the drawer" from 6
+    fresh = policy.init_state(["close the drawer"])
+    for s, o in enumerate(obs[6:]):
+        a, fresh = policy.step({k: v[:1] for k, v in o.items()}, fresh)
+        torch.testing.assert_close(restarted[s], a[0], atol=1e-5, rtol=1e-4)

@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from benchmarks.naive import NaiveLoop
 from otter_exp.config import AblationConfig
 from otter_exp.models.policy import OtterPolicy
 from tests.models.helpers import small_policy_cfg, tiny_encoder
@@ -72,8 +73,9 @@ def test_predict_and_closed_loop_shapes_and_paths_agree():
             ("pixels", "primary"): torch.zeros(B, 32, 32, 3, dtype=torch.uint8)} for _ in range(T + 3)]
     actions = {}
     for naive in (False, "tokens", "features", "frames"):
-        policy.reset(INSTR, naive=naive)
-        actions[naive] = torch.stack([policy.select_action(o) for o in obs])  # (steps, B, 10)
+        loop = NaiveLoop(policy, naive) if naive else policy
+        loop.reset(INSTR)
+        actions[naive] = torch.stack([loop.select_action(o) for o in obs])  # (steps, B, 10)
     assert actions[False].shape == (T + 3, B, 10) and torch.isfinite(actions[False]).all()
     for naive in ("tokens", "features", "frames"):
         assert torch.allclose(actions[naive], actions[False], atol=1e-4), naive

@@ -62,8 +62,6 @@ class FakePolicy(nn.Module):
                                  nn.GELU(), nn.Dropout(0.1), nn.Linear(hidden, horizon * 10))
         self.logit_scale = nn.Parameter(torch.tensor(2.0))
         self.exec_horizon = exec_horizon
-        self._plan: torch.Tensor | None = None
-        self._text: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def set_stats(self, stats: dict) -> None:
         self.stats = stats
@@ -95,32 +93,24 @@ class FakePolicy(nn.Module):
         return loss, {"mse": loss.detach()}
 
     # -- inference ---------------------------------------------------------------------------------
-    def reset(self, instructions: list[str]) -> None:
-        self._text = self.encoder.encode_text(list(instructions))
-        self._plan, self._i = None, 0
-
-    def episode_state(self):
-        return getattr(self, "_text", None), self._plan, getattr(self, "_i", 0)
-
-    def set_episode_state(self, state=None) -> None:
-        self._text, self._plan, self._i = state if state is not None else (None, None, 0)
+    def init_state(self, instructions: list[str]) -> dict:
+        """The closed-loop state of a batch of envs (the policy keeps none itself)."""
+        return {"text": self.encoder.encode_text(list(instructions)), "plan": None, "i": 0}
 
     @torch.no_grad()
-    def select_action(self, obs) -> torch.Tensor:
+    def step(self, obs, state: dict) -> tuple[torch.Tensor, dict]:
         from tensordict import TensorDict
 
         b = obs["proprio"].shape[0]
-        if self._plan is None or self._i >= self.exec_horizon:
-            text, mask = self._text
+        plan, i = state["plan"], state["i"]
+        if plan is None or i >= self.exec_horizon:
+            text, mask = state["text"]
             batch = TensorDict({"text": text, "text_mask": mask, "proprio": obs["proprio"][:, None]},
                                batch_size=[b])
             for cam in self.cameras:
                 batch["pixels", cam] = obs["pixels", cam][:, None]
-            self._plan = self.net(self._features(batch))[:, 0].unflatten(-1, (self.horizon, 10))
-            self._i = 0
-        a = self._plan[:, self._i]
-        self._i += 1
-        return a
+            plan, i = self.net(self._features(batch))[:, 0].unflatten(-1, (self.horizon, 10)), 0
+        return plan[:, i], {"text": state["text"], "plan": plan, "i": i + 1}
 
     # -- checkpoints -------------------------------------------------------------------------------
     def checkpoint_state(self) -> dict:

@@ -1,0 +1,39 @@
+"""The TensorDict form of the closed loop drives TorchRL's own rollout and collector."""
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs import InitTracker, TransformedEnv
+
+from otter_exp.envs import make_batched_env
+from otter_exp.models.actor import STATE_KEY, ClosedLoopActor
+from otter_exp.models.batch import as_strings
+from tests.models.test_inference import make
+
+
+def test_actor_in_env_rollout_equals_select_action_on_the_same_observations():
+    env = make_batched_env("pnp_train", 2, image_size=32, max_steps=50, episodes=[(0, 1), (1, 2)])
+    policy = make()
+    try:
+        traj = env.rollout(6, ClosedLoopActor(policy), break_when_any_done=False)  # (2, 6)
+    finally:
+        env.close()
+    assert traj.batch_size == (2, 6)
+    assert traj[STATE_KEY, "step"][:, -1].tolist() == [6, 6]  # the state travelled step to step
+    assert traj[STATE_KEY, "step"][:, 0].tolist() == [1, 1]  # each step's own state, not the last one
+    policy.reset(as_strings(traj[:, 0]["instruction"]))
+    for s in range(6):
+        obs = {"proprio": traj["proprio"][:, s]} | {("pixels", c): traj["pixels", c][:, s] for c in policy.cameras}
+        assert torch.equal(policy.select_action(obs), traj["action"][:, s])
+
+
+def test_actor_in_a_collector_restarts_the_rows_that_reset():
+    env = TransformedEnv(make_batched_env("pnp_train", 2, image_size=32, max_steps=3, episodes=[(0, 1), (1, 2)]),
+                         InitTracker())
+    col = Collector(env, ClosedLoopActor(make()), frames_per_batch=16, total_frames=16)
+    try:
+        batch = next(iter(col))  # (2, 8): every episode ends after 3 steps and restarts
+    finally:
+        col.shutdown()
+    init = batch["is_init"].squeeze(-1)
+    assert init[:, 3].all() and init[:, 6].all()
+    assert batch[STATE_KEY, "step"][0].tolist() == [1, 2, 3, 1, 2, 3, 1, 2]
