@@ -109,7 +109,8 @@ def bench(
     paths += [("naive_window", NaiveLoop(policy, "frames"), frames)] if window else []
     if bf16:  # a bfloat16 copy (set_inference_dtype), timed interleaved with the float32 paths
         low = copy.deepcopy(policy).set_inference_dtype(torch.bfloat16)
-        paths += [("ours_bf16", OwnState(low, batch), frames), ("naive_bf16", NaiveLoop(low, "tokens"), frames)]
+        paths += [("ours_bf16", OwnState(low, batch), frames)]
+        paths += [("naive_bf16", NaiveLoop(low, "tokens"), frames)]
     calls = {}
     for name, loop, inputs in paths:
         if isinstance(loop, NaiveLoop):
@@ -117,7 +118,9 @@ def bench(
         for i in range(t + 1):  # fill the context window first: every path runs at full T
             loop.select_action(inputs[i % len(inputs)])
         step = iter(range(10**9))
-        calls[name] = lambda loop=loop, inputs=inputs, step=step: loop.select_action(inputs[next(step) % len(inputs)])
+        calls[name] = lambda loop=loop, inputs=inputs, step=step: loop.select_action(
+            inputs[next(step) % len(inputs)]
+        )
     st = paths[0][1].state  # full: the recompute sees no padding
     n = st["step"].clamp(max=t)
     rope_state = paths[2][1].state
@@ -125,7 +128,8 @@ def bench(
     pix = torch.cat([frames[0][("pixels", c)] for c in policy.cameras])  # (C * B, S, S, 3)
     with torch.inference_mode():
         calls["transformer"] = lambda: policy.transformer(st["tokens"], None, only=n - 1)
-        caches = [(k.clone(), v.clone()) for k, v in zip(rope_state["keys"].unbind(1), rope_state["values"].unbind(1))]
+        kv = zip(rope_state["keys"].unbind(1), rope_state["values"].unbind(1))
+        caches = [(k.clone(), v.clone()) for k, v in kv]
         calls["transformer_rope"] = lambda: rope.transformer.step(one, rope_state["step"], caches)
         calls["image_enc"] = lambda: enc.encode_image(pix, keys=(policy.frame_key,))
         one_s = 0.0

@@ -150,8 +150,9 @@ class ClosedLoop:
             return self.encode_text(as_strings(instructions)) if self.needs_text else None
         if text is None:
             return None
-        mask = torch.ones(text.shape[:2], dtype=torch.bool, device=text.device) if text_mask is None else text_mask
-        return text.float(), mask.bool()
+        if text_mask is None:
+            text_mask = torch.ones(text.shape[:2], dtype=torch.bool, device=text.device)
+        return text.float(), text_mask.bool()
 
     def _set_text(self, state: TensorDict, text: tuple[torch.Tensor, torch.Tensor], rows) -> None:
         """Cache f_l and f'_l for all rows (rows=None) or scatter a subset's (text has rows.sum() rows)."""
@@ -159,7 +160,8 @@ class ClosedLoop:
         new = {"text": text[0], "text_mask": text[1]} | ({"text_token": token} if token is not None else {})
         if rows is None:
             if text[0].shape[0] != state.batch_size[0]:
-                raise ValueError(f"the state has {state.batch_size[0]} environments, the text {text[0].shape[0]}")
+                b, got = state.batch_size[0], text[0].shape[0]
+                raise ValueError(f"the state has {b} environments, the text {got}")
             state.update(new)
             state["text_stale"] = torch.zeros_like(state["text_stale"])
             return
@@ -179,7 +181,7 @@ class ClosedLoop:
         if missing or bool(state["text_stale"].any()):
             new = self.text_features(obs)
             if new is None:
-                raise KeyError("no instruction: pass it to init_state/reset or put 'text'/'instruction' in obs")
+                raise KeyError("no instruction: give it to init_state/reset, or 'text'/'instruction' in obs")
             rows = None if missing else state["text_stale"]
             self._set_text(state, new if missing else (new[0][rows], new[1][rows]), rows)
         return state["text"], state["text_mask"]

@@ -22,13 +22,14 @@ def test_actor_in_env_rollout_equals_select_action_on_the_same_observations():
     assert traj[STATE_KEY, "step"][:, 0].tolist() == [1, 1]  # each step's own state, not the last one
     policy.reset(as_strings(traj[:, 0]["instruction"]))
     for s in range(6):
-        obs = {"proprio": traj["proprio"][:, s]} | {("pixels", c): traj["pixels", c][:, s] for c in policy.cameras}
+        obs = {("pixels", c): traj["pixels", c][:, s] for c in policy.cameras}
+        obs["proprio"] = traj["proprio"][:, s]
         assert torch.equal(policy.select_action(obs), traj["action"][:, s])
 
 
 def test_actor_in_a_collector_restarts_the_rows_that_reset():
-    env = TransformedEnv(make_batched_env("pnp_train", 2, image_size=32, max_steps=3, episodes=[(0, 1), (1, 2)]),
-                         InitTracker())
+    base = make_batched_env("pnp_train", 2, image_size=32, max_steps=3, episodes=[(0, 1), (1, 2)])
+    env = TransformedEnv(base, InitTracker())
     col = Collector(env, ClosedLoopActor(make()), frames_per_batch=16, total_frames=16)
     try:
         batch = next(iter(col))  # (2, 8): every episode ends after 3 steps and restarts

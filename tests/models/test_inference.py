@@ -437,7 +437,8 @@ def test_rope_closed_loop_equals_the_transformer_over_the_whole_episode():
     ctx = {k: torch.stack([o[k] for o in obs], 1) for k in obs[0]} | {"instruction": INSTR}
     with torch.no_grad():
         text = policy.text_features(ctx)
-        tokens = policy.step_tokens(policy.frame_features(ctx, 2), text, policy.text_token(text), ctx["proprio"])
+        frames = policy.frame_features(ctx, 2)
+        tokens = policy.step_tokens(frames, text, policy.text_token(text), ctx["proprio"])
         h, _ = policy.transformer(tokens)  # (B, 11, W)
     for s, o in enumerate(obs):  # exec_horizon 1, no ensembling: a_0 of the step's own chunk
         target = policy.chunk_targets(h[:, s], o["proprio"])[:, 0]
