@@ -15,7 +15,7 @@ State keys (B environments; T = context, W = step-token width, L layers, h heads
     "keys", "values"  (B, L, h, T, hd)  every layer's KV cache (the transformer's dtype)
     "tokens"      (B, T, W)             absolute time only: the left-aligned window of step tokens
     "cache_len"   int64 (B,)            absolute time only: cached positions valid for this window
-    ("ensemble", "targets" | "age" | "valid")  the ``TemporalEnsembler``'s store
+    "ens_targets", "ens_age", "ens_valid"  the ``TemporalEnsembler``'s store (its ``buffers()``)
 
 Each step encodes the new frame once (only the output the policy reads), turns it into a step token
 with the episode's cached text, and advances the causal transformer by that one token with the KV
@@ -24,8 +24,8 @@ step and the cache is a ring buffer of T slots). With absolute time embeddings a
 slide changes every step's position: the window is then recomputed from the cached step tokens (the
 encoder, extraction and pooling never rerun), on steps that need a chunk only.
 
-``step`` replaces the small entries of the state with new tensors but writes the new token's keys
-and values into the cache in place: hand the returned state to the next step, not the old one.
+``step`` updates the state it is given in place (as a TorchRL module writes into its tensordict) and
+returns it; ``reset_state`` returns a copy. Keep a ``state.clone()`` to go back to a step.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from tensordict import TensorDict
 
 from otter_exp import geometry
 from otter_exp.models.batch import as_strings, lookup
+from otter_exp.models.ensemble import TemporalEnsembler
 
 
 def push(buf: torch.Tensor, value: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
@@ -51,6 +52,14 @@ def push(buf: torch.Tensor, value: torch.Tensor, n: torch.Tensor) -> torch.Tenso
     buf = buf.clone()
     buf[rows, n.clamp(max=t - 1)] = value.to(buf.dtype)
     return buf
+
+
+ENSEMBLE_KEYS = {k: f"ens_{k}" for k in TemporalEnsembler.BUFFERS}  # the ensembler's store in the state
+
+
+def _store(state: TensorDict, ens: TemporalEnsembler) -> None:
+    for k, v in ens.buffers().items():
+        state.set(ENSEMBLE_KEYS[k], v)
 
 
 def _caches(state: TensorDict) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -98,7 +107,7 @@ class ClosedLoop:
                 state["cache_len"] = torch.zeros(b, dtype=torch.long, device=dev)
             ens = self.ensembler.bind()
             ens.reset(b, self.action_mean)
-            state["ensemble"] = TensorDict(ens.buffers(), batch_size=[b], device=dev)
+            _store(state, ens)
             if self.needs_text and text_pair is not None:
                 self._set_text(state, text_pair, None)
         return state
@@ -123,9 +132,9 @@ class ClosedLoop:
             state["step"] = torch.where(done, 0, state["step"])
             if "cache_len" in state.keys():
                 state["cache_len"] = torch.where(done, 0, state["cache_len"])
-            ens = self.ensembler.bind(state["ensemble"])
+            ens = self._bind(state)
             ens.reset(b, self.action_mean, done)
-            state["ensemble"] = TensorDict(ens.buffers(), batch_size=[b], device=state.device)
+            _store(state, ens)
             if not self.needs_text:
                 return state
             if instructions is not None:
@@ -205,12 +214,11 @@ class ClosedLoop:
         b = ee.shape[0]
         if state.batch_size[0] != b:
             raise ValueError(f"the state has {state.batch_size[0]} environments, obs has {b}")
-        state = state.copy()  # new entries below; the cache tensors are shared and written in place
         text = self._state_text(obs, state)
         frames = {c: f[:, None] for c, f in self.frame_features(obs, 1).items()}  # (B, 1, ...)
         text_token = state.get("text_token", None) if self.use_fl else None
         token = self.step_tokens(frames, text, text_token, ee[:, None])[:, 0]  # (B, W)
-        ens = self.ensembler.bind(state["ensemble"])
+        ens = self._bind(state)
         need = ens.needs_chunk()  # (B,)
         if self.transformer.rope:  # one token, whatever the step: the cache is a ring buffer
             latest = self.transformer.step(token, state["step"], _caches(state))
@@ -220,8 +228,12 @@ class ClosedLoop:
             ens.add(self.chunk_targets(latest, ee), need)
         action = ens.act(ee)
         state["step"] = state["step"] + 1
-        state["ensemble"] = TensorDict(ens.buffers(), batch_size=[b], device=state.device)
+        _store(state, ens)
         return action, state
+
+    def _bind(self, state: TensorDict):
+        """The policy's ensembling rule over this state's store."""
+        return self.ensembler.bind({k: state[key] for k, key in ENSEMBLE_KEYS.items()})
 
     def chunk_targets(self, h: torch.Tensor, ee: torch.Tensor) -> torch.Tensor:
         """h: (B, W) transformer output of the newest step, ee (B, 10) its pose -> the chunk's absolute
