@@ -24,8 +24,8 @@ step and the cache is a ring buffer of T slots). With absolute time embeddings a
 slide changes every step's position: the window is then recomputed from the cached step tokens (the
 encoder, extraction and pooling never rerun), on steps that need a chunk only.
 
-``step`` updates the state it is given in place (as a TorchRL module writes into its tensordict) and
-returns it; ``reset_state`` returns a copy. Keep a ``state.clone()`` to go back to a step.
+``step`` updates the state it is given in place (its tensors, as a TorchRL module writes into its
+tensordict) and returns it, as ``reset_state`` does. Keep a ``state.clone()`` to go back to one.
 """
 
 from __future__ import annotations
@@ -62,7 +62,12 @@ def _store(state: TensorDict, ens: TemporalEnsembler) -> None:
         state.set(ENSEMBLE_KEYS[k], v)
 
 
-def _caches(state: TensorDict) -> list[tuple[torch.Tensor, torch.Tensor]]:
+def _bind(policy, state: TensorDict) -> TemporalEnsembler:
+    """The policy's ensembling rule over this state's store."""
+    return policy.ensembler.bind({k: state[key] for k, key in ENSEMBLE_KEYS.items()})
+
+
+def _caches(state) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """The state's KV cache as per-layer (k, v) views (B, h, T, hd): writes go into the state."""
     keys, values = state["keys"], state["values"]
     return [(keys[:, i], values[:, i]) for i in range(keys.shape[1])]
@@ -128,11 +133,10 @@ class ClosedLoop:
         if done.shape != (b,):
             raise ValueError(f"done must be ({b},), got {tuple(done.shape)}")
         with torch.inference_mode():
-            state = state.copy()  # the caller's TensorDict keeps its entries
             state["step"] = torch.where(done, 0, state["step"])
             if "cache_len" in state.keys():
                 state["cache_len"] = torch.where(done, 0, state["cache_len"])
-            ens = self._bind(state)
+            ens = _bind(self, state)
             ens.reset(b, self.action_mean, done)
             _store(state, ens)
             if not self.needs_text:
@@ -215,25 +219,26 @@ class ClosedLoop:
         if state.batch_size[0] != b:
             raise ValueError(f"the state has {state.batch_size[0]} environments, obs has {b}")
         text = self._state_text(obs, state)
+        # Why a dict and in-place writes: one items() call and copy_ into the state's own tensors cost
+        # ~10 us a step, where TensorDict get/set per entry cost ~100 us (1% of a batch-1 step).
+        s = dict(state.items())
         frames = {c: f[:, None] for c, f in self.frame_features(obs, 1).items()}  # (B, 1, ...)
-        text_token = state.get("text_token", None) if self.use_fl else None
+        text_token = s.get("text_token") if self.use_fl else None
         token = self.step_tokens(frames, text, text_token, ee[:, None])[:, 0]  # (B, W)
-        ens = self._bind(state)
+        ens = self.ensembler.bind({k: s[key] for k, key in ENSEMBLE_KEYS.items()})
         need = ens.needs_chunk()  # (B,)
+        needed = bool(need.any())
         if self.transformer.rope:  # one token, whatever the step: the cache is a ring buffer
-            latest = self.transformer.step(token, state["step"], _caches(state))
+            latest = self.transformer.step(token, s["step"], _caches(s))
         else:
-            latest = self._absolute_advance(token, state, bool(need.any()))
-        if bool(need.any()):
+            latest = self._absolute_advance(token, s, needed)
+        if needed:
             ens.add(self.chunk_targets(latest, ee), need)
         action = ens.act(ee)
-        state["step"] = state["step"] + 1
-        _store(state, ens)
+        s["step"].add_(1)
+        for k, key in ENSEMBLE_KEYS.items():
+            s[key].copy_(getattr(ens, k))
         return action, state
-
-    def _bind(self, state: TensorDict):
-        """The policy's ensembling rule over this state's store."""
-        return self.ensembler.bind({k: state[key] for k, key in ENSEMBLE_KEYS.items()})
 
     def chunk_targets(self, h: torch.Tensor, ee: torch.Tensor) -> torch.Tensor:
         """h: (B, W) transformer output of the newest step, ee (B, 10) its pose -> the chunk's absolute
@@ -241,31 +246,33 @@ class ClosedLoop:
         chunk = self.unnormalize_action(self.head(h).view(-1, self.horizon, self.action_dim))  # (B, H, A)
         return geometry.absolute_target(ee[:, None, :9].expand(-1, self.horizon, -1), chunk)
 
-    def _absolute_advance(self, token: torch.Tensor, state: TensorDict, needed: bool) -> torch.Tensor | None:
+    def _absolute_advance(self, token: torch.Tensor, s: dict, needed: bool) -> torch.Tensor | None:
         """Absolute time: push the token into the window and advance by the cache while no row has slid;
-        otherwise recompute the window (only when a chunk is ``needed``). -> (B, W) newest output."""
+        otherwise recompute the window (only when a chunk is ``needed``). s: the state's entries,
+        written in place. -> (B, W) newest output (None: not needed and not computed)."""
         t = self.context
-        n = state["step"].clamp(max=t)  # (B,) valid steps in the window before this one
+        n = s["step"].clamp(max=t)  # (B,) valid steps in the window before this one
         pos = n.clamp(max=t - 1)  # (B,) slot of the new token
-        tokens = push(state["tokens"], token, n)
-        state["tokens"] = tokens
-        cache_len = torch.where(n >= t, -1, state["cache_len"])  # a row that slides loses its cache
+        tokens = s["tokens"]
+        tokens.copy_(push(tokens, token, n))
+        cache_len = s["cache_len"]
+        cache_len.masked_fill_(n >= t, -1)  # a row that slides loses its cache
         n = (n + 1).clamp(max=t)
         if bool((cache_len == pos).all()):
-            state["cache_len"] = pos + 1
-            return self.transformer.step(token, pos, _caches(state))
-        state["cache_len"] = cache_len
+            cache_len.copy_(pos + 1)
+            return self.transformer.step(token, pos, _caches(s))
         if not needed:
             return None
         full = bool((n >= t).all())
         valid = None if full else torch.arange(t, device=n.device)[None] < n[:, None]  # (B, T)
         latest, kv = self.transformer(tokens, valid, only=n - 1)  # (B, W)
         if bool((n < t).all()):  # the next step can advance by the cache alone
-            state["keys"] = torch.stack([k for k, _ in kv], 1).to(state["keys"].dtype)
-            state["values"] = torch.stack([v for _, v in kv], 1).to(state["values"].dtype)
-            state["cache_len"] = n.clone()
+            for i, (k, v) in enumerate(kv):
+                s["keys"][:, i].copy_(k)
+                s["values"][:, i].copy_(v)
+            cache_len.copy_(n)
         else:  # a full row slides at its next step, which invalidates every cached position
-            state["cache_len"] = torch.full_like(n, -1)
+            cache_len.fill_(-1)
         return latest
 
     # ----------------------------------------------------------------- LeRobot-style wrapper
