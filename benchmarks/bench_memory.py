@@ -70,7 +70,7 @@ from benchmarks.bench_rollout import policy_rate
 from benchmarks.common import compose, peak_rss_mb
 torch.set_num_threads(1)
 cfg = compose(["encoder=emb_small", "encoder.pretrained=none"])
-policy_rate(cfg, "pnp_train", 8, 20)
+policy_rate(cfg, "pnp_train", 8, 20, 1)
 print(json.dumps({"peak_rss_mb": peak_rss_mb()}))
 """
 

@@ -1,0 +1,61 @@
+"""Smoke tests: every benchmark script runs end to end at a tiny size (its numbers are not checked)."""
+
+import subprocess
+
+import pytest
+import torch
+
+from benchmarks import bench_env, bench_inference, bench_memory, bench_rollout, bench_train, bench_versions
+from benchmarks.common import REPO
+
+
+@pytest.fixture(autouse=True)
+def keep_threads():
+    """The benchmarks set torch's thread count; later tests must get the suite's back."""
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)
+
+
+def test_bench_inference():
+    rows = bench_inference.main(["--encoders", "emb_tiny", "--batches", "1", "--contexts", "2", "--threads", "1",
+                                 "--seconds", "0.01", "--window-encoders", "emb_tiny", "--no-bf16"])
+    assert len(rows) == 1 and float(rows[0]["rope ms"]) > 0 and float(rows[0]["rope transformer ms"]) > 0
+
+
+def test_bench_versions_against_the_checked_out_commit():
+    if subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True).returncode:
+        pytest.skip("not a git checkout: no base commit to extract")
+    rows = bench_versions.main(["--base", "HEAD", "--encoder", "emb_tiny", "--contexts", "2", "--batches", "1",
+                                "--repeats", "2"])
+    assert len(rows) == 1 and float(rows[0]["max action diff"]) >= 0
+
+
+def test_bench_rollout_with_one_and_two_groups():
+    out = bench_rollout.main(["--envs", "2", "--steps", "2", "--encoder", "emb_tiny", "--groups", "1,2"])
+    assert float(out["rows"][0]["eval groups=2 steps/s"]) > 0
+
+
+def test_bench_train():
+    out = bench_train.main(["--encoder", "emb_tiny", "--steps", "1", "--batch", "4", "--reencode-batch", "2",
+                            "--episodes", "2", "--length", "8", "--threads", "1"])
+    assert out
+
+
+def test_bench_env_layers():
+    """Every row of bench_env but ParallelEnv's (its worker processes take ~30 s to spawn: the slow
+    test below runs the whole script)."""
+    for rate in (bench_env.bench_core("pnp_train", 4, 16, render=True), bench_env.bench_torchrl("pnp_train", 4, 16),
+                 bench_env.bench_batched("pnp_train", 4, 16, parallel=False),
+                 bench_env.bench_collector("pnp_train", 8, 16)):
+        assert rate > 0
+
+
+@pytest.mark.slow
+def test_bench_env_script():
+    bench_env.main(["--steps", "8", "--image-size", "16"])
+
+
+@pytest.mark.slow
+def test_bench_memory_script():
+    assert bench_memory.main(["--sizes", "2"])
