@@ -31,6 +31,7 @@ The packs follow the weights (rebuilt when a parameter changes) and are never us
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -38,6 +39,16 @@ from torch import nn
 
 KV = tuple[torch.Tensor, torch.Tensor]  # (B, heads, S, head_dim) keys and values
 Rot = tuple[torch.Tensor, torch.Tensor] | None  # rotary cos, sin (..., L, head_dim / 2); None: absolute
+ROPE_TABLE = 1024  # positions tabulated at first; the table doubles when an episode runs longer
+
+
+class StepAt(NamedTuple):
+    """Where a step's new token goes, shared by every layer: its cache slot (an int when all rows
+    share it), the (B, 1, 1, S) mask of written slots, and its rotation (None: absolute time)."""
+
+    slot: int | torch.Tensor
+    mask: torch.Tensor
+    rot: Rot
 
 
 def _onednn_linear_available() -> bool:
@@ -98,14 +109,15 @@ class PackedLinears:
 TIME_EMBEDS = ("absolute", "rope")
 
 
-def rope_angles(pos: torch.Tensor, head_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """pos (...) step positions -> cos, sin each (..., head_dim / 2), computed in float64 so that a
-    rotation by a large absolute step is as exact as one by a small in-window position."""
+def rope_table(length: int, head_dim: int) -> torch.Tensor:
+    """(length, head_dim) [cos | sin] of RoFormer's angles pos * 10000^(-2i / head_dim) for positions
+    0..length-1, computed in float64 so that a rotation by a large absolute step is as exact as one
+    by a small in-window position."""
     if head_dim % 2:
         raise ValueError(f"policy.time_embed=rope needs an even head width, got {head_dim}")
-    freq = 10000.0 ** (-torch.arange(0, head_dim, 2, dtype=torch.float64, device=pos.device) / head_dim)
-    ang = pos.to(torch.float64)[..., None] * freq  # (..., hd/2)
-    return torch.cos(ang).float(), torch.sin(ang).float()
+    freq = 10000.0 ** (-torch.arange(0, head_dim, 2, dtype=torch.float64) / head_dim)  # (hd/2,)
+    ang = torch.arange(length, dtype=torch.float64)[:, None] * freq  # (L, hd/2)
+    return torch.cat([torch.cos(ang), torch.sin(ang)], dim=-1).float()
 
 
 def rotate(x: torch.Tensor, rot: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
@@ -141,13 +153,16 @@ class CausalSelfAttention(nn.Module):
         self.dropout = dropout
         self.packs = PackedLinears()  # shared with the block's MLP
 
-    def project(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(B, L, W) -> q, k, v each (B, heads, L, W / heads)."""
+    def project(self, x: torch.Tensor, rot: Rot = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, L, W) -> q, k, v each (B, heads, L, W / heads); q and k rotated together by ``rot``."""
         b, n, w = x.shape
         qkv = self.packs.linear(x, self.qkv.weight, self.qkv.bias)  # (B, L, 3W)
-        qkv = qkv.view(b, n, 3, self.heads, w // self.heads)  # (B, L, 3, h, hd)
-        q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, h, L, hd)
-        return q, k, v
+        qkv = qkv.view(b, n, 3, self.heads, w // self.heads).permute(2, 0, 3, 1, 4)  # (3, B, h, L, hd)
+        if rot is None:
+            q, k, v = qkv.unbind(0)  # each (B, h, L, hd)
+            return q, k, v
+        q, k = rotate(qkv[:2], rot).unbind(0)
+        return q, k, qkv[2]
 
     def attend(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         # q: (B, h, L, hd); k, v: (B, h, S, hd); mask: (B, 1, L, S) bool, True = attend
@@ -176,8 +191,7 @@ class Block(nn.Module):
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor, rot: Rot = None) -> tuple[torch.Tensor, KV]:
         # x: (B, L, W); mask: (B or 1, 1, L, L); rot: cos, sin (B or 1, 1, L, hd/2) or None
-        q, k, v = self.attn.project(self.ln_1(x))
-        q, k = rotate(q, rot), rotate(k, rot)
+        q, k, v = self.attn.project(self.ln_1(x), rot)
         x = x + self.drop(self.attn.attend(q, k, v, mask))
         x = x + self.drop(self.feed_forward(x))
         return x, (k, v)
@@ -203,21 +217,20 @@ class Block(nn.Module):
         y = x[rows, idx][:, None] + self.drop(self.attn.attend(q, k, v, m))  # (B, 1, W)
         return y + self.drop(self.feed_forward(y)), (k, v)
 
-    def step(self, x: torch.Tensor, pos: torch.Tensor, cache: KV, rot: Rot = None) -> torch.Tensor:
-        """One new token per row. x: (B, 1, W); pos: (B,) its position, written to slot pos % S (a
-        ring buffer: with absolute embeddings pos < S); cache k, v: (B, h, S, hd), updated in place;
-        rot: cos, sin (B, 1, 1, hd/2) of pos or None. Slots not yet written in this episode (slot >
-        pos) are masked, so stale entries there are harmless."""
-        q, k, v = self.attn.project(self.ln_1(x))  # (B, h, 1, hd)
-        q, k = rotate(q, rot), rotate(k, rot)
+    def step(self, x: torch.Tensor, at: StepAt, cache: KV) -> torch.Tensor:
+        """One new token per row. x: (B, 1, W); at: where it goes (``CausalTransformer.step``); cache
+        k, v: (B, h, S, hd), updated in place. Slots not yet written in this episode are masked, so
+        stale entries there are harmless."""
+        q, k, v = self.attn.project(self.ln_1(x), at.rot)  # (B, h, 1, hd)
         ck, cv = cache
-        rows = torch.arange(x.shape[0], device=x.device)
-        slot = pos % ck.shape[2]
-        ck[rows, :, slot] = k[:, :, 0].to(ck.dtype)
-        cv[rows, :, slot] = v[:, :, 0].to(cv.dtype)
-        slots = torch.arange(ck.shape[2], device=x.device)  # (S,)
-        mask = (slots[None, :] <= pos[:, None])[:, None, None, :]  # (B, 1, 1, S)
-        x = x + self.drop(self.attn.attend(q, ck, cv, mask))
+        if isinstance(at.slot, int):  # every row writes the same slot: a plain copy
+            ck[:, :, at.slot] = k[:, :, 0]
+            cv[:, :, at.slot] = v[:, :, 0]
+        else:
+            rows = torch.arange(x.shape[0], device=x.device)
+            ck[rows, :, at.slot] = k[:, :, 0].to(ck.dtype)
+            cv[rows, :, at.slot] = v[:, :, 0].to(cv.dtype)
+        x = x + self.drop(self.attn.attend(q, ck, cv, at.mask))
         return x + self.drop(self.feed_forward(x))
 
 
@@ -249,6 +262,7 @@ class CausalTransformer(nn.Module):
             if width % heads or (width // heads) % 2:
                 raise ValueError(f"policy.time_embed=rope needs an even head width, got {width}/{heads}")
             self.time_embed = None
+            self.register_buffer("rope_table", rope_table(ROPE_TABLE, width // heads), persistent=False)
         causal = torch.ones(context, context, dtype=torch.bool).tril()
         self.register_buffer("causal", causal, persistent=False)  # (T, T) the all-valid window's mask
 
@@ -256,11 +270,16 @@ class CausalTransformer(nn.Module):
     def rope(self) -> bool:
         return self.time_embed_kind == "rope"
 
-    def _rot(self, pos: torch.Tensor) -> Rot:
-        """pos (B or 1, L) -> rotary (cos, sin) (B or 1, 1, L, hd/2), None for absolute embeddings."""
+    def _rot(self, pos: torch.Tensor, longest: int | None = None) -> Rot:
+        """pos (B or 1, L) -> rotary (cos, sin) (B or 1, 1, L, hd/2), None for absolute embeddings;
+        ``longest``: an upper bound of pos when the caller knows one (saves a sync)."""
         if not self.rope:
             return None
-        cos, sin = rope_angles(pos, self.ln_f.normalized_shape[0] // self.heads)
+        longest = int(pos.max()) + 1 if longest is None else longest
+        if longest > self.rope_table.shape[0]:
+            size = max(longest, 2 * self.rope_table.shape[0])
+            self.rope_table = rope_table(size, self.rope_table.shape[1] * 2).to(self.rope_table.device)
+        cos, sin = self.rope_table[pos].chunk(2, dim=-1)  # each (B, L, hd/2)
         return cos[:, None], sin[:, None]
 
     def forward(
@@ -280,14 +299,14 @@ class CausalTransformer(nn.Module):
         if valid is None and n <= self.context:  # positions 0..L-1, the causal mask, shared by all rows
             if not self.rope:
                 x = x + self.time_embed[:n].to(x.dtype)
-            rot = self._rot(torch.arange(n, device=x.device)[None])
+            rot = self._rot(torch.arange(n, device=x.device)[None], n)
             mask = self.causal[None, None, :n, :n]  # (1, 1, L, L)
         else:
             valid = torch.ones(b, n, dtype=torch.bool, device=x.device) if valid is None else valid
             pos = (valid.long().cumsum(1) - 1).clamp(min=0)  # (B, L) position among valid steps
             if not self.rope:
                 x = x + self.time_embed[pos].to(x.dtype)
-            rot = self._rot(pos)
+            rot = self._rot(pos, n)
             causal = torch.ones(n, n, dtype=torch.bool, device=x.device).tril()  # (L, L)
             eye = torch.eye(n, dtype=torch.bool, device=x.device)
             keep = causal[None] & valid[:, None, :]  # (B, L, L)
@@ -331,16 +350,23 @@ class CausalTransformer(nn.Module):
         """Incremental forward of one token per row. x: (B, W); pos: (B,) its position (< context for
         absolute embeddings; with rope any step, the cache a ring buffer of the last ``context``);
         caches: per-layer (k, v) holding the earlier positions, updated in place. Returns (B, W)."""
-        if not self.rope and int(pos.max()) >= self.context:
-            raise ValueError(f"position {int(pos.max())} is outside the context of {self.context}")
+        top = int(pos.max())
+        if not self.rope and top >= self.context:
+            raise ValueError(f"position {top} is outside the context of {self.context}")
         low = self._low_precision()
         x = x.to(low) if low else x
         if not self.rope:
             x = x + self.time_embed[pos].to(x.dtype)
-        rot = self._rot(pos[:, None])
-        rot = None if rot is None else (rot[0][:, None, 0], rot[1][:, None, 0])  # (B, 1, 1, hd/2)
+        rot = self._rot(pos[:, None], top + 1)
+        slots = torch.arange(self.context, device=x.device)  # (S,)
+        mask = (slots[None, :] <= pos[:, None])[:, None, None, :]  # (B, 1, 1, S)
+        slot = pos % self.context
+        first = int(slot[0])
+        if x.shape[0] > 1 and not bool((slot == first).all()):
+            first = slot  # rows write different slots
+        at = StepAt(first, mask, rot)
         h = x[:, None]  # (B, 1, W)
         for blk, cache in zip(self.blocks, caches):
-            h = blk.step(h, pos, cache, rot)
+            h = blk.step(h, at, cache)
         out = self.ln_f(h[:, 0])  # (B, W)
         return out.float() if low else out
