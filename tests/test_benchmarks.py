@@ -18,16 +18,17 @@ def keep_threads():
 
 
 def test_bench_inference():
-    rows = bench_inference.main(["--encoders", "emb_tiny", "--batches", "1", "--contexts", "2", "--threads", "1",
-                                 "--seconds", "0.01", "--window-encoders", "emb_tiny", "--no-bf16"])
+    rows = bench_inference.main(["--encoders", "emb_tiny", "--batches", "1", "--contexts", "2",
+                                 "--threads", "1", "--seconds", "0.01", "--window-encoders", "emb_tiny",
+                                 "--no-bf16"])
     assert len(rows) == 1 and float(rows[0]["rope ms"]) > 0 and float(rows[0]["rope transformer ms"]) > 0
 
 
 def test_bench_versions_against_the_checked_out_commit():
     if subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True).returncode:
         pytest.skip("not a git checkout: no base commit to extract")
-    rows = bench_versions.main(["--base", "HEAD", "--encoder", "emb_tiny", "--contexts", "2", "--batches", "1",
-                                "--repeats", "2"])
+    rows = bench_versions.main(["--base", "HEAD", "--encoder", "emb_tiny", "--contexts", "2",
+                                "--batches", "1", "--repeats", "2"])
     assert len(rows) == 1 and float(rows[0]["max action diff"]) >= 0
 
 
@@ -45,7 +46,8 @@ def test_bench_train():
 def test_bench_env_layers():
     """Every row of bench_env but ParallelEnv's (its worker processes take ~30 s to spawn: the slow
     test below runs the whole script)."""
-    for rate in (bench_env.bench_core("pnp_train", 4, 16, render=True), bench_env.bench_torchrl("pnp_train", 4, 16),
+    for rate in (bench_env.bench_core("pnp_train", 4, 16, render=True),
+                 bench_env.bench_torchrl("pnp_train", 4, 16),
                  bench_env.bench_batched("pnp_train", 4, 16, parallel=False),
                  bench_env.bench_collector("pnp_train", 8, 16)):
         assert rate > 0
