@@ -38,3 +38,34 @@ def test_actor_in_a_collector_restarts_the_rows_that_reset():
     init = batch["is_init"].squeeze(-1)
     assert init[:, 3].all() and init[:, 6].all()
     assert batch[STATE_KEY, "step"][0].tolist() == [1, 2, 3, 1, 2, 3, 1, 2]
+
+
+def test_a_trained_runs_closed_loop_forms_agree(tiny_run):
+    """A trained run in the world, past several window slides: the TorchRL actor, the explicit
+    ``step`` and the LeRobot wrapper give the same bits; the naive public-code loop (a different order
+    of float operations: the whole window rerun every step) agrees within float rounding."""
+    from benchmarks.naive import NaiveLoop
+    from otter_exp.evaluation.load import load_policy
+
+    root, cfg, _ = tiny_run
+    policy, _, _ = load_policy(root / "run", device="cpu")
+    env = make_batched_env("pnp_train", 2, image_size=int(cfg.encoder.image_size), max_steps=50,
+                           cameras=tuple(sorted(cfg.data.cameras)), episodes=[(0, 3), (1, 4)])
+    steps = policy.context + 5
+    try:
+        traj = env.rollout(steps, ClosedLoopActor(policy), break_when_any_done=False)
+    finally:
+        env.close()
+    instructions = as_strings(traj[:, 0]["instruction"])
+    obs = []
+    for s in range(steps):
+        o = {("pixels", c): traj["pixels", c][:, s] for c in policy.cameras}
+        obs.append(o | {"proprio": traj["proprio"][:, s]})
+    state = policy.init_state(instructions)
+    policy.reset(instructions)
+    naive = NaiveLoop(policy, "tokens")
+    naive.reset(instructions)
+    for s, o in enumerate(obs):
+        a, state = policy.step(o, state)
+        assert torch.equal(a, traj["action"][:, s]) and torch.equal(policy.select_action(o), a)
+        torch.testing.assert_close(naive.select_action(o), a, atol=1e-4, rtol=1e-4)
