@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 KV = tuple[torch.Tensor, torch.Tensor]  # (B, heads, S, head_dim) keys and values
-Rot = tuple[torch.Tensor, torch.Tensor] | None  # rotary cos, sin (..., L, head_dim / 2); None: absolute
+Rot = tuple[torch.Tensor, torch.Tensor] | None  # rotary C, S (..., L, head_dim) (``rotate``); None: absolute
 ROPE_TABLE = 1024  # positions tabulated at first; the table doubles when an episode runs longer
 
 
@@ -110,24 +110,24 @@ TIME_EMBEDS = ("absolute", "rope")
 
 
 def rope_table(length: int, head_dim: int) -> torch.Tensor:
-    """(length, head_dim) [cos | sin] of RoFormer's angles pos * 10000^(-2i / head_dim) for positions
-    0..length-1, computed in float64 so that a rotation by a large absolute step is as exact as one
-    by a small in-window position."""
+    """(length, 2 x head_dim) [cos, cos | -sin, sin] of RoFormer's angles pos * 10000^(-2i / head_dim)
+    for positions 0..length-1 (the two halves of a head's channels are rotated as pairs), computed in
+    float64 so that a rotation by a large absolute step is as exact as one by a small in-window one."""
     if head_dim % 2:
         raise ValueError(f"policy.time_embed=rope needs an even head width, got {head_dim}")
     freq = 10000.0 ** (-torch.arange(0, head_dim, 2, dtype=torch.float64) / head_dim)  # (hd/2,)
     ang = torch.arange(length, dtype=torch.float64)[:, None] * freq  # (L, hd/2)
-    return torch.cat([torch.cos(ang), torch.sin(ang)], dim=-1).float()
+    cos, sin = torch.cos(ang), torch.sin(ang)
+    return torch.cat([cos, cos, -sin, sin], dim=-1).float()
 
 
 def rotate(x: torch.Tensor, rot: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
-    """x (B, h, L, hd) rotated pairwise (first half with second half of hd) by rot's cos, sin, each
-    broadcastable to (B, h, L, hd / 2); rot None: x unchanged (absolute time embeddings)."""
+    """x (..., hd) rotated pairwise (channel i with i + hd/2) by rot = ([cos, cos], [-sin, sin]), each
+    broadcastable to x: x * C + swap_halves(x) * S, three kernels. rot None: x unchanged."""
     if rot is None:
         return x
-    cos, sin = (r.to(x.dtype) for r in rot)
-    x1, x2 = x.chunk(2, dim=-1)
-    return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
+    c, s = rot
+    return torch.addcmul(x * c.to(x.dtype), torch.roll(x, x.shape[-1] // 2, dims=-1), s.to(x.dtype))
 
 
 def sinusoidal_embedding(length: int, width: int) -> torch.Tensor:
@@ -190,7 +190,7 @@ class Block(nn.Module):
         return packs.linear(h, proj.weight, proj.bias)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor, rot: Rot = None) -> tuple[torch.Tensor, KV]:
-        # x: (B, L, W); mask: (B or 1, 1, L, L); rot: cos, sin (B or 1, 1, L, hd/2) or None
+        # x: (B, L, W); mask: (B or 1, 1, L, L); rot: C, S (B or 1, 1, L, hd) or None
         q, k, v = self.attn.project(self.ln_1(x), rot)
         x = x + self.drop(self.attn.attend(q, k, v, mask))
         x = x + self.drop(self.feed_forward(x))
@@ -271,16 +271,16 @@ class CausalTransformer(nn.Module):
         return self.time_embed_kind == "rope"
 
     def _rot(self, pos: torch.Tensor, longest: int | None = None) -> Rot:
-        """pos (B or 1, L) -> rotary (cos, sin) (B or 1, 1, L, hd/2), None for absolute embeddings;
+        """pos (B or 1, L) -> rotary (C, S) (B or 1, 1, L, hd) (``rotate``), None for absolute time;
         ``longest``: an upper bound of pos when the caller knows one (saves a sync)."""
         if not self.rope:
             return None
         longest = int(pos.max()) + 1 if longest is None else longest
         if longest > self.rope_table.shape[0]:
             size = max(longest, 2 * self.rope_table.shape[0])
-            self.rope_table = rope_table(size, self.rope_table.shape[1] * 2).to(self.rope_table.device)
-        cos, sin = self.rope_table[pos].chunk(2, dim=-1)  # each (B, L, hd/2)
-        return cos[:, None], sin[:, None]
+            self.rope_table = rope_table(size, self.rope_table.shape[1] // 2).to(self.rope_table.device)
+        c, s = self.rope_table[pos].chunk(2, dim=-1)  # each (B, L, hd)
+        return c[:, None], s[:, None]
 
     def forward(
         self, x: torch.Tensor, valid: torch.Tensor | None = None, only: torch.Tensor | None = None

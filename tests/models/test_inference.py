@@ -8,7 +8,7 @@ from benchmarks.naive import NaiveLoop
 from otter_exp import geometry
 from otter_exp.models.ensemble import TemporalEnsembler
 from otter_exp.models.policy import OtterPolicy
-from otter_exp.models.transformer import CausalTransformer
+from otter_exp.models.transformer import CausalTransformer, rope_table
 from tests.models.helpers import ABLATIONS, small_policy_cfg, tiny_encoder
 
 CAMS = ["primary", "wrist"]
@@ -412,8 +412,10 @@ def test_rope_step_equals_the_sliding_forward_over_several_slides():
     x = torch.randn(3, 11, 16)
     with torch.no_grad():
         full, _ = tf(x)
+        tf.rope_table = rope_table(3, 8)  # a short table: the steps must grow it (positions 3..10)
         caches = tf.empty_cache(3, x)
         steps = [tf.step(x[:, i], torch.full((3,), i), caches) for i in range(11)]
+        assert tf.rope_table.shape[0] >= 11
         first, _ = tf(x[:, :4])
         window, _ = tf(x[:, 5:9])
         masked, _ = tf(x, torch.ones(3, 11, dtype=torch.bool))
