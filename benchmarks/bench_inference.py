@@ -25,7 +25,7 @@ Columns: ms/step (median wall time) and Hz of each path, the ratios, our step's 
 the naive/ours ratio of CPU times (steadier than wall time on a shared machine), and a breakdown of
 our step measured on the same inputs: the image encoder alone (both cameras in one call computing the
 output the policy reads, as the policy does), the window recompute of the transformer alone and
-rope's one-token transformer step alone ("rope transformer"), "rest":
+rope's one-token transformer step alone ("rope transformer", wall and CPU time), "rest":
 our whole step given the frames' features instead of pixels (everything but the image encoder,
 measured directly), and the share of the step spent outside the image encoder, rest / ours (CPU).
 """
@@ -175,7 +175,9 @@ def row(encoder: str, batch: int, context: int, threads: int, r: dict) -> dict:
         "image enc ms": f"{r['image_enc']:.2f}",
         "transformer ms": f"{r['transformer']:.2f}",
         "rope ms": f"{r['ours_rope']:.2f}",
-        "rope transformer ms": f"{r['transformer_rope']:.2f}",
+        "rope cpu ms": f"{r['ours_rope_cpu']:.2f}",
+        "transformer cpu ms": f"{r['transformer_cpu']:.2f}",
+        "rope transformer cpu ms": f"{r['transformer_rope_cpu']:.2f}",
         "rest ms": f"{r['rest']:.2f}",
         "outside enc": f"{r['rest_cpu'] / r['ours_cpu']:.0%}",
     }

@@ -7,12 +7,13 @@ Raw: the same number of plain ``TabletopTaskEnv`` episode loops (physics, both c
 TorchRL, no policy) stepped with a hold-still action, once before and once after the policy loops
 (the ratios use their mean, as the machine's load drifts between loops). Ours: the evaluator's own
 path (``evaluator.EnvGroups`` + ``rollout.run_wave``: TorchRL SerialEnvs rolled out with
-``env.rollout`` and the policy's ``select_action``), for each ``eval.groups`` value asked for: with 1
+``env.rollout`` and the policy's ``step``), for each ``eval.groups`` value asked for: with 1
 group the envs and the policy take turns in this thread; with 2 each half of the envs is created,
 stepped and rendered by its own worker thread while the policy acts for the other half (MuJoCo and
-torch release the GIL; each group keeps its own closed-loop state). Each reports env-steps/s
-summed over the envs, its ratio to raw (the target: >= 70% at 8 envs), and the share of its wall time
-spent inside the policy's ``step``.
+torch release the GIL; each group keeps its own closed-loop state, and with no lock the policy may
+step for both groups at once). Each reports env-steps/s summed over the envs, its ratio to raw (the
+target: >= 70% at 8 envs), and the time spent inside the policy's ``step`` over the wall time (summed
+over the groups' threads: with 2 groups it can pass 100%).
 
 With ``--overlap`` two more loops run on the same envs, without TorchRL (the reference the evaluator's
 groups were modelled on): "plain", the policy and the envs in turn in one thread, and "overlap", two

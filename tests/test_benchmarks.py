@@ -21,7 +21,7 @@ def test_bench_inference():
     rows = bench_inference.main(["--encoders", "emb_tiny", "--batches", "1", "--contexts", "2",
                                  "--threads", "1", "--seconds", "0.01", "--window-encoders", "emb_tiny",
                                  "--no-bf16"])
-    assert len(rows) == 1 and float(rows[0]["rope ms"]) > 0 and float(rows[0]["rope transformer ms"]) > 0
+    assert len(rows) == 1 and float(rows[0]["rope ms"]) > 0 and float(rows[0]["rope transformer cpu ms"]) > 0
 
 
 def test_bench_versions_against_the_checked_out_commit():
