@@ -5,7 +5,15 @@ import subprocess
 import pytest
 import torch
 
-from benchmarks import bench_env, bench_inference, bench_memory, bench_rollout, bench_train, bench_versions
+from benchmarks import (
+    bench_env,
+    bench_inference,
+    bench_integrity,
+    bench_memory,
+    bench_rollout,
+    bench_train,
+    bench_versions,
+)
 from benchmarks.common import REPO
 
 
@@ -51,6 +59,11 @@ def test_bench_env_layers():
                  bench_env.bench_batched("pnp_train", 4, 16, parallel=False),
                  bench_env.bench_collector("pnp_train", 8, 16)):
         assert rate > 0
+
+
+def test_bench_integrity(capsys):
+    bench_integrity.main(["--mib", "1", "--repeats", "1"])
+    assert "cheap stamp" in capsys.readouterr().out
 
 
 @pytest.mark.slow

@@ -47,8 +47,8 @@ class EnvGroups:
     lives in this thread and the policy acts directly, as ``run_wave`` alone does. With more, each
     group's env is created, reset, stepped, rendered and closed by the group's own worker thread (GL
     contexts belong to the thread that made them) and the policy acts for it with the group's own
-    closed-loop state (no lock): while it computes one group's actions the other groups' worlds step. Measured
-    here (``benchmarks/bench_rollout.py --groups 1,2``, 2 cores): 8 envs at 57-65% of raw
+    closed-loop state (no lock): while it computes one group's actions the other groups' worlds
+    step. Measured here (``benchmarks/bench_rollout.py --groups 1,2``, 2 cores): 8 envs at 57-65% of raw
     physics+render with one group, 78-85% with two (docs/performance.md)."""
 
     def __init__(self, make_env, suite: str, n: int, groups: int, policy):
