@@ -262,7 +262,8 @@ class CausalTransformer(nn.Module):
             if width % heads or (width // heads) % 2:
                 raise ValueError(f"policy.time_embed=rope needs an even head width, got {width}/{heads}")
             self.time_embed = None
-            self.register_buffer("rope_table", rope_table(ROPE_TABLE, width // heads), persistent=False)
+            # a plain attribute, not a buffer: it stays float32 when the weights go to bf16 (and back)
+            self.rope_table = rope_table(ROPE_TABLE, width // heads)
         causal = torch.ones(context, context, dtype=torch.bool).tril()
         self.register_buffer("causal", causal, persistent=False)  # (T, T) the all-valid window's mask
 
@@ -276,10 +277,13 @@ class CausalTransformer(nn.Module):
         if not self.rope:
             return None
         longest = int(pos.max()) + 1 if longest is None else longest
-        if longest > self.rope_table.shape[0]:
-            size = max(longest, 2 * self.rope_table.shape[0])
-            self.rope_table = rope_table(size, self.rope_table.shape[1] // 2).to(self.rope_table.device)
-        c, s = self.rope_table[pos].chunk(2, dim=-1)  # each (B, L, hd)
+        table = self.rope_table
+        if longest > table.shape[0]:
+            table = rope_table(max(longest, 2 * table.shape[0]), table.shape[1] // 2)
+        if table.device != pos.device:
+            table = table.to(pos.device)
+        self.rope_table = table
+        c, s = table[pos].chunk(2, dim=-1)  # each (B, L, hd)
         return c[:, None], s[:, None]
 
     def forward(

@@ -199,3 +199,23 @@ def test_closed_loop_refuses_a_batch_that_does_not_match_reset():
     obs = {"proprio": torch.zeros(2, 10)} | {("patches", c): torch.randn(2, N, D) for c in CAMS}
     with pytest.raises(ValueError, match="3 environments"):
         policy.select_action(obs)
+
+
+def test_rope_policy_trains_pads_like_absolute_and_its_checkpoint_names_it():
+    """time_embed=rope: the loss trains every transformer weight, left padding computes what the
+    unpadded steps compute, and a rope checkpoint refuses an absolute-time policy (and back)."""
+    policy = make_policy("otter", time_embed="rope")
+    batch = feature_batch() | {"instruction": ["pick up the red cube", "push the blue block"]}
+    loss, _ = policy(batch)
+    loss.backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.transformer.parameters())
+    with torch.no_grad():
+        pred, _ = policy._window(batch)  # row 1 is left-padded by one step
+        short = {k: (v[1:, 1:] if k != "instruction" else v[1:]) for k, v in batch.items() if k != "step_mask"}
+        torch.testing.assert_close(policy._window(short)[0][0], pred[1, 1:], atol=1e-5, rtol=1e-4)
+    state = policy.checkpoint_state()
+    with pytest.raises(ValueError, match="time_embed"):
+        make_policy("otter").load_checkpoint_state(state)
+    with pytest.raises(ValueError, match="time_embed"):
+        policy.load_checkpoint_state(make_policy("otter").checkpoint_state())
+    make_policy("otter", time_embed="rope").load_checkpoint_state(state)

@@ -64,3 +64,15 @@ def test_training_refuses_a_bf16_policy_and_fp32_restores_it():
 def test_bad_inference_dtype_is_refused():
     with pytest.raises(ValueError, match="inference dtype"):
         make().set_inference_dtype(torch.float16)
+
+
+def test_bf16_rope_closed_loop_stays_close_to_float32():
+    """With rope the bf16 copy rotates bf16 queries and keys by the float32 table: actions move by
+    rounding only, through several slides."""
+    policy = make(time_embed="rope")
+    obs = episode_obs(9)
+    ref = rollout(policy, obs, naive=False)
+    got = rollout(policy.set_inference_dtype("bf16"), obs, naive=False)
+    assert policy.transformer.rope_table.dtype == torch.float32
+    diff = (got - ref).abs().max().item()
+    assert 0 < diff < 0.05 * ref.abs().max().item()
