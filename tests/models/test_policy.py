@@ -211,7 +211,7 @@ def test_rope_policy_trains_pads_like_absolute_and_its_checkpoint_names_it():
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.transformer.parameters())
     with torch.no_grad():
         pred, _ = policy._window(batch)  # row 1 is left-padded by one step
-        short = {k: (v[1:, 1:] if k != "instruction" else v[1:]) for k, v in batch.items() if k != "step_mask"}
+        short = {k: v[1:] if k == "instruction" else v[1:, 1:] for k, v in batch.items() if k != "step_mask"}
         torch.testing.assert_close(policy._window(short)[0][0], pred[1, 1:], atol=1e-5, rtol=1e-4)
     state = policy.checkpoint_state()
     with pytest.raises(ValueError, match="time_embed"):
