@@ -6,11 +6,11 @@ defaults:
   - override hydra/job_logging: none  # no pretrain_encoder.log in the working directory
 
 corpus:
-  path: data_cache/pretrain/train  # rendered here first if missing
+  path: ${oc.select:size.corpus_path,data_cache/pretrain/train}  # rendered here first if missing
   n: 100000
   seed: 0
   workers: 2
-  image_size: 96
+  image_size: ${oc.select:size.image_size,96}  # a size may take larger images (small-128)
 
 train:
   p_single: 0.7  # share of single-object captions (multi-positive)
@@ -20,7 +20,9 @@ train:
   threads: 1  # one thread: with the 2 cores shared, 2 OpenMP threads ran 5x slower
   seed: 0
   log_every: 20
-  init: none  # none | shipped | a safetensors path: fine-tune an encoder instead of training from scratch
+  # none | shipped | a safetensors path | another embedded model (its shipped weights, position
+  # embeddings interpolated): fine-tune an encoder instead of training from scratch
+  init: ${oc.select:size.init,none}
   min_lr_ratio: 0.02
   grad_clip: 1.0
   warmup_steps: 50

@@ -27,7 +27,7 @@ MODEL_CONFIG_DIR = ASSETS / "model_configs"
 WEIGHTS_DIR = ASSETS / "weights"
 MANIFEST = ASSETS / "weights.json"  # {model: {file, sha256, bytes, ...provenance}}
 VOCAB = ASSETS / "vocab.json"
-MODEL_NAMES = ("otter-emb-tiny", "otter-emb-small", "otter-emb-base")
+MODEL_NAMES = ("otter-emb-tiny", "otter-emb-small", "otter-emb-base", "otter-emb-small-128")
 
 _WORD = re.compile(r"[a-z]+")
 
@@ -149,6 +149,28 @@ def create_embedded(model: str, pretrained: str = "shipped"):
         path = str(pretrained)
     clip = open_clip.create_model(model, pretrained=path)
     clip.eval()
+    return clip
+
+
+def create_resized(model: str, source: str):
+    """``model`` initialised from another embedded model's shipped weights (``source``, same widths),
+    its grid of position embeddings interpolated to ``model``'s grid (open_clip's resize_pos_embed).
+
+    Why: a larger-image encoder fine-tuned from the shipped 96-px one keeps what that one learned
+    instead of starting from scratch on a 2-core budget."""
+    import open_clip
+    from safetensors.torch import load_file
+
+    if source not in MODEL_NAMES:
+        raise ValueError(f"unknown embedded model {source!r} to initialise {model} from; known: {', '.join(MODEL_NAMES)}")
+    clip = create_embedded(model, "none")
+    state = {k: v.float() for k, v in load_file(str(shipped_weights(source))).items()}  # fp16 on disk
+    open_clip.model.resize_pos_embed(state, clip)  # (1 + g*g, W) -> (1 + G*G, W), in place
+    own = clip.state_dict()
+    bad = [k for k, v in state.items() if k not in own or own[k].shape != v.shape]
+    if bad or len(state) != len(own):
+        raise ValueError(f"{source} cannot initialise {model}: mismatched tensors {bad[:5]}")
+    clip.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()})
     return clip
 
 

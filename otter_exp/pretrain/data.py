@@ -76,7 +76,7 @@ class BatchSampler:
         seed: int = 0,
         p_single: float = 0.55,
         p_crop: float = 0.0,
-        crop_px: tuple[int, int] = (40, 72),
+        crop_px: tuple[int, int] | None = None,
         p_focus: float = 0.5,
         level_p: tuple[float, ...] = LEVEL_P,
         grid: int | None = None,
@@ -85,7 +85,9 @@ class BatchSampler:
         if batch_size < 2 or batch_size % 2:
             raise ValueError(f"batch_size={batch_size} must be even and >= 2")
         self.corpus, self.batch_size, self.p_single = corpus, batch_size, p_single
-        self.p_crop, self.crop_px = p_crop, crop_px
+        # 40-72 px at 96 px: the same share of the image at any size
+        self.p_crop = p_crop
+        self.crop_px = crop_px or tuple(round(v * corpus.image_size / 96) for v in (40, 72))
         self.p_focus, self.level_p = p_focus, tuple(level_p)
         self.grid, self.words = grid, words or (lambda t: t.lower().split())
         if grid is not None:

@@ -188,34 +188,37 @@ def inference_speed(clip, readout: str = "value", bs: int = 64, reps: int = 3) -
 def ensure_eval_sets(
     root: str | Path, size: int, n_point: int = 1500, n_probe: int = 540
 ) -> tuple[Path, Path]:
-    """Render the held-out point and probe sets if they are not there (fixed seeds 1 and 2)."""
-    root = Path(root)
+    """Render the held-out point and probe sets if they are not there (fixed seeds 1 and 2), one pair
+    per image size (the 96-px pair keeps its old place, ``root/point`` and ``root/probe``)."""
+    root = Path(root) if size == 96 else Path(root) / f"{size}px"
     point, probe = root / "point", root / "probe"
-    if not _current(point):
+    if not _current(point, size):
         generate(point, n_point, "point", seed=1, size=size)
-    if not _current(probe):
+    if not _current(probe, size):
         generate(probe, n_probe, "probe", seed=2, size=size)
     return point, probe
 
 
-def _current(path: Path) -> bool:
-    """A rendered set of the current corpus version (containers segmented) exists at ``path``."""
+def _current(path: Path, size: int) -> bool:
+    """A rendered set of the current corpus version (containers segmented) at ``size`` px is at ``path``."""
     meta = path / "meta.json"
     if not (path / "scenes.jsonl").exists() or not meta.exists():
         return False
-    return json.loads(meta.read_text()).get("corpus_version", 1) >= CORPUS_VERSION
+    m = json.loads(meta.read_text())
+    return m.get("corpus_version", 1) >= CORPUS_VERSION and m.get("image_size", size) == size
 
 
 def probe_small_accuracy(clip, tok: WordTokenizer, workdir: str | Path) -> dict:
     """Zero-shot accuracy on the small fixed probe set that the tests re-render."""
-    path = Path(workdir) / "probe_small"
+    size = clip.visual.image_size[0]
+    path = Path(workdir) / ("probe_small" if size == 96 else f"{size}px/probe_small")
     if not (path / "scenes.jsonl").exists():
         generate(
             path,
             PROBE_SMALL["n"],
             "probe",
             seed=PROBE_SMALL["seed"],
-            size=clip.visual.image_size[0],
+            size=size,
             progress=False,
         )
     zs = zero_shot(clip, tok, Corpus(path))

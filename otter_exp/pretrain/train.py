@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from otter_exp.models.embedded import WordTokenizer, create_embedded
+from otter_exp.models.embedded import MODEL_NAMES, WordTokenizer, create_embedded, create_resized
 from otter_exp.models.encoders import text_features
 from otter_exp.pretrain.captions import LEVEL_P
 from otter_exp.pretrain.data import BatchSampler, Corpus
@@ -56,7 +56,9 @@ class TrainSettings:
     threads: int = 2
     seed: int = 0
     log_every: int = 20
-    init: str = "none"  # none (random init) | shipped | a safetensors path: fine-tune from those weights
+    # none (random init) | shipped | a safetensors path | another embedded model's name (its shipped
+    # weights, position embeddings interpolated to this model's grid): fine-tune from those weights
+    init: str = "none"
 
 
 def progress(step: int, minutes: float, s: TrainSettings) -> float:
@@ -187,7 +189,10 @@ def train(
 def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch.nn.Module, dict]:
     torch.manual_seed(s.seed)
     tokenizer = tokenizer or WordTokenizer.load()
-    model = create_embedded(s.model, pretrained=s.init).float()  # shipped weights are fp16
+    if s.init in MODEL_NAMES and s.init != s.model:
+        model = create_resized(s.model, s.init).float()
+    else:
+        model = create_embedded(s.model, pretrained=s.init).float()  # shipped weights are fp16
     size = model.visual.image_size[0]
     if corpus.image_size != size:
         raise ValueError(f"corpus images are {corpus.image_size} px but {s.model} takes {size} px")

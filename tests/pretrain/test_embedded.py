@@ -63,7 +63,8 @@ def test_shipped_weights_are_small_fp16_and_match_their_encoder_yaml(model):
         floats = [f.get_tensor(k).dtype for k in f.keys() if f.get_tensor(k).is_floating_point()]
     assert floats and all(d == torch.float16 for d in floats)
     size = model.removeprefix("otter-emb-")
-    y = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "encoder" / f"emb_{size}.yaml")
+    name = f"emb_{size.replace('-', '_')}.yaml"  # otter-emb-small-128 -> emb_small_128.yaml
+    y = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "encoder" / name)
     embedded.register_model_configs()
     assert y.model == model and y.feature_dim == open_clip.get_model_config(model)["embed_dim"]
 
@@ -107,3 +108,44 @@ def test_untrained_option_is_random_init():
     a, _ = embedded.load_embedded({**DEFAULT, "pretrained": "none"})
     b, _ = embedded.load_embedded(DEFAULT)
     assert not torch.allclose(a.visual.proj, b.visual.proj)
+
+
+def test_a_larger_image_model_starts_from_the_smaller_ones_weights():
+    big = embedded.create_resized("otter-emb-small-128", "otter-emb-small")
+    small = embedded.create_embedded("otter-emb-small", "shipped")
+    assert big.visual.grid_size == (16, 16) and big.visual.positional_embedding.shape == (257, 96)
+    # Everything but the grid of position embeddings is carried over unchanged.
+    s, b = small.state_dict(), big.state_dict()
+    assert all(torch.equal(s[k].float(), b[k]) for k in s if k != "visual.positional_embedding")
+    assert torch.equal(s["visual.positional_embedding"][0].float(), b["visual.positional_embedding"][0])
+    # The interpolated grid keeps the corner embeddings close to the source's corners.
+    pe_s = s["visual.positional_embedding"][1:].float().reshape(12, 12, -1)
+    pe_b = b["visual.positional_embedding"][1:].reshape(16, 16, -1)
+    cos = torch.nn.functional.cosine_similarity(pe_s[0, 0], pe_b[0, 0], dim=0)
+    assert cos > 0.8
+    x = torch.randn(1, 3, 128, 128)
+    assert big.encode_image(x).shape == (1, 96)
+
+
+def test_a_model_of_other_widths_cannot_initialise_another():
+    with pytest.raises(ValueError, match="cannot initialise"):
+        embedded.create_resized("otter-emb-small-128", "otter-emb-base")
+    with pytest.raises(ValueError, match="unknown embedded model"):
+        embedded.create_resized("otter-emb-small-128", "otter-emb-huge")
+
+
+def test_held_out_sets_are_rendered_per_image_size(tmp_path):
+    import json as _json
+
+    from otter_exp.pretrain.evaluate import ensure_eval_sets
+
+    p96, q96 = ensure_eval_sets(tmp_path, 96, n_point=2, n_probe=2)
+    p64, q64 = ensure_eval_sets(tmp_path, 64, n_point=2, n_probe=2)
+    assert p96 == tmp_path / "point" and p64 == tmp_path / "64px" / "point"
+    for path, size in ((p96, 96), (q96, 96), (p64, 64), (q64, 64)):
+        assert _json.loads((path / "meta.json").read_text())["image_size"] == size
+    # A set of another size at the expected place is rendered again, not reused.
+    shutil.rmtree(tmp_path / "64px")
+    shutil.copytree(tmp_path / "point", tmp_path / "64px" / "point")
+    p64, _ = ensure_eval_sets(tmp_path, 64, n_point=2, n_probe=2)
+    assert _json.loads((p64 / "meta.json").read_text())["image_size"] == 64
