@@ -162,7 +162,8 @@ def create_resized(model: str, source: str):
     from safetensors.torch import load_file
 
     if source not in MODEL_NAMES:
-        raise ValueError(f"unknown embedded model {source!r} to initialise {model} from; known: {', '.join(MODEL_NAMES)}")
+        known = ", ".join(MODEL_NAMES)
+        raise ValueError(f"unknown embedded model {source!r} to initialise {model} from; known: {known}")
     clip = create_embedded(model, "none")
     state = {k: v.float() for k, v in load_file(str(shipped_weights(source))).items()}  # fp16 on disk
     open_clip.model.resize_pos_embed(state, clip)  # (1 + g*g, W) -> (1 + G*G, W), in place
