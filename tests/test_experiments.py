@@ -100,3 +100,34 @@ def test_analysis_tables_run_from_outside_the_repository(tmp_path):
                  "--out", str(tmp_path / "tables"))
     assert "OTTER-L" in p.stdout
     assert (tmp_path / "tables" / "table.md").is_file() and (tmp_path / "tables" / "table.tex").is_file()
+
+
+SWEEPS = sorted((REPO / "sweeps").glob("*.sh"))
+
+
+def test_every_experiment_has_a_sweep_script_that_runs_it_and_its_analysis():
+    assert {p.stem for p in SWEEPS} == {p.stem for p in EXPERIMENTS}
+    for script in SWEEPS:
+        text = script.read_text()
+        assert f"python -m otter_exp -m +experiment={script.stem} \"$@\"" in text, script.name
+        out_root = yaml.safe_load((CONF / "experiment" / f"{script.stem}.yaml").read_text())["out_root"]
+        assert f"out={out_root}\n" in text, script.name  # the analysis reads where the sweep writes
+        analysis = re.findall(r"python -m (analysis\.\w+) \"\$out\"", text)
+        assert len(analysis) == 1 and (REPO / (analysis[0].replace(".", "/") + ".py")).is_file(), script.name
+
+
+def test_a_sweep_script_passes_its_arguments_and_follows_out_root(tmp_path):
+    """The script with `python` stubbed by a recorder: the grid overrides reach the sweep and an
+    out_root override reaches the analysis."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    log = tmp_path / "calls.txt"
+    (bin_dir / "python").write_text(f'#!/usr/bin/env bash\necho "$*" >> {log}\n')
+    (bin_dir / "python").chmod(0o755)
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+    p = subprocess.run(["bash", str(REPO / "sweeps" / "single_primitive.sh"), "variant=otter,dfp",
+                        "out_root=elsewhere/sp"], env=env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    calls = log.read_text().splitlines()
+    assert calls == ["-m otter_exp -m +experiment=single_primitive variant=otter,dfp out_root=elsewhere/sp",
+                     "-m analysis.tables elsewhere/sp"]

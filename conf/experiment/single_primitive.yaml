@@ -8,5 +8,5 @@ out_root: runs/sweeps/single_primitive
 hydra:
   sweeper:
     params:
-      variant: otter,dfp,finetune_clip,no_clip_vision,no_fe,no_fl,otter_l_narrow,otter_pre
+      variant: otter,dfp,finetune_clip,no_clip_vision,no_fe,no_fl,otter_l_narrow,otter_pre,oracle_state
       seed: 0,1,2

@@ -10,5 +10,5 @@ out_root: runs/sweeps/single_primitive_paper
 hydra:
   sweeper:
     params:
-      variant: otter,dfp,finetune_clip,no_clip_vision,no_fe,no_fl,otter_l,otter_pre
+      variant: otter,dfp,finetune_clip,no_clip_vision,no_fe,no_fl,otter_l,otter_pre,oracle_state
       seed: 0,1,2

@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Encoder scaling (paper Figure 5) at CPU scale: the embedded encoder family of rising FLOPs.
+# Runs every grid point of conf/experiment/encoder_scaling.yaml, then analysis.scaling on the runs.
+# Runs land in runs/sweeps/encoder_scaling under the working directory (or out_root=DIR); finished runs
+# are reused. Extra arguments narrow or change the grid: 'variant=otter,dfp' seed=0 hydra/launcher=local
+set -euo pipefail
+out=runs/sweeps/encoder_scaling
+for a in "$@"; do case $a in out_root=*) out=${a#out_root=} ;; esac; done
+python -m otter_exp -m +experiment=encoder_scaling "$@"
+python -m analysis.scaling "$out"
