@@ -1,0 +1,93 @@
+"""analysis.robot_pointing: pointing and the shape probe on the robot's own first frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from analysis import robot_pointing as rp
+from otter_exp.pretrain.dense_targets import coverage, on_patches
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return rp.first_frames("pnp_train", 3, 96) + rp.first_frames("pnp_unseen", 2, 96)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    clip, tok, readout, size = rp.load_encoder("emb_tiny", "none")
+    return clip, tok
+
+
+def test_first_frames_name_their_target_and_segment_it(frames):
+    for f in frames:
+        color, shape = f["objects"][0]
+        assert f"{color} {shape}" in f["instruction"]
+        for cam in rp.CAMERAS:
+            assert f["rgb"][cam].shape == (96, 96, 3) and f["seg"][cam].shape == (96, 96)
+        assert (f["seg"]["primary"] == 0).sum() > 0  # the target is in view of the primary camera
+
+
+def test_pointing_hits_exactly_where_the_features_point(frames, tiny, monkeypatch):
+    clip, tok = tiny
+    grid = clip.visual.grid_size[0]
+    target = {}
+
+    def fake_patches(clip_, rgb, readout):  # the target's patches along e0, every other along e1
+        seg = target["seg"]
+        on = torch.from_numpy(on_patches(coverage(seg, [0], grid)[:, 0])).float()  # (N,)
+        return torch.stack([on, 1 - on], 1)  # (N, 2)
+
+    def fake_text(clip_, tokens, k):
+        return torch.tensor([[[1.0, 0.0]] * tokens.shape[1]]), None  # every token along e0
+
+    monkeypatch.setattr(rp, "text_features", fake_text)
+    monkeypatch.setattr(rp, "_patches", fake_patches)
+    for f in frames:
+        for cam in rp.CAMERAS:  # one camera at a time, so the fake knows which seg it reads
+            one = {**f, "seg": {c: f["seg"][cam] for c in rp.CAMERAS},
+                   "rgb": {c: f["rgb"][cam] for c in rp.CAMERAS}}
+            target["seg"] = f["seg"][cam]
+            df = rp.pointing(clip, tok, [one], "attn")
+            assert len(df) == len(rp.CAMERAS) * len(rp.ROLES)
+            assert df.hit.all() and not df.on_same_color.any()
+    # Pointed the other way, nothing hits.
+    monkeypatch.setattr(rp, "text_features", lambda c, t, k: (torch.tensor([[[0.0, 1.0]] * t.shape[1]]), None))
+    target["seg"] = frames[0]["seg"]["primary"]
+    one = {**frames[0], "seg": {c: frames[0]["seg"]["primary"] for c in rp.CAMERAS}}
+    assert not rp.pointing(clip, tok, [one], "attn").hit.any()
+
+
+def test_real_pointing_table_covers_every_condition_it_sees(frames, tiny):
+    clip, tok = tiny
+    df = rp.pointing(clip, tok, frames, "attn")
+    assert len(df) == len(frames) * len(rp.CAMERAS) * len(rp.ROLES)
+    table = rp.summarise(df)
+    assert set(table.camera) == set(rp.CAMERAS) and set(table.role) == set(rp.ROLES)
+    assert ((table.hit >= 0) & (table.hit <= 1)).all() and table.n.sum() == len(df)
+
+
+def test_shape_probe_reads_separable_features_and_not_noise(frames, tiny, monkeypatch):
+    clip, tok = tiny
+    rng = np.random.default_rng(0)
+    y = torch.tensor(rng.integers(len(rp.SHAPES), size=240))
+    colors = ["red"] * len(y)
+    d = clip.visual.output_dim
+    sep = torch.nn.functional.normalize(torch.nn.functional.one_hot(y, d).float()
+                                        + 0.05 * torch.randn(len(y), d), dim=-1)
+    monkeypatch.setattr(rp, "_object_features", lambda *a, **k: (sep, y, colors))
+    assert rp.shape_probe(clip, tok, frames, "attn", steps=300)["linear_probe"] >= 0.95
+    noise = torch.nn.functional.normalize(torch.randn(len(y), d), dim=-1)
+    monkeypatch.setattr(rp, "_object_features", lambda *a, **k: (noise, y, colors))
+    assert rp.shape_probe(clip, tok, frames, "attn", steps=300)["linear_probe"] <= 0.4
+
+
+def test_bad_input_fails_clearly():
+    with pytest.raises(ValueError, match="unknown embedded encoder"):
+        rp.load_encoder("emb_huge")
+    with pytest.raises(ValueError, match="not an embedded encoder"):
+        rp.load_encoder("vitb32")
+    with pytest.raises(ValueError, match="does not name"):
+        rp._role_positions(["move", "the", "red", "cube"], "blue", "cube")
