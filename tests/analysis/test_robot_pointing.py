@@ -54,7 +54,8 @@ def test_pointing_hits_exactly_where_the_features_point(frames, tiny, monkeypatc
             assert len(df) == len(rp.CAMERAS) * len(rp.ROLES)
             assert df.hit.all() and not df.on_same_color.any()
     # Pointed the other way, nothing hits.
-    monkeypatch.setattr(rp, "text_features", lambda c, t, k: (torch.tensor([[[0.0, 1.0]] * t.shape[1]]), None))
+    away = torch.tensor([0.0, 1.0])
+    monkeypatch.setattr(rp, "text_features", lambda c, t, k: (away.expand(1, t.shape[1], 2), None))
     target["seg"] = frames[0]["seg"]["primary"]
     one = {**frames[0], "seg": {c: frames[0]["seg"]["primary"] for c in rp.CAMERAS}}
     assert not rp.pointing(clip, tok, [one], "attn").hit.any()
