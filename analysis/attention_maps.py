@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from analysis.plots import save_figure  # noqa: E402
-from benchmarks.common import compose  # noqa: E402
+from otter_exp.config import compose  # noqa: E402
 
 SCENES = (  # (objects (color, shape, xy), which one the phrase names)
     (

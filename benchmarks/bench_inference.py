@@ -39,8 +39,9 @@ import time
 
 import torch
 
-from benchmarks.common import compose, load, machine, run_grid
+from benchmarks.common import load, machine, run_grid
 from benchmarks.naive import NaiveLoop
+from otter_exp.config import compose
 from otter_exp.models.encoders import build_encoder
 from otter_exp.models.policy import OtterPolicy
 
@@ -52,7 +53,7 @@ def build(encoder_option: str, context: int | None = None, time_embed: str = "ab
     over = [f"encoder={encoder_option}", "encoder.pretrained=none", f"policy.time_embed={time_embed}"]
     if context:
         over.append(f"policy.context={context}")
-    cfg = compose(over)
+    cfg = compose(over, check=True)
     enc = build_encoder(cfg.encoder, cfg.ablation).eval()
     policy = OtterPolicy(
         cfg.policy, cfg.ablation, enc.feature_dim, list(cfg.data.cameras), enc.grid, enc

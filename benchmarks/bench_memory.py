@@ -26,7 +26,8 @@ from benchmarks.common import REPO, load, machine, table
 TRAIN = r"""
 import json, sys, numpy as np, torch
 from pathlib import Path
-from benchmarks.common import compose, peak_rss_mb, rss_parts_mb
+from benchmarks.common import peak_rss_mb, rss_parts_mb
+from otter_exp.config import compose
 from benchmarks.bench_train import make_dataset, step_fn
 from otter_exp.data.augment import AugmentParams
 from otter_exp.data.cache import build_cache
@@ -38,7 +39,7 @@ from otter_exp.training.optim import make_optimizer
 phase, episodes, root = sys.argv[1], int(sys.argv[2]), Path(sys.argv[3])
 torch.set_num_threads(1)
 torch.manual_seed(0)  # the same random encoder in both phases: the same cache key
-cfg = compose(["encoder=emb_small", "encoder.pretrained=none"])
+cfg = compose(["encoder=emb_small", "encoder.pretrained=none"], check=True)
 cams = sorted(cfg.data.cameras)
 enc = build_encoder(cfg.encoder, cfg.ablation).eval()
 if phase == "build":
@@ -67,9 +68,10 @@ print(json.dumps(out))
 EVAL = r"""
 import json, torch
 from benchmarks.bench_rollout import policy_rate
-from benchmarks.common import compose, peak_rss_mb
+from benchmarks.common import peak_rss_mb
+from otter_exp.config import compose
 torch.set_num_threads(1)
-cfg = compose(["encoder=emb_small", "encoder.pretrained=none"])
+cfg = compose(["encoder=emb_small", "encoder.pretrained=none"], check=True)
 policy_rate(cfg, "pnp_train", 8, 20, 1)
 print(json.dumps({"peak_rss_mb": peak_rss_mb()}))
 """

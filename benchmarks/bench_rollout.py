@@ -32,7 +32,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import torch
 
-from benchmarks.common import compose, load, machine, peak_rss_mb, table
+from benchmarks.common import load, machine, peak_rss_mb, table
+from otter_exp.config import compose
 from otter_exp.envs import make_batched_env
 from otter_exp.envs.episode import TabletopTaskEnv
 from otter_exp.evaluation.evaluator import EnvGroups
@@ -187,7 +188,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.threads:
         torch.set_num_threads(args.threads)
     over = [f"encoder={args.encoder}", f"encoder.pretrained={args.pretrained}", f"precision={args.precision}"]
-    cfg = compose(over + ([f"policy.context={args.context}"] if args.context else []))
+    cfg = compose(over + ([f"policy.context={args.context}"] if args.context else []), check=True)
     print(f"machine: {machine()}; {load()}; T={cfg.policy.context}; {cfg.precision}")
     rows = []
     for n in map(int, args.envs.split(",")):

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.common import compose, load, machine, peak_rss_mb, table
+from benchmarks.common import load, machine, peak_rss_mb, table
+from otter_exp.config import compose
 from otter_exp.data.augment import Augment, AugmentParams
 from otter_exp.data.cache import build_cache
 from otter_exp.data.dataset import DatasetWriter, DemoDataset, synthetic_episode
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    cfg = compose([f"encoder={args.encoder}", "encoder.pretrained=none"])
+    cfg = compose([f"encoder={args.encoder}", "encoder.pretrained=none"], check=True)
     cams = sorted(cfg.data.cameras)
     enc = build_encoder(cfg.encoder, cfg.ablation).eval()
     policy = build_policy(cfg, encoder=enc)

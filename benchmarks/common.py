@@ -1,4 +1,5 @@
-"""Helpers shared by the benchmarks: compose the app's config, time a callable, read peak memory."""
+"""Helpers shared by the benchmarks: time a callable, read peak memory, describe the machine. (The app's
+config is composed with ``otter_exp.config.compose``.)"""
 
 from __future__ import annotations
 
@@ -13,20 +14,6 @@ from pathlib import Path
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def compose(overrides: list[str]):
-    """The app's config for these overrides, composed exactly as ``python -m otter_exp`` does."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
-    from otter_exp.config import register_configs, validate
-
-    register_configs()
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        cfg = hydra_compose("config", overrides=overrides)
-    validate(cfg)
-    return cfg
 
 
 def time_call(fn: Callable[[], object], repeats: int, warmup: int = 3) -> dict:

@@ -9,6 +9,7 @@ code receives these plain objects (or DictConfigs of them) and never asks Hydra 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from enum import Enum
 from pathlib import Path
@@ -16,6 +17,14 @@ from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf, open_dict
+
+
+def cfg_get(cfg: Any, key: str, default: Any = None) -> Any:
+    """A field of a dataclass, DictConfig or plain dict config alike (``default`` when absent or when
+    ``cfg`` is None): the one accessor of library code that takes any of these."""
+    if isinstance(cfg, Mapping):
+        return cfg.get(key, default)
+    return getattr(cfg, key, default)
 
 
 class Choice(str, Enum):
@@ -277,23 +286,21 @@ GROUPS: dict[str, type] = {
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"  # the app's config_path (otter_exp/__main__.py)
 
 
-def compose(overrides: list[str] | tuple[str, ...] = ()) -> Any:
-    """The root config composed from ``overrides`` as the app composes it, for tools outside the Hydra
-    app (``data.collect --data``); not inside a running Hydra app, which holds Hydra's global state."""
+def compose(overrides: list[str] | tuple[str, ...] = (), *, check: bool = False,
+            return_hydra_config: bool = False) -> Any:
+    """The root config composed from ``overrides`` exactly as ``python -m otter_exp`` composes it: the
+    one composition for tools outside the Hydra app (tests, benchmarks, analysis); not for use inside
+    a running Hydra app, which holds Hydra's global state. ``check`` also runs ``validate`` (the app
+    does so in ``pipeline.run``); tests leave it off to compose configs that validate must refuse."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
     register_configs()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return hydra_compose("config", overrides=list(overrides))
-
-
-def compose_option(group: str, option: str) -> Any:
-    """One option of a config group (e.g. ``data``/``pretrain``), composed by Hydra with its schema."""
-    known = sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
-    if option not in known:
-        raise KeyError(f"unknown {group} option {option!r}; known: {', '.join(known)}")
-    return compose([f"{group}={option}"])[group]
+        cfg = hydra_compose("config", overrides=list(overrides), return_hydra_config=return_hydra_config)
+    if check:
+        validate(cfg)
+    return cfg
 
 
 def register_configs() -> None:

@@ -123,8 +123,7 @@ def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo, data_cf
     data_cfg = cfg.data if data_cfg is None else data_cfg
     image_size = int(cfg.encoder.image_size)
     cameras = list(cfg.data.cameras)
-    own_limit = data_cfg.get("max_steps")
-    max_steps = int(own_limit) if own_limit is not None else int(cfg.tasks.max_steps)
+    max_steps = C.demo_max_steps(data_cfg, cfg.tasks)
     explicit = data_cfg.get("path") if name == "collect" else None
     fields = C.key_fields(data_cfg, image_size, cameras, max_steps)
     if explicit:
@@ -132,7 +131,7 @@ def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo, data_cf
     else:
         if dist.is_main:
             ds = C.load_or_collect(data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps,
-                                   root=cfg.data_root, progress=interactive())
+                                   root=cfg.data_root)
         D.barrier(dist)
         if not dist.is_main:
             ds = DemoDataset.open(C.dataset_dir(cfg.data_root, data_cfg, fields["key"]), expect=fields)

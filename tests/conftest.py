@@ -25,15 +25,10 @@ TINY = ["data=tiny", "train=tiny", "eval=tiny", "tasks=tiny", "encoder.pretraine
 
 
 def compose_config(overrides=(), return_hydra_config=False):
-    """overrides -> DictConfig of conf/config.yaml with the schemas registered, composed as the app does."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
+    """overrides -> DictConfig of conf/config.yaml, composed as the app does (``config.compose``)."""
+    from otter_exp.config import compose
 
-    from otter_exp.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return hydra_compose("config", overrides=list(overrides), return_hydra_config=return_hydra_config)
+    return compose(overrides, return_hydra_config=return_hydra_config)
 
 
 @pytest.fixture

@@ -10,20 +10,13 @@ retried with the next attempt's seed and counted. Datasets live under
 ``<root>/demos-<name>-<key>`` where ``key = dataset_key(...)`` hashes everything that decides
 their content; ``load_or_collect`` reuses a complete one whose manifest matches the key's fields
 and rebuilds anything else, under a file lock so that two runs of a sweep do not collect twice.
-
-CLI::
-
-    python -m otter_exp.data.collect --suite pnp_train --episodes 20 --image-size 96 --out DIR
+Collection runs as the app's first stage (``python -m otter_exp stage=collect``), from the run config.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import shutil
-import signal
-import sys
 import time
 import zlib
 from collections import Counter
@@ -35,6 +28,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from otter_exp.config import cfg_get
 from otter_exp.data.dataset import (
     FORMAT_VERSION,
     STAGING_PREFIX,
@@ -42,7 +36,7 @@ from otter_exp.data.dataset import (
     DatasetWriter,
     DemoDataset,
 )
-from otter_exp.data.mixtures import SuiteCount, as_records, cfg_get, check_mixture, mixture_tasks
+from otter_exp.data.mixtures import SuiteCount, as_records, check_mixture, mixture_tasks
 from otter_exp.diskspace import disk_full, is_disk_full
 from otter_exp.envs import catalog
 from otter_exp.envs.catalog import DEFAULT_SPLIT
@@ -307,10 +301,6 @@ class CollectReport:
         }
 
 
-def _progress_enabled(progress: bool, force: bool) -> bool:
-    return bool(force or (progress and sys.stderr.isatty()))
-
-
 class ExpertFailure(RuntimeError):
     """The expert failed every attempt at one episode: the expert or the task is broken."""
 
@@ -415,7 +405,7 @@ def iter_episodes(fields: Mapping[str, Any], report: CollectReport, *, env_facto
 
 
 def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, out: str | Path,
-            progress: bool = True, force_progress: bool = False, env_factory: EnvFactory | None = None,
+            progress: bool = True, env_factory: EnvFactory | None = None,
             max_attempts: int = MAX_ATTEMPTS, workers: int = 1, mp_start: str = "spawn") -> DemoDataset:
     """Collect the mixture into ``out`` (replacing whatever is there only once the new one is complete).
 
@@ -430,7 +420,7 @@ def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: in
     report = CollectReport()
     t0 = time.perf_counter()
     bar = tqdm(total=total, desc=f"collect {meta['name']}", unit="ep",
-               disable=not _progress_enabled(progress, force_progress), dynamic_ncols=True)
+               disable=None if progress else True, dynamic_ncols=True)  # None: only on a terminal
     try:
         with DatasetWriter(out, cameras=fields["cameras"], image_size=fields["image_size"], meta=meta,
                            tasks=mixture_tasks(mixture)) as writer:
@@ -468,8 +458,8 @@ def _reuse(path: Path, fields: Mapping[str, Any], quiet: bool) -> DemoDataset | 
 
 
 def ensure_at(path: str | Path, data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int,
-              progress: bool = True, force_progress: bool = False, force: bool = False,
-              env_factory: EnvFactory | None = None, workers: int = 1) -> DemoDataset:
+              progress: bool = True, env_factory: EnvFactory | None = None,
+              workers: int = 1) -> DemoDataset:
     """The dataset at ``path`` for this config: reused if complete with a matching manifest, else
     (re)collected there. A stale or mismatching directory is rebuilt, never used.
 
@@ -477,7 +467,7 @@ def ensure_at(path: str | Path, data_cfg: Any, *, image_size: int, cameras: list
     the dataset's lock, so that a second run of a sweep waits for it instead of collecting twice."""
     fields = key_fields(data_cfg, image_size, cameras, max_steps)
     path = Path(path)
-    if path.exists() and not force:
+    if path.exists():
         ds = _reuse(path, fields, quiet=True)
         if ds is not None:
             return ds
@@ -485,140 +475,25 @@ def ensure_at(path: str | Path, data_cfg: Any, *, image_size: int, cameras: list
         # Staging dirs of this path are dead: whoever wrote them held this lock and lost it.
         for stale in path.parent.glob(f"{STAGING_PREFIX}{path.name}-*"):
             shutil.rmtree(stale, ignore_errors=True)
-        if path.exists() and not force:
+        if path.exists():
             ds = _reuse(path, fields, quiet=False)  # perhaps collected by the process we waited for
             if ds is not None:
                 return ds
         return collect(data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps, out=path,
-                       progress=progress, force_progress=force_progress, env_factory=env_factory,
-                       workers=workers)
+                       progress=progress, env_factory=env_factory, workers=workers)
 
 
 def load_or_collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, root: str | Path,
-                    progress: bool = True, force_progress: bool = False,
-                    env_factory: EnvFactory | None = None, workers: int = 1) -> DemoDataset:
+                    progress: bool = True, env_factory: EnvFactory | None = None,
+                    workers: int = 1) -> DemoDataset:
     """The dataset for this config under ``root`` (at ``dataset_dir(root, data_cfg, key)``), reused when
     its manifest matches and collected otherwise; see ``ensure_at``."""
     path = dataset_dir(root, data_cfg, dataset_key(data_cfg, image_size, cameras, max_steps))
     return ensure_at(path, data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps,
-                     progress=progress, force_progress=force_progress, env_factory=env_factory,
-                     workers=workers)
+                     progress=progress, env_factory=env_factory, workers=workers)
 
 
-def demo_max_steps(cfg: Any) -> int:
-    """The demos' time limit for a full run config: ``data.max_steps``, else ``tasks.max_steps``."""
-    own = cfg_get(cfg_get(cfg, "data"), "max_steps")
-    return int(own if own is not None else cfg_get(cfg_get(cfg, "tasks"), "max_steps"))
-
-
-def load_for_run(cfg: Any, *, image_size: int, progress: bool = True, workers: int = 1) -> DemoDataset:
-    """``load_or_collect`` with a full run config: its data mixture and cameras, the demo time limit,
-    and ``cfg.data_root`` as the shared root. ``image_size`` is the encoder's input size."""
-    data = cfg_get(cfg, "data")
-    return load_or_collect(data, image_size=image_size, cameras=list(cfg_get(data, "cameras")),
-                           max_steps=demo_max_steps(cfg), root=cfg_get(cfg, "data_root"), progress=progress,
-                           workers=workers)
-
-
-# ----------------------------------------------------------------------------------------------
-# CLI
-
-
-def _parse(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m otter_exp.data.collect", description=__doc__.split("\n")[0])
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--suite", action="append",
-                     help="task suite; repeat for a mixture (with one --episodes each, or one for all)")
-    src.add_argument("--data", help="a mixture from conf/data/<DATA>.yaml, e.g. pnp, all, pretrain, tiny")
-    p.add_argument("--episodes", type=int, action="append", help="kept episodes per suite (with --suite)")
-    p.add_argument("--image-size", type=int, default=96)
-    p.add_argument("--cameras", default="primary,wrist", help="comma-separated camera names")
-    p.add_argument("--max-steps", type=int, default=None,
-                   help="time limit per episode (default: the --data file's max_steps, else 120)")
-    p.add_argument("--seed", type=int, default=None, help="collection seed (default 0, or the --data file's)")
-    p.add_argument("--embodiment", default=None,
-                   help="default | alt | mixed (each task its own); default: the --data file's, else default")
-    p.add_argument("--post-success-steps", type=int, default=None,
-                   help="steps recorded after success (default: the --data file's, else 10)")
-    p.add_argument("--dart-noise", type=float, default=None,
-                   help="DART noise scale in metres (default: the --data file's, else 0)")
-    p.add_argument("--include-unseen", action="store_true", help="allow robot-unseen attributes (on purpose)")
-    p.add_argument("--name", default=None, help="dataset name (default: the suite names)")
-    p.add_argument("--out", required=True,
-                   help="dataset directory: reused if its manifest matches, else (re)collected there")
-    p.add_argument("--keyed", action="store_true",
-                   help="treat --out as a root and use <out>/demos-<name>-<key> (as the pipeline does)")
-    p.add_argument("--force", action="store_true", help="recollect even if a matching dataset exists")
-    p.add_argument("--workers", type=int, default=1,
-                   help="rollout processes (the dataset does not depend on it; on 2 cores 1 is as fast)")
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--force-progress", action="store_true", help="show the bar even without a TTY")
-    a = p.parse_args(argv)
-    if a.suite:
-        if not a.episodes:
-            p.error("--suite needs --episodes")
-        if len(a.episodes) == 1:
-            a.episodes = a.episodes * len(a.suite)
-        if len(a.episodes) != len(a.suite):
-            p.error(f"{len(a.suite)} --suite but {len(a.episodes)} --episodes")
-    elif a.episodes:
-        p.error("--episodes goes with --suite; a --data file lists its own counts")
-    return a
-
-
-def _data_from_conf(name: str) -> dict[str, Any]:
-    """A conf/data option as a plain dict, composed by Hydra with its schema (KeyError if unknown)."""
-    from omegaconf import OmegaConf
-
-    from otter_exp.config import compose_option
-
-    return OmegaConf.to_container(compose_option("data", name), resolve=True)
-
-
-def _sigterm_as_interrupt(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
-def main(argv: list[str] | None = None) -> int:
-    # A killed job cleans its staging dir up; the previous handler comes back when main returns, so
-    # an in-process caller (tests, notebooks) keeps its own.
-    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
-    try:
-        return _main(argv)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _main(argv: list[str] | None) -> int:
-    a = _parse(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    if a.data:
-        cfg = _data_from_conf(a.data)
-        if a.name:
-            cfg["name"] = a.name
-    else:
-        cfg = {
-            "name": a.name or "+".join(a.suite),
-            "mixture": [{"suite": s, "episodes": n} for s, n in zip(a.suite, a.episodes)],
-        }
-    if a.seed is not None or not a.data:
-        cfg["seed"] = a.seed or 0
-    if a.embodiment is not None or "embodiment" not in cfg:
-        cfg["embodiment"] = a.embodiment or "default"
-    for key, val, default in (("post_success_steps", a.post_success_steps, 10),
-                              ("dart_noise", a.dart_noise, 0.0)):
-        cfg[key] = val if val is not None else cfg.get(key, default)
-    cfg["include_unseen"] = bool(a.include_unseen or cfg.get("include_unseen", False))
-    max_steps = a.max_steps or cfg.get("max_steps") or 120
-    cams = [c for c in a.cameras.split(",") if c]
-    kw = dict(image_size=a.image_size, cameras=cams, max_steps=max_steps,
-              progress=not a.no_progress, force_progress=a.force_progress, workers=a.workers)
-    out = dataset_dir(a.out, cfg, dataset_key(cfg, a.image_size, cams, max_steps)) if a.keyed else a.out
-    ds = ensure_at(out, cfg, force=a.force, **kw)
-    info = ds.manifest.get("collection", {})
-    print(json.dumps({"path": str(ds.path), "episodes": ds.n_episodes, "steps": len(ds), **info}))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+def demo_max_steps(data_cfg: Any, tasks_cfg: Any) -> int:
+    """The demos' time limit: the data option's own ``max_steps``, else ``tasks.max_steps``."""
+    own = cfg_get(data_cfg, "max_steps")
+    return int(own if own is not None else cfg_get(tasks_cfg, "max_steps"))

@@ -12,6 +12,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from otter_exp.config import cfg_get
 from otter_exp.envs.catalog import DEFAULT_SPLIT, Split
 from otter_exp.envs.tasks import Task, get_suite
 
@@ -51,13 +52,6 @@ class UnseenLeakError(ValueError):
             f"data mixture {name!r}: suites {suites} show robot-unseen attributes, which must stay out "
             f"of robot data (set data.include_unseen=true to allow it on purpose):\n{shown}{more}"
         )
-
-
-def cfg_get(cfg: Any, key: str, default: Any = None) -> Any:
-    """A field of a dataclass, DictConfig or plain dict config alike."""
-    if isinstance(cfg, Mapping):
-        return cfg.get(key, default)
-    return getattr(cfg, key, default)
 
 
 def resolve(data_cfg: Any) -> list[SuiteCount]:

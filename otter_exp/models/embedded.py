@@ -20,6 +20,7 @@ from typing import Any
 
 import torch
 
+from otter_exp.config import cfg_get
 from otter_exp.integrity import file_digest
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
@@ -126,9 +127,6 @@ def shipped_weights(model: str) -> Path:
     return path
 
 
-def _get(cfg: Any, key: str, default: Any = None) -> Any:
-    return cfg.get(key, default) if isinstance(cfg, dict) else getattr(cfg, key, default)
-
 
 def create_embedded(model: str, pretrained: str = "shipped"):
     """``open_clip.CLIP`` for ``model``; ``pretrained`` is shipped | none | a safetensors path."""
@@ -177,8 +175,8 @@ def create_resized(model: str, source: str):
 
 def load_embedded(enc_cfg: Any):
     """``enc_cfg`` (EncoderConfig or dict, kind=embedded) -> (open_clip.CLIP in eval mode, WordTokenizer)."""
-    model = _get(enc_cfg, "model")
-    clip = create_embedded(model, str(_get(enc_cfg, "pretrained", "shipped")))
+    model = cfg_get(enc_cfg, "model")
+    clip = create_embedded(model, str(cfg_get(enc_cfg, "pretrained", "shipped")))
     tokenizer = WordTokenizer.load(VOCAB)
     if tokenizer.vocab_size != clip.vocab_size or tokenizer.context_length != clip.context_length:
         raise ValueError(
@@ -187,7 +185,7 @@ def load_embedded(enc_cfg: Any):
         )
     size = clip.visual.image_size
     size = size[0] if isinstance(size, (tuple, list)) else size
-    want = _get(enc_cfg, "image_size")
+    want = cfg_get(enc_cfg, "image_size")
     if want is not None and int(want) != int(size):
         raise ValueError(f"encoder.image_size={want} but {model} was built for {size} px images")
     return clip, tokenizer

@@ -36,6 +36,8 @@ from open_clip.constants import HF_SAFE_WEIGHTS_NAME, HF_WEIGHTS_NAME
 from open_clip.transformer import QuickGELU, ResidualAttentionBlock, VisionTransformer
 from torch import nn
 
+from otter_exp.config import cfg_get
+
 READOUTS = ("attn", "value", "out")
 OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
 OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -516,8 +518,8 @@ def check_weights(enc_cfg: Any) -> None:
     """Fail now, without loading a model, if ``load_open_clip`` could not find the weights: a missing
     file, an unknown tag, or (offline) a tag that is not in the cache. Why: a run used to collect its
     demonstrations for minutes before failing on the encoder, behind the hub client's traceback."""
-    kind, pretrained = _get(enc_cfg, "kind", "open_clip"), _get(enc_cfg, "pretrained", "openai")
-    model, cache_dir = _get(enc_cfg, "model"), _get(enc_cfg, "cache_dir")
+    kind, pretrained = cfg_get(enc_cfg, "kind", "open_clip"), cfg_get(enc_cfg, "pretrained", "openai")
+    model, cache_dir = cfg_get(enc_cfg, "model"), cfg_get(enc_cfg, "cache_dir")
     if pretrained in (None, "", "none") or (kind == "embedded" and pretrained == "shipped"):
         return  # random init; the shipped weights are checked against their manifest when loaded
     if kind == "embedded" or os.path.sep in str(pretrained) or os.path.isfile(pretrained):
@@ -546,15 +548,12 @@ def check_weights(enc_cfg: Any) -> None:
         raise MissingWeightsError(NO_WEIGHTS_HELP.format(model=model, pretrained=pretrained)) from None
 
 
-def _get(cfg: Any, key: str, default: Any = None) -> Any:
-    return cfg.get(key, default) if isinstance(cfg, dict) else getattr(cfg, key, default)
-
 
 def build_encoder(enc_cfg: Any, ablation_cfg: Any = None) -> Encoder:
     """EncoderConfig (+ AblationConfig) -> Encoder; see the module docstring for the kinds."""
-    kind = _get(enc_cfg, "kind", "open_clip")
-    scratch = kind == "scratch_vit" or _get(ablation_cfg, "vision", "clip") == "scratch_vit"
-    finetune = bool(_get(ablation_cfg, "finetune_encoder", False))
+    kind = cfg_get(enc_cfg, "kind", "open_clip")
+    scratch = kind == "scratch_vit" or cfg_get(ablation_cfg, "vision", "clip") == "scratch_vit"
+    finetune = bool(cfg_get(ablation_cfg, "finetune_encoder", False))
     if scratch and finetune:
         raise ValueError("no_clip_vision and finetune_clip are exclusive")
     if kind == "embedded":
@@ -562,30 +561,30 @@ def build_encoder(enc_cfg: Any, ablation_cfg: Any = None) -> Encoder:
 
         clip, tokenizer = load_embedded(enc_cfg)
     elif kind in ("open_clip", "scratch_vit"):
-        model = _get(enc_cfg, "model")
-        clip = load_open_clip(model, _get(enc_cfg, "pretrained", "openai"), _get(enc_cfg, "cache_dir"))
+        model = cfg_get(enc_cfg, "model")
+        clip = load_open_clip(model, cfg_get(enc_cfg, "pretrained", "openai"), cfg_get(enc_cfg, "cache_dir"))
         tokenizer = open_clip.get_tokenizer(model)
     else:
         raise ValueError(f"encoder.kind={kind!r}: use open_clip, embedded or scratch_vit")
-    image_size = int(_get(enc_cfg, "image_size", clip.visual.image_size[0]))
+    image_size = int(cfg_get(enc_cfg, "image_size", clip.visual.image_size[0]))
     scratch_visual = None
     if scratch:
         scratch_visual = scratch_vision_tower(image_size, int(clip.visual.proj.shape[1]))
     elif image_size != clip.visual.image_size[0]:
         raise ValueError(
-            f"encoder.image_size={image_size} but {_get(enc_cfg, 'model')} takes "
+            f"encoder.image_size={image_size} but {cfg_get(enc_cfg, 'model')} takes "
             f"{clip.visual.image_size[0]} px"
         )
     enc = Encoder(
         clip,
         tokenizer,
-        name=str(_get(enc_cfg, "name", _get(enc_cfg, "model"))) + ("+scratch_vit" if scratch else ""),
-        readout=_get(enc_cfg, "readout", "attn"),
-        text_tokens=int(_get(enc_cfg, "text_tokens", 15)),
+        name=str(cfg_get(enc_cfg, "name", cfg_get(enc_cfg, "model"))) + ("+scratch_vit" if scratch else ""),
+        readout=cfg_get(enc_cfg, "readout", "attn"),
+        text_tokens=int(cfg_get(enc_cfg, "text_tokens", 15)),
         finetune=finetune,
         scratch_visual=scratch_visual,
     )
-    want = _get(enc_cfg, "feature_dim")
+    want = cfg_get(enc_cfg, "feature_dim")
     if want is not None and int(want) != enc.feature_dim:
         raise ValueError(f"encoder.feature_dim={want} but the model gives {enc.feature_dim}-d features")
     return enc
@@ -594,8 +593,8 @@ def build_encoder(enc_cfg: Any, ablation_cfg: Any = None) -> Encoder:
 def encoder_geometry(enc_cfg: Any, ablation_cfg: Any = None) -> tuple[int, tuple[int, int]]:
     """(feature_dim D, patch grid (h, w)) of an encoder config, read from open_clip's model config
     without building the model (the scratch ViT's grid for no_clip_vision)."""
-    kind = _get(enc_cfg, "kind", "open_clip")
-    model = _get(enc_cfg, "model")
+    kind = cfg_get(enc_cfg, "kind", "open_clip")
+    model = cfg_get(enc_cfg, "model")
     if kind == "embedded":
         from otter_exp.models.embedded import register_model_configs
 
@@ -604,8 +603,8 @@ def encoder_geometry(enc_cfg: Any, ablation_cfg: Any = None) -> tuple[int, tuple
     if cfg is None:
         raise ValueError(f"open_clip knows no model {model!r}")
     dim = int(cfg["embed_dim"])
-    size = int(_get(enc_cfg, "image_size", 0) or cfg["vision_cfg"].get("image_size", 224))
-    if kind == "scratch_vit" or _get(ablation_cfg, "vision", "clip") == "scratch_vit":
+    size = int(cfg_get(enc_cfg, "image_size", 0) or cfg["vision_cfg"].get("image_size", 224))
+    if kind == "scratch_vit" or cfg_get(ablation_cfg, "vision", "clip") == "scratch_vit":
         g = size // _scratch_patch(size)
         return dim, (g, g)
     patch = cfg["vision_cfg"]["patch_size"]

@@ -19,6 +19,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from otter_exp.config import cfg_get
+
 
 def vit_macs(image_size: int, patch: int, width: int, layers: int, mlp_width: int, out_dim: int) -> int:
     """Multiply-accumulates of a CLS-token ViT forward (one image)."""
@@ -59,9 +61,6 @@ def _from_open_clip_config(model: str) -> int:
     return 2 * vit_macs(image, v["patch_size"], width, v["layers"], mlp, cfg["embed_dim"])
 
 
-def _get(cfg: Any, key: str, default: Any = None) -> Any:
-    return cfg.get(key, default) if isinstance(cfg, dict) else getattr(cfg, key, default)
-
 
 def image_gflops(encoder_or_cfg: Any, ablation_cfg: Any = None) -> float:
     """GFLOPs per image for an ``Encoder``, a vision tower module, or an EncoderConfig (+ ablation):
@@ -72,17 +71,18 @@ def image_gflops(encoder_or_cfg: Any, ablation_cfg: Any = None) -> float:
     if isinstance(encoder_or_cfg, nn.Module):
         return vision_tower_flops(encoder_or_cfg) / 1e9
     cfg = encoder_or_cfg
-    kind = _get(cfg, "kind", "open_clip")
-    if kind == "scratch_vit" or _get(ablation_cfg, "vision", "clip") == "scratch_vit":
+    kind = cfg_get(cfg, "kind", "open_clip")
+    if kind == "scratch_vit" or cfg_get(ablation_cfg, "vision", "clip") == "scratch_vit":
         from otter_exp.models.encoders import scratch_vision_tower
 
-        tower = scratch_vision_tower(int(_get(cfg, "image_size", 224)), int(_get(cfg, "feature_dim", 768)))
+        size, dim = int(cfg_get(cfg, "image_size", 224)), int(cfg_get(cfg, "feature_dim", 768))
+        tower = scratch_vision_tower(size, dim)
         return vision_tower_flops(tower) / 1e9
     if kind == "embedded":
         from otter_exp.models.embedded import register_model_configs
 
         register_model_configs()  # the otter-emb-* architectures become open_clip configs
-    return _from_open_clip_config(_get(cfg, "model")) / 1e9
+    return _from_open_clip_config(cfg_get(cfg, "model")) / 1e9
 
 
 def measured_flops(visual: nn.Module, batch: int = 1) -> int:

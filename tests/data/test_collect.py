@@ -7,7 +7,6 @@ the real scripted experts through the real scene.
 
 from __future__ import annotations
 
-import io
 import json
 from types import SimpleNamespace
 
@@ -201,17 +200,6 @@ def test_interrupted_rebuild_keeps_nothing_stale_loadable(tmp_path):
         DemoDataset.open(first.path, expect=fields)
 
 
-def test_progress_bar_quiet_without_tty(monkeypatch, capsys):
-    monkeypatch.setattr("sys.stderr", io.StringIO())
-    assert not C._progress_enabled(progress=True, force=False)
-    assert C._progress_enabled(progress=True, force=True)
-    tty = io.StringIO()
-    tty.isatty = lambda: True
-    monkeypatch.setattr("sys.stderr", tty)
-    assert C._progress_enabled(progress=True, force=False)
-    assert not C._progress_enabled(progress=False, force=False)
-
-
 def test_real_env_collection(tmp_path):
     """Two short pick-and-place demos at 16 px through the real scene and scripted expert."""
     ds = C.collect(_cfg(episodes=2), out=tmp_path / "d", progress=False, image_size=16,
@@ -229,47 +217,24 @@ def test_real_env_collection(tmp_path):
     assert grip.min() < 0.5 < grip.max()  # the expert opened and closed the gripper
 
 
-def test_cli_reuses_and_forces(tmp_path, monkeypatch, capsys):
-    built = []
-    monkeypatch.setattr(C, "_make_env", lambda suite, **kw: built.append(suite) or FakeEnv(suite, **kw))
-    out = tmp_path / "demos"
-    argv = ["--data", "tiny", "--image-size", "8", "--out", str(out), "--no-progress"]
-    assert C.main(argv) == 0
-    first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    ds = DemoDataset.open(out)
-    assert first["path"] == str(out) and ds.n_episodes == 4 and ds.manifest["max_steps"] == 80  # tiny's
-    assert ds.manifest["name"] == "tiny" and len(built) == 1
-    assert C.main(argv) == 0 and len(built) == 1  # reused: no env built
-    assert C.main(argv + ["--force"]) == 0 and len(built) == 2
-    assert C.main(argv + ["--seed", "3"]) == 0 and len(built) == 3  # mismatch: rebuilt in place
-    assert DemoDataset.open(out).manifest["seed"] == 3
-    with pytest.raises(SystemExit):
-        C._parse(["--suite", "pnp_train", "--out", str(out)])  # no --episodes
-    with pytest.raises(SystemExit):
-        C._parse(["--suite", "a", "--suite", "b", "--episodes", "1", "--episodes", "2", "--episodes", "3",
-                  "--out", "x"])
-    with pytest.raises(KeyError, match="known: all"):
-        C.main(["--data", "nope", "--out", str(out)])
-
-
 @pytest.mark.slow
-def test_real_env_cli_all_primitives(tmp_path, capsys):
-    argv = ["--suite", "pnp_train", "--suite", "poke_train", "--suite", "pour_train", "--suite",
-            "drawer_train", "--episodes", "2", "--image-size", "16", "--max-steps", "150", "--out",
-            str(tmp_path / "d"), "--no-progress"]
-    assert C.main(argv) == 0
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    ds = DemoDataset.open(out["path"])
+def test_real_env_collection_all_primitives(tmp_path):
+    """Two demos of each primitive through the real scene and experts; a second call reuses them."""
+    cfg = {"name": "four", "seed": 0, "mixture": [{"suite": s, "episodes": 2} for s in
+                                                  ("pnp_train", "poke_train", "pour_train", "drawer_train")]}
+    kw = dict(image_size=16, cameras=["primary", "wrist"], max_steps=150, root=tmp_path, progress=False)
+    ds = C.load_or_collect(cfg, **kw)
     suites = {"pnp_train", "poke_train", "pour_train", "drawer_train"}
     assert ds.n_episodes == 8 and set(ds.episodes["suite"]) == suites
     stamp = (ds.path / MANIFEST).stat().st_mtime_ns
-    assert C.main(argv) == 0  # reused
+    assert C.load_or_collect(cfg, **kw).path == ds.path  # reused
     assert (ds.path / MANIFEST).stat().st_mtime_ns == stamp
 
 
 def test_demo_time_limit_from_run_config(compose):
-    assert C.demo_max_steps(compose(["data=tiny", "tasks=tiny"])) == 80  # data's own, above the expert's need
-    assert C.demo_max_steps(compose(["data=pnp", "tasks=pnp"])) == 120  # falls back to tasks.max_steps
+    tiny, pnp = compose(["data=tiny", "tasks=tiny"]), compose(["data=pnp", "tasks=pnp"])
+    assert C.demo_max_steps(tiny.data, tiny.tasks) == 80  # data's own, above the expert's need
+    assert C.demo_max_steps(pnp.data, pnp.tasks) == 120  # falls back to tasks.max_steps
 
 
 @pytest.mark.slow
