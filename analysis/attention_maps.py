@@ -100,7 +100,7 @@ def finetuned_encoder(run_dir: Path):
     from otter_exp.config import load_run_config
     from otter_exp.models.encoders import build_encoder
     from otter_exp.models.policy import OtterPolicy
-    from otter_exp.training.checkpoint import latest_checkpoint, load_policy_state
+    from otter_exp.runtime.checkpoint import latest_checkpoint, load_policy_state
 
     cfg = load_run_config(run_dir)
     if not cfg.ablation.finetune_encoder:

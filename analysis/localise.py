@@ -48,10 +48,10 @@ class RunData:
 def open_run(run_dir: str | Path) -> RunData:
     """The run's config, dataset (with privileged state) and feature cache, or a LocaliseError naming
     the stage to run."""
-    from otter_exp.appfiles import AppFileError, read_json
     from otter_exp.config import load_run_config
     from otter_exp.data.cache import META, CacheError, open_cache
     from otter_exp.data.dataset import STATE_KEY, DatasetError, DemoDataset
+    from otter_exp.runtime.appfiles import AppFileError, read_json
 
     run_dir = Path(run_dir)
     try:

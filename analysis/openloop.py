@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     products = run / "products.json"
     if not products.is_file():
         raise SystemExit(f"{run} has no products.json: not a trained run directory")
-    from otter_exp.appfiles import read_json
+    from otter_exp.runtime.appfiles import read_json
 
     ds = DemoDataset.open(read_json(products, "rerun the run's command to rewrite it")["collect"]["path"])
     policy, _, ckpt = load_policy(run, device="cpu")

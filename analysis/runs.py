@@ -1,6 +1,6 @@
 """Load a folder of runs (a sweep's out_root) into tidy DataFrames.
 
-A run is any directory holding ``run.json`` (written by otter_exp.rundir). Its state comes from
+A run is any directory holding ``run.json`` (written by otter_exp.runtime.rundir). Its state comes from
 ``status.json`` (written by the pipeline) and the presence of a finished evaluation; a run that failed
 or never finished is kept as a row with its reason, so that tables can report it instead of averaging it
 away. A run may hold several evaluations (``otter_exp.evaluation.results``: one folder each); the
@@ -17,8 +17,8 @@ from pathlib import Path
 import pandas as pd
 from omegaconf import OmegaConf
 
-from otter_exp.appfiles import AppFileError
 from otter_exp.evaluation.results import EPISODES, KEY_FILE, find_eval
+from otter_exp.runtime.appfiles import AppFileError
 
 EPISODE_COLUMNS = ("task", "split", "score", "success", "length")
 EVAL_HELP = ("which evaluation of each run: an eval option name (e.g. paper) or an eval/ folder name; "

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from benchmarks.common import load, machine, table
-from otter_exp.integrity import file_digest, stamp
+from otter_exp.runtime.integrity import file_digest, stamp
 
 
 def _best(fn, repeats: int) -> float:

@@ -32,9 +32,9 @@ from benchmarks.bench_train import make_dataset, step_fn
 from otter_exp.data.augment import AugmentParams
 from otter_exp.data.cache import build_cache
 from otter_exp.data.dataset import DemoDataset
-from otter_exp.models.build import build_policy
+from otter_exp.factories import make_policy
 from otter_exp.models.encoders import build_encoder
-from otter_exp.training.batches import BatchSource
+from otter_exp.data.batches import BatchSource
 from otter_exp.training.optim import make_optimizer
 phase, episodes, root = sys.argv[1], int(sys.argv[2]), Path(sys.argv[3])
 torch.set_num_threads(1)
@@ -51,7 +51,7 @@ cache = build_cache(enc, ds, root=root, encoder_name="bench", readout=enc.readou
 out = {"frames": len(ds), "cache_mb": cache.nbytes / 2**20,
        "dataset_mb": sum(f.stat().st_size for f in Path(ds.path).rglob("*") if f.is_file()) / 2**20}
 if phase == "train":
-    policy = build_policy(cfg, encoder=enc)
+    policy = make_policy(cfg, enc)
     opt = make_optimizer(policy, cfg.train)
     with torch.no_grad():
         text = enc.encode_text(sorted(set(ds.instructions)))

@@ -38,7 +38,7 @@ from otter_exp.envs import make_batched_env
 from otter_exp.envs.episode import TabletopTaskEnv
 from otter_exp.evaluation.evaluator import EnvGroups
 from otter_exp.evaluation.rollout import EpisodeSpec
-from otter_exp.models.build import build_policy
+from otter_exp.factories import make_policy
 from otter_exp.models.encoders import build_encoder
 
 HOLD = np.array([0, 0, 0, 1, 0, 0, 0, 1, 0, 0.0], dtype=np.float32)  # no motion, gripper open
@@ -77,7 +77,7 @@ class TimedPolicy:
 def _policy(cfg):
     """The config's policy in eval mode, in bf16 when ``precision=bf16`` (as the evaluator does)."""
     enc = build_encoder(cfg.encoder, cfg.ablation).eval()
-    policy = build_policy(cfg, encoder=enc).eval()
+    policy = make_policy(cfg, enc).eval()
     return policy.set_inference_dtype(cfg.precision) if cfg.precision != "fp32" else policy
 
 

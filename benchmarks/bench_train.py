@@ -24,11 +24,11 @@ import torch
 from benchmarks.common import load, machine, peak_rss_mb, table
 from otter_exp.config import compose
 from otter_exp.data.augment import Augment, AugmentParams
+from otter_exp.data.batches import BatchSource
 from otter_exp.data.cache import build_cache
 from otter_exp.data.dataset import DatasetWriter, DemoDataset, synthetic_episode
-from otter_exp.models.build import build_policy
+from otter_exp.factories import make_policy
 from otter_exp.models.encoders import build_encoder
-from otter_exp.training.batches import BatchSource
 from otter_exp.training.optim import make_optimizer
 
 INSTRUCTIONS = ["put the red cube in the black bowl", "put the blue sphere in the gray plate"]
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = compose([f"encoder={args.encoder}", "encoder.pretrained=none"], check=True)
     cams = sorted(cfg.data.cameras)
     enc = build_encoder(cfg.encoder, cfg.ablation).eval()
-    policy = build_policy(cfg, encoder=enc)
+    policy = make_policy(cfg, enc)
     opt = make_optimizer(policy, cfg.train)
     aug = AugmentParams.from_train_cfg(cfg.train)
     print(f"machine: {machine()}; {load()}")

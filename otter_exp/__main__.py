@@ -33,8 +33,8 @@ def set_torch_threads() -> int:
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
-    from otter_exp.locks import LockHeld
     from otter_exp.pipeline import run
+    from otter_exp.runtime.locks import LockHeld
     from otter_exp.validate import ConfigError
 
     set_torch_threads()

@@ -91,8 +91,8 @@ def needs_encoder(cfg: Any) -> bool:
 
 
 def check_weights(cfg: Any) -> None:
-    from otter_exp.models.encoders import MissingWeightsError
-    from otter_exp.models.encoders import check_weights as check
+    from otter_exp.models.clip_weights import MissingWeightsError
+    from otter_exp.models.clip_weights import check_weights as check
 
     try:
         check(cfg.encoder)

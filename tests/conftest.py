@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import subprocess
@@ -35,6 +36,20 @@ def compose_config(overrides=(), return_hydra_config=False):
 def compose():
     """compose(overrides) -> DictConfig (see ``compose_config``)."""
     return compose_config
+
+
+@pytest.fixture
+def logged(caplog):
+    """logged() -> what otter_exp logged at INFO and above since the last call: the lines Hydra's
+    logging shows on stdout when the app runs as ``python -m otter_exp``."""
+    caplog.set_level(logging.INFO, logger="otter_exp")
+
+    def read() -> str:
+        text = caplog.text
+        caplog.clear()
+        return text
+
+    return read
 
 
 @pytest.fixture(scope="session")

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from otter_exp import diskspace
 from otter_exp.data import collect as C
 from otter_exp.data.cache import build_cache
 from otter_exp.data.dataset import STAGING_PREFIX, DatasetWriter, synthetic_episode
-from otter_exp.diskspace import DiskFullError
+from otter_exp.runtime import diskspace
+from otter_exp.runtime.diskspace import DiskFullError
 from tests.data.test_collect import KW, _cfg, fake_factory
 from tests.training.fakes import FakeEncoder, synthetic_dataset
 
@@ -83,7 +83,8 @@ def test_collection_on_a_full_disk_says_so_and_leaves_nothing(tmp_path, monkeypa
 
 
 def test_failed_status_is_recorded_even_when_the_disk_refuses_a_new_file(tmp_path, monkeypatch):
-    from otter_exp import pipeline, rundir
+    from otter_exp.runtime import rundir
+    from otter_exp.runtime.status import write_failed_status
 
     (tmp_path / "status.json").write_text(json.dumps({"state": "running"}))
     real = Path.write_text
@@ -94,7 +95,7 @@ def test_failed_status_is_recorded_even_when_the_disk_refuses_a_new_file(tmp_pat
         return real(self, *a, **k)
 
     monkeypatch.setattr(rundir.Path, "write_text", full)
-    pipeline._failed_status(tmp_path, True, "cache", DiskFullError("disk full while writing X"))
+    write_failed_status(tmp_path, True, "cache", DiskFullError("disk full while writing X"))
     s = json.loads((tmp_path / "status.json").read_text())
     assert s["state"] == "failed" and "disk full while writing X" in s["error"]
     assert not list(tmp_path.glob(".status.json.tmp*"))

@@ -7,12 +7,12 @@ import os
 
 import pytest
 
-from otter_exp.appfiles import AppFileError, drop_torn_tail, read_json
-from otter_exp.integrity import IntegrityError, check_digests, file_digest, stamp, verify_on_reuse
+from otter_exp.runtime.appfiles import AppFileError, drop_torn_tail, read_json
+from otter_exp.runtime.integrity import IntegrityError, check_digests, file_digest, stamp, verify_on_reuse
 
 
 def test_file_digest_is_the_plain_hash_of_the_bytes(tmp_path, monkeypatch):
-    import otter_exp.integrity as I
+    import otter_exp.runtime.integrity as I
 
     monkeypatch.setattr(I, "CHUNK_BYTES", 7)  # many chunks
     f = tmp_path / "x.bin"

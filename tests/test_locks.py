@@ -13,10 +13,10 @@ import threading
 
 import pytest
 
-from otter_exp import locks
-from otter_exp.locks import FileLock, Holder, LockHeld
+from otter_exp.runtime import locks
+from otter_exp.runtime.locks import FileLock, Holder, LockHeld
 
-HOLD = ("import sys, time; from otter_exp.locks import run_lock; "
+HOLD = ("import sys, time; from otter_exp.runtime.locks import run_lock; "
         "lock = run_lock(sys.argv[1], log=lambda *_: None); print('locked', flush=True); time.sleep(60)")
 
 
@@ -96,7 +96,7 @@ def test_without_flock_the_file_is_the_lock_and_a_dead_pid_is_stale(tmp_path, mo
 
 
 def test_pruning_removes_only_own_or_dead_writers_temp_folders(tmp_path):
-    from otter_exp.training.checkpoint import LATEST, STATE, _prune
+    from otter_exp.runtime.checkpoint import LATEST, STATE, _prune
 
     (tmp_path / "step_0000002").mkdir()
     (tmp_path / "step_0000002" / STATE).write_text(json.dumps({"final": False}))

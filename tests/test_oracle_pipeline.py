@@ -55,7 +55,7 @@ def test_oracle_cannot_train_an_encoder(tmp_path):
         pipeline.run(cfg)
 
 
-def test_tiny_oracle_run_skips_the_cache_and_records_end_reasons(tmp_path, capsys):
+def test_tiny_oracle_run_skips_the_cache_and_records_end_reasons(tmp_path, logged):
     cfg = compose([*ORACLE, f"out_dir={tmp_path / 'run'}", f"data_root={tmp_path / 'data'}",
                    "eval.episodes_per_task=1", "tasks.unseen_suites=[]"])
     pipeline.run(cfg)
@@ -73,4 +73,4 @@ def test_tiny_oracle_run_skips_the_cache_and_records_end_reasons(tmp_path, capsy
     assert split[shares].sum() == pytest.approx(1.0)
     res = json.loads((ev / "results.json").read_text())
     assert res["gflops_per_image"] == 0.0 and sum(res["end_reasons"]["train"].values()) == pytest.approx(1.0)
-    assert "train: " in capsys.readouterr().out
+    assert "train: " in logged()

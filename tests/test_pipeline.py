@@ -14,7 +14,8 @@ from hydra.errors import MissingConfigException
 
 from otter_exp import pipeline
 from otter_exp.evaluation.results import find_eval
-from otter_exp.rundir import RunDirError
+from otter_exp.runconfig import pretrain_data_config
+from otter_exp.runtime.rundir import RunDirError
 from tests.conftest import CONF, TINY
 from tests.conftest import compose_config as compose
 
@@ -26,7 +27,7 @@ def _files(d: Path) -> dict[str, bytes]:
     return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
-def test_end_to_end_tiny_run_writes_every_product(tiny_run, capsys):
+def test_end_to_end_tiny_run_writes_every_product(tiny_run, logged):
     root, cfg, result = tiny_run
     run = root / "run"
     ev = find_eval(run)  # the evaluation's own folder, eval/<eval name>-<key>
@@ -54,9 +55,9 @@ def test_end_to_end_tiny_run_writes_every_product(tiny_run, capsys):
 
     # Rerunning the same command reuses every product: no step trained, no episode rolled out again.
     before = _files(run / "eval")
-    capsys.readouterr()
+    logged()
     assert pipeline.run(cfg) == result
-    out = capsys.readouterr().out
+    out = logged()
     assert "reusing dataset" in out or "collect: dataset" in out
     assert "feature cache: reusing" in out and "eval: reusing" in out and "resumed from" in out
     assert "train:" in out and "samples/s" not in out
@@ -153,7 +154,7 @@ def test_cache_that_does_not_match_is_refused(tiny_run, tmp_path):
 
 
 def test_checkpoint_of_another_architecture_is_refused(tiny_run, tmp_path):
-    from otter_exp.training.checkpoint import CheckpointError
+    from otter_exp.runtime.checkpoint import CheckpointError
 
     root, _, _ = tiny_run
     before = _files(root / "run" / "checkpoints")
@@ -183,10 +184,10 @@ def test_eval_stage_without_a_trained_run_fails_clearly(tmp_path):
         pipeline.run(cfg)
 
 
-def test_summary_stage_prints_the_model_summary(capsys, tmp_path):
+def test_summary_stage_prints_the_model_summary(logged, tmp_path):
     cfg = compose(["stage=summary", f"out_root={tmp_path}"])
     assert pipeline.run(cfg) is None
-    assert "trainable_params=" in capsys.readouterr().out
+    assert "trainable_params=" in logged()
     assert not any(tmp_path.iterdir())
 
 
@@ -218,13 +219,13 @@ def test_ddp_with_two_cpu_processes(tiny_run, tmp_path):
     assert w.keys() == ref.keys() and any(not torch.equal(w[k], ref[k]) for k in w)
 
 
-def test_pretrain_then_finetune(tiny_run, tmp_path, capsys):
+def test_pretrain_then_finetune(tiny_run, tmp_path, logged):
     root, _, _ = tiny_run
     run = tmp_path / "pre"
     cfg = compose([*TINY, f"out_dir={run}", f"data_root={root / 'data'}", "stage=train",
                    "data@pretrain_data=tiny", "train.pretrain_steps=3"])
     pipeline.run(cfg)
-    out = capsys.readouterr().out
+    out = logged()
     assert list(pd.read_csv(run / "pretrain" / "metrics.csv")["step"]) == [2, 3]
     assert list(pd.read_csv(run / "metrics.csv")["step"]) == [2, 4, 6]
     assert f"initialised from {run / 'pretrain' / 'checkpoints' / 'step_0000003'}" in out
@@ -274,11 +275,11 @@ def test_bf16_evaluation_and_loading(tiny_run, tmp_path):
 
 def test_pretrain_episodes_scales_the_mixture_in_proportion(compose):
     cfg = compose(["data@pretrain_data=all", "train.pretrain_episodes=100"])
-    full = pipeline.pretrain_data_config(compose(["data@pretrain_data=all", "train.pretrain_episodes=null"]))
-    data = pipeline.pretrain_data_config(cfg)
+    full = pretrain_data_config(compose(["data@pretrain_data=all", "train.pretrain_episodes=null"]))
+    data = pretrain_data_config(cfg)
     assert [m.suite for m in data.mixture] == [m.suite for m in full.mixture]
     total = sum(m.episodes for m in full.mixture)
     for m, f in zip(data.mixture, full.mixture):
         assert m.episodes == max(1, round(f.episodes * 100 / total))
     with pytest.raises(pipeline.PipelineError, match="fewer than"):
-        pipeline.pretrain_data_config(compose(["data@pretrain_data=all", "train.pretrain_episodes=1"]))
+        pretrain_data_config(compose(["data@pretrain_data=all", "train.pretrain_episodes=1"]))

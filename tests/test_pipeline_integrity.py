@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from otter_exp import pipeline
-from otter_exp.appfiles import AppFileError
-from otter_exp.integrity import IntegrityError, file_digest
+from otter_exp.runtime.appfiles import AppFileError
+from otter_exp.runtime.integrity import IntegrityError, file_digest
 from tests.conftest import TINY
 from tests.conftest import compose_config as compose
 
@@ -32,7 +32,7 @@ def _flip(f: Path, offset: int) -> None:
 
 
 @pytest.mark.parametrize("record", ["products", "state"])
-def test_eval_refuses_final_weights_with_flipped_bytes(tiny_run, tmp_path, record, capsys):
+def test_eval_refuses_final_weights_with_flipped_bytes(tiny_run, tmp_path, record, logged):
     """The hash training recorded in products.json, and the one in the checkpoint's state.json (when
     products.json has none), are compared with the weights eval loads."""
     root = _copy(tiny_run, tmp_path, "run")
@@ -49,24 +49,24 @@ def test_eval_refuses_final_weights_with_flipped_bytes(tiny_run, tmp_path, recor
     assert json.loads((run / "status.json").read_text())["state"] == "failed"
     if record == "products":  # the fix works: training redoes steps 4-6 from the kept step-3 checkpoint
         shutil.rmtree(weights.parent)
-        capsys.readouterr()
+        logged()
         pipeline.run(compose([*TINY, f"out_dir={run}", f"data_root={root / 'data'}", "stage=train"]))
-        assert f"resumed from {run / 'checkpoints' / 'step_0000003'} (step 3/6)" in capsys.readouterr().out
+        assert f"resumed from {run / 'checkpoints' / 'step_0000003'} (step 3/6)" in logged()
         products = json.loads((run / "products.json").read_text())
         assert products["train"]["weights"] == file_digest(weights, n=16) and products["train"]["step"] == 6
 
 
-def test_damaged_dataset_is_refused_on_adoption_and_on_reuse(tiny_run, tmp_path, capsys):
+def test_damaged_dataset_is_refused_on_adoption_and_on_reuse(tiny_run, tmp_path, logged):
     """Finite garbage in a memmap: a new run adopting the dataset verifies it in full; the run that
     adopted it before notices the changed file (its stamp) and verifies again."""
     _copy(tiny_run, tmp_path, "data")
     data = tmp_path / "data"
     args = [*TINY, f"data_root={data}", "stage=collect"]
-    capsys.readouterr()
+    logged()
     pipeline.run(compose([*args, f"out_dir={tmp_path / 'a'}"]))  # adopts the intact copy: reads it all
-    assert re.search(r"collect: dataset .*: verified \d+ files", capsys.readouterr().out)
+    assert re.search(r"collect: dataset .*: verified \d+ files", logged())
     pipeline.run(compose([*args, f"out_dir={tmp_path / 'a'}"]))  # unchanged: the stamps suffice
-    assert "verified" not in capsys.readouterr().out
+    assert "verified" not in logged()
     ds_path = Path(json.loads((tmp_path / "a" / "products.json").read_text())["collect"]["path"])
     action = ds_path / "td" / "action.memmap"
     a = np.fromfile(action, dtype=np.float32)

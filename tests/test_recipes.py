@@ -40,7 +40,7 @@ TOY_CLIP = {
 }
 
 
-def test_recipe_add_an_encoder(tmp_path, capsys):
+def test_recipe_add_an_encoder(tmp_path, logged):
     """An open_clip architecture (registered with open_clip.add_model_config) behind a new encoder
     option: it composes, builds, gives f_v / f_l of the declared width, and sizes a policy."""
     import open_clip
@@ -68,7 +68,7 @@ feature_dim: 32
         f_l, mask = enc.encode_text(["put the red cube in the black bowl", "poke the blue ball"])
     assert f_v.shape == (2, 16, 32) and f_l.shape[0] == 2 and f_l.shape[-1] == 32 and mask.any()
     pipeline.run(cfg)  # stage=summary: the policy built on this encoder's geometry
-    out = capsys.readouterr().out
+    out = logged()
     assert int(re.search(r"trainable_params=(\d+)", out).group(1)) > 0
 
 
@@ -93,7 +93,7 @@ def test_recipe_add_an_ablation(tiny_run, tmp_path):
     """A new ablation option (switches of AblationConfig) and the variant that makes it a table row:
     it trains, its step token is narrower than OTTER's, and analysis labels the run by the row."""
     from analysis.runs import run_label
-    from otter_exp.models.summary import format_summary
+    from otter_exp.summary import format_summary
 
     def params(c):
         return int(re.search(r"trainable_params=(\d+)", format_summary(c)).group(1))

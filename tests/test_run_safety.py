@@ -16,7 +16,8 @@ import pytest
 
 from otter_exp import pipeline
 from otter_exp.evaluation.results import EVAL_DIR, INDEX, find_eval, read_index
-from otter_exp.locks import LockHeld
+from otter_exp.factories import make_env_factory
+from otter_exp.runtime.locks import LockHeld
 from tests.conftest import TINY
 from tests.conftest import compose_config as compose
 from tests.test_locks import HOLD
@@ -35,7 +36,7 @@ def run_copy(tiny_run, tmp_path):
     return run, [*TINY, f"out_dir={run}", f"data_root={root / 'data'}", "stage=eval"]
 
 
-def test_a_second_command_on_a_busy_run_is_refused_and_writes_nothing(run_copy, capsys):
+def test_a_second_command_on_a_busy_run_is_refused_and_writes_nothing(run_copy, logged):
     run, over = run_copy
     holder = subprocess.Popen([sys.executable, "-c", HOLD, str(run)], stdout=subprocess.PIPE, text=True)
     try:
@@ -48,12 +49,12 @@ def test_a_second_command_on_a_busy_run_is_refused_and_writes_nothing(run_copy, 
         holder.kill()
         holder.wait()
     pipeline.run(compose(over))  # the holder is gone: its lock is taken over
-    out = capsys.readouterr().out
+    out = logged()
     assert f"left by pid {holder.pid}" in out and "eval: reusing" in out
 
 
 def test_another_eval_setting_writes_its_own_results_and_sigterm_in_it_is_a_resumable_preemption(
-        run_copy, capsys):
+        run_copy, logged):
     """Other suites are another evaluation of the same trained run (not "a different run"): its own
     folder, nothing of the first overwritten. SIGTERM while it runs: status "preempted", the rerun
     resumes it."""
@@ -64,7 +65,7 @@ def test_another_eval_setting_writes_its_own_results_and_sigterm_in_it_is_a_resu
     first = find_eval(run)
     before, identity = _files(first), (run / "run.json").read_bytes()
     cfg = compose([*over, "tasks.unseen_suites=[]"])  # 10 episodes, 2 per wave
-    real = pipeline._make_env_factory(cfg)
+    real = make_env_factory(cfg)
 
     def make_env(suite, n):
         os.kill(os.getpid(), signal.SIGTERM)  # the job is preempted while its first wave runs
@@ -75,9 +76,9 @@ def test_another_eval_setting_writes_its_own_results_and_sigterm_in_it_is_a_resu
     assert json.loads((run / "status.json").read_text())["state"] == "preempted"
     (entry,) = [e for e in read_index(run)["evaluations"].values() if e["state"] != "done"]
     assert entry["state"] == "preempted" and entry["episodes"] == 2
-    capsys.readouterr()
+    logged()
     pipeline.run(cfg)
-    assert "resuming, 2 of 10 episodes already done" in capsys.readouterr().out
+    assert "resuming, 2 of 10 episodes already done" in logged()
     assert json.loads((run / "status.json").read_text())["state"] == "done"
 
     second = find_eval(run)
@@ -92,12 +93,12 @@ def test_another_eval_setting_writes_its_own_results_and_sigterm_in_it_is_a_resu
     assert runs.runs.loc[0, "tasks.unseen_suites"] == "[]" and set(runs.episodes["split"]) == {"train"}
     assert set(load_runs(run.parent, first.name).episodes["split"]) == {"train", "unseen"}
     # The first setting again: its own folder is reused and becomes the latest.
-    capsys.readouterr()
+    logged()
     pipeline.run(compose(over))
-    assert f"eval: reusing {first}" in capsys.readouterr().out and find_eval(run) == first
+    assert f"eval: reusing {first}" in logged() and find_eval(run) == first
 
 
-def test_an_evaluation_of_the_old_layout_is_read_then_adopted(run_copy, capsys):
+def test_an_evaluation_of_the_old_layout_is_read_then_adopted(run_copy, logged):
     run, over = run_copy
     ev = find_eval(run)
     kept = _files(ev)
@@ -107,9 +108,9 @@ def test_an_evaluation_of_the_old_layout_is_read_then_adopted(run_copy, capsys):
     shutil.rmtree(ev)
     (run / EVAL_DIR / INDEX).unlink()
     assert find_eval(run) == run / EVAL_DIR  # the old layout is still read
-    capsys.readouterr()
+    logged()
     pipeline.run(compose(over))
-    out = capsys.readouterr().out
+    out = logged()
     assert "moved the earlier evaluation" in out and "eval: reusing" in out  # not evaluated again
     assert find_eval(run) == ev and _files(ev) == kept and not (run / "results.json").exists()
 

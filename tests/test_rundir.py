@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from omegaconf import OmegaConf
 
-from otter_exp.rundir import RunDirError, atomic_write_text, prepare_run_dir, resolve_run_dir
+from otter_exp.runtime.rundir import RunDirError, atomic_write_text, prepare_run_dir, resolve_run_dir
 
 
 def test_name_is_stable_and_ignores_stage(compose, tmp_path):
@@ -69,7 +69,7 @@ def test_a_run_named_under_the_old_identity_is_found_and_reopened(compose, tmp_p
     """Runs made while the evaluation's tasks keys were hashed into the name keep being found."""
     import json
 
-    from otter_exp.rundir import VOLATILE_KEYS, run_name, stable_hash
+    from otter_exp.runtime.rundir import VOLATILE_KEYS, run_name, stable_hash
 
     cfg = compose([f"out_root={tmp_path}"])
     old = {k: v for k, v in OmegaConf.to_container(cfg, resolve=True).items()

@@ -37,12 +37,12 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
-from otter_exp.appfiles import AppFileError, read_json
 from otter_exp.data.augment import Augment, AugmentParams
-from otter_exp.diskspace import DiskFullError, disk_full, ensure_free, is_disk_full, preallocate
-from otter_exp.integrity import IntegrityError, check_digests, file_digest, stable_hash
-from otter_exp.locks import product_lock
-from otter_exp.rundir import atomic_write_text
+from otter_exp.runtime.appfiles import AppFileError, read_json
+from otter_exp.runtime.diskspace import DiskFullError, disk_full, ensure_free, is_disk_full, preallocate
+from otter_exp.runtime.integrity import IntegrityError, check_digests, file_digest, stable_hash
+from otter_exp.runtime.locks import product_lock
+from otter_exp.runtime.rundir import atomic_write_text
 
 FORMAT_VERSION = 1
 META = "meta.json"
@@ -252,7 +252,8 @@ def _build(encoder, dataset, path: Path, fields: dict[str, Any], *, views: int,
     was_training = getattr(encoder, "training", False)
     if hasattr(encoder, "eval"):
         encoder.eval()
-    bar = tqdm(total=n, initial=done, desc="cache", unit="frame", disable=not progress, mininterval=5)
+    bar = tqdm(total=n, initial=done, desc="cache", unit="frame", disable=None if progress else True,
+               mininterval=5)  # None: a bar only on a terminal
     try:
         for start in range(done, n, CHUNK_FRAMES):
             stop = min(start + CHUNK_FRAMES, n)

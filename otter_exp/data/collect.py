@@ -37,12 +37,12 @@ from otter_exp.data.dataset import (
     DemoDataset,
 )
 from otter_exp.data.mixtures import SuiteCount, as_records, check_mixture, mixture_tasks
-from otter_exp.diskspace import disk_full, is_disk_full
 from otter_exp.envs import catalog
 from otter_exp.envs.catalog import DEFAULT_SPLIT
 from otter_exp.envs.tasks import get_suite
-from otter_exp.integrity import sources_hash, stable_hash
-from otter_exp.locks import product_lock
+from otter_exp.runtime.diskspace import disk_full, is_disk_full
+from otter_exp.runtime.integrity import sources_hash, stable_hash
+from otter_exp.runtime.locks import product_lock
 
 log = logging.getLogger(__name__)
 

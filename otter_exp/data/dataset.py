@@ -44,7 +44,7 @@ import torch
 from tensordict import MemoryMappedTensor, TensorDict
 
 from otter_exp import geometry
-from otter_exp.integrity import IntegrityError, check_digests, hasher
+from otter_exp.runtime.integrity import IntegrityError, check_digests, hasher
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"

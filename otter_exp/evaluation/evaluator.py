@@ -12,6 +12,7 @@ written atomically once every episode is in, all in the evaluation's own folder
 from __future__ import annotations
 
 import json
+import logging
 import re
 import zlib
 from collections.abc import Callable
@@ -21,20 +22,22 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
+from tqdm.auto import tqdm
 
-from otter_exp.appfiles import AppFileError, drop_torn_tail, read_csv, read_json
 from otter_exp.evaluation.metrics import EPISODE_COLUMNS, summarize
 from otter_exp.evaluation.rollout import EpisodeSpec, run_wave
 from otter_exp.evaluation.video import side_by_side, write_video
-from otter_exp.rundir import atomic_write_text
-from otter_exp.training.csvlog import progress
-from otter_exp.training.trainer import Preempted, SigtermFlag
+from otter_exp.runtime.appfiles import AppFileError, drop_torn_tail, read_csv, read_json
+from otter_exp.runtime.preempt import Preempted, SigtermFlag
+from otter_exp.runtime.rundir import atomic_write_text
 
 EPISODES = "episodes.csv"
 SUMMARY = "summary.csv"
 PARTIAL = "episodes.partial.csv"
 KEY_FILE = "eval_key.json"
 _EVAL_TAG = zlib.crc32(b"otter-exp-eval")
+
+log = logging.getLogger(__name__)
 
 
 def eval_seed(seed: int, suite: str, task_index: int, episode: int) -> int:
@@ -125,20 +128,21 @@ def _spec_key(r) -> tuple:
 _RESTART = "delete {} and rerun: the evaluation starts over"
 
 
-def _same_key(key_file: Path, eval_key: dict, log) -> bool:
+def _same_key(key_file: Path, eval_key: dict) -> bool:
     """Whether the partial file belongs to this evaluation; an unreadable key file means start over."""
     try:
         return read_json(key_file, "starting the evaluation over") == eval_key
     except AppFileError as e:
-        log(f"eval: {e}")
+        log.warning("eval: %s", e)
         return False
 
 
-def _done_episodes(partial: Path, log) -> set[tuple]:
+def _done_episodes(partial: Path) -> set[tuple]:
     """The episodes the partial file holds, after dropping a torn last line (a kill mid-append)."""
     dropped = drop_torn_tail(partial)
     if dropped:
-        log(f"eval: dropped the torn last line of {partial} ({dropped} bytes); its episode runs again")
+        log.warning("eval: dropped the torn last line of %s (%d bytes); its episode runs again", partial,
+                    dropped)
     if partial.stat().st_size == 0:
         return set()
     prev = read_csv(partial, _RESTART.format(partial), keep_default_na=False)
@@ -163,7 +167,6 @@ def evaluate(
     video_format: str = "gif",
     fps: float = 10.0,
     show_progress: bool = True,
-    log=print,
     groups: int = 1,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run ``plan``; ``make_env(suite, n)`` builds a batched env of n sub-envs -> (episodes, summary),
@@ -177,7 +180,7 @@ def evaluate(
     with SigtermFlag() as sigterm:
         return _evaluate(policy, plan, make_env=make_env, out=Path(out_dir), eval_key=eval_key,
                          num_envs=num_envs, cameras=cameras, max_steps=max_steps, device=device,
-                         video_format=video_format, fps=fps, show_progress=show_progress, log=log,
+                         video_format=video_format, fps=fps, show_progress=show_progress,
                          groups=groups, sigterm=sigterm)
 
 
@@ -191,22 +194,22 @@ class EvalPreempted(Preempted):
 
 
 def _evaluate(policy, plan, *, make_env, out: Path, eval_key, num_envs, cameras, max_steps, device,
-              video_format, fps, show_progress, log, groups, sigterm) -> tuple[pd.DataFrame, pd.DataFrame]:
+              video_format, fps, show_progress, groups, sigterm) -> tuple[pd.DataFrame, pd.DataFrame]:
     out.mkdir(parents=True, exist_ok=True)
     partial = out / PARTIAL
     key_file = out / KEY_FILE
     done: set[tuple] = set()
-    if partial.exists() and key_file.exists() and _same_key(key_file, eval_key, log):
-        done = _done_episodes(partial, log)
-        log(f"eval: resuming, {len(done)} of {len(plan)} episodes already done")
+    if partial.exists() and key_file.exists() and _same_key(key_file, eval_key):
+        done = _done_episodes(partial)
+        log.info("eval: resuming, %d of %d episodes already done", len(done), len(plan))
     else:
         partial.unlink(missing_ok=True)
         atomic_write_text(key_file, json.dumps(eval_key, sort_keys=True))
     todo = [s for s in plan if _spec_key(s.__dict__) not in done]
 
     policy.eval()
-    bar = progress(total=len(plan), initial=len(plan) - len(todo), desc="eval", unit="ep",
-                   enabled=show_progress)
+    bar = tqdm(total=len(plan), initial=len(plan) - len(todo), desc="eval", unit="ep", dynamic_ncols=True,
+               disable=None if show_progress else True)  # None: a bar only on a terminal
     finished = len(plan) - len(todo)
     by_suite: dict[str, list[EpisodeSpec]] = {}
     for s in todo:
@@ -234,8 +237,8 @@ def _evaluate(policy, plan, *, make_env, out: Path, eval_key, num_envs, cameras,
                 bar.update(real)
                 finished += real
                 if bar.disable:
-                    log(f"eval: {suite} {min(i + n, len(specs))}/{len(specs)} episodes, "
-                        f"success so far {df['success'].mean():.2f} in this wave")
+                    log.info("eval: %s %d/%d episodes, success so far %.2f in this wave", suite,
+                             min(i + n, len(specs)), len(specs), df["success"].mean())
                 if sigterm.set:
                     raise EvalPreempted(finished, len(plan), partial)
         finally:

@@ -19,13 +19,14 @@ evaluated.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from pathlib import Path
 
-from otter_exp.appfiles import read_json
-from otter_exp.integrity import stable_hash
-from otter_exp.rundir import atomic_write_text
+from otter_exp.runtime.appfiles import read_json
+from otter_exp.runtime.integrity import stable_hash
+from otter_exp.runtime.rundir import atomic_write_text
 
 EVAL_DIR = "eval"
 INDEX = "index.json"
@@ -34,6 +35,8 @@ RESULTS = "results.json"
 SUMMARY = "summary.csv"
 EPISODES = "episodes.csv"
 _LEGACY = (EPISODES, SUMMARY, KEY_FILE, "episodes.partial.csv", "videos")
+
+log = logging.getLogger(__name__)
 
 
 def folder_name(key: dict) -> str:
@@ -104,7 +107,7 @@ def _legacy_eval_name(run_dir: Path) -> str | None:
     return str(OmegaConf.load(f).get("eval", {}).get("name")) if f.is_file() else None
 
 
-def adopt_legacy(run_dir: str | Path, log=print) -> None:
+def adopt_legacy(run_dir: str | Path) -> None:
     """Move an evaluation of the old layout (``eval/eval_key.json`` next to its files) into its keyed
     folder and the index, so that it is reused and never overwritten by another evaluation."""
     run_dir = Path(run_dir)
@@ -124,4 +127,4 @@ def adopt_legacy(run_dir: str | Path, log=print) -> None:
     if (run_dir / RESULTS).is_file() and (dest / SUMMARY).is_file():
         os.replace(run_dir / RESULTS, dest / RESULTS)
     record(run_dir, key, "done" if (dest / SUMMARY).is_file() else "partial")
-    log(f"eval: moved the earlier evaluation into {dest}")
+    log.info("eval: moved the earlier evaluation into %s", dest)

@@ -21,7 +21,7 @@ from typing import Any
 import torch
 
 from otter_exp.config import cfg_get
-from otter_exp.integrity import file_digest
+from otter_exp.runtime.integrity import file_digest
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 MODEL_CONFIG_DIR = ASSETS / "model_configs"

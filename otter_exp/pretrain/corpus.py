@@ -496,7 +496,7 @@ def generate(
 def world_hash() -> str:
     """Hash of the world's scene sources: renders made under another hash look different."""
     from otter_exp.envs import scene, scene_model
-    from otter_exp.integrity import sources_hash
+    from otter_exp.runtime.integrity import sources_hash
 
     return sources_hash([mod.__file__ for mod in (scene, scene_model, catalog)], 16, names=False)
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import torch
 from safetensors.torch import save_file
 
-from otter_exp.integrity import file_digest
 from otter_exp.models.embedded import ASSETS, MANIFEST, WEIGHTS_DIR
+from otter_exp.runtime.integrity import file_digest
 
 
 def save_fp16(model: torch.nn.Module, path: str | Path) -> Path:

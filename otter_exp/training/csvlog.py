@@ -1,4 +1,4 @@
-"""Training metrics to CSV with pandas, and progress bars that stay quiet in cluster logs.
+"""Training metrics to CSV with pandas.
 
 Each row is appended and flushed to disk as it is written, so a crash loses at most the row being
 written (its torn line is dropped on resume). On resume, rows logged after the checkpoint being resumed
@@ -9,24 +9,12 @@ run's.
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import pandas as pd
-from tqdm.auto import tqdm
 
-from otter_exp.appfiles import drop_torn_tail, read_csv
-from otter_exp.rundir import atomic_write_text
-
-
-def interactive() -> bool:
-    """Progress bars only when a person is watching (stderr is a terminal)."""
-    return sys.stderr.isatty()
-
-
-def progress(iterable=None, *, enabled: bool = True, **kw):
-    """tqdm that is silent in non-TTY logs and on non-main ranks (``enabled=False``)."""
-    return tqdm(iterable, disable=not (enabled and interactive()), dynamic_ncols=True, **kw)
+from otter_exp.runtime.appfiles import drop_torn_tail, read_csv
+from otter_exp.runtime.rundir import atomic_write_text
 
 
 class MetricsCSV:

@@ -9,9 +9,8 @@ the end of the current step, then ``Preempted`` is raised.
 
 from __future__ import annotations
 
+import logging
 import math
-import signal
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,29 +18,24 @@ from pathlib import Path
 
 import torch
 from torch.nn.parallel import DistributedDataParallel as DDP
+from tqdm.auto import tqdm
 
-from otter_exp.training.batches import BatchSource
-from otter_exp.training.checkpoint import (
+from otter_exp.data.batches import BatchSource
+from otter_exp.runtime.checkpoint import (
+    CKPT_DIR,
     b64decode_tensor,
-    b64encode_tensor,
     load_latest,
     save_checkpoint,
 )
-from otter_exp.training.csvlog import MetricsCSV, progress
-from otter_exp.training.device import autocast
-from otter_exp.training.distributed import DistInfo, all_reduce_mean, any_rank
+from otter_exp.runtime.device import autocast
+from otter_exp.runtime.distributed import DistInfo, all_reduce_mean, any_rank
+from otter_exp.runtime.preempt import Preempted, SigtermFlag
+from otter_exp.training.csvlog import MetricsCSV
 from otter_exp.training.optim import make_optimizer, make_scheduler
 
 METRICS = "metrics.csv"
-CKPT_DIR = "checkpoints"
 
-
-class Preempted(RuntimeError):
-    """Training stopped on SIGTERM after saving a checkpoint; rerun the same command to resume."""
-
-    def __init__(self, step: int, path: Path):
-        self.step, self.path = step, path
-        super().__init__(f"preempted (SIGTERM) at step {step}; checkpoint {path}; rerun to resume")
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -50,25 +44,6 @@ class TrainResult:
     metrics: dict = field(default_factory=dict)  # the last logged row
     checkpoint: Path | None = None
     resumed_from: int = 0
-
-
-class SigtermFlag:
-    """Set on SIGTERM while installed; restores the previous handler on exit."""
-
-    def __init__(self):
-        self.set, self._old = False, None
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGTERM, self._handle)
-        return self
-
-    def _handle(self, signum, frame):
-        self.set = True
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGTERM, self._old)
 
 
 def seed_everything(seed: int) -> None:
@@ -92,7 +67,6 @@ def train(
     device: torch.device | str = "cpu",
     precision: str = "fp32",
     on_step: Callable[[int], None] | None = None,
-    log=print,
 ) -> TrainResult:
     """Train ``policy`` for ``train_cfg.steps`` updates, resuming from ``run_dir/checkpoints``.
 
@@ -122,15 +96,16 @@ def train(
     generators_all = {f"data_rank{r}": torch.Generator() for r in range(dist.world_size)}
     # The newest intact checkpoint: a damaged latest one is reported and the previous kept one used.
     latest, state = load_latest(ckpt_root, policy=policy, optimizer=opt, scheduler=sched,
-                                generators=generators_all, log=log if dist.is_main else lambda *_: None)
+                                generators=generators_all, rank=dist.rank)
     if latest is not None:
         if state["extra"].get("world_size", 1) != dist.world_size:
             raise RuntimeError(f"{latest} was written with world size {state['extra'].get('world_size')}, "
                                f"this job has {dist.world_size}; resume with the same number of processes")
         data_gen.set_state(generators_all[f"data_rank{dist.rank}"].get_state())
-        torch.set_rng_state(b64decode_tensor(state["extra"]["torch_rng"][dist.rank]))
+        if "torch_rng" in state["extra"]:  # checkpoints saved before the RNG states were kept once
+            torch.set_rng_state(b64decode_tensor(state["extra"]["torch_rng"][dist.rank]))
         start, sums = int(state["step"]), dict(state["extra"].get("sums", {}))
-        log(f"train: resumed from {latest} (step {start}/{total})")
+        log.info("train: resumed from %s (step %d/%d)", latest, start, total)
         if start >= total:
             return TrainResult(step=start, metrics=state["extra"].get("last_row", {}), checkpoint=latest,
                                resumed_from=start)
@@ -149,12 +124,12 @@ def train(
         if not dist.is_main:
             return None
         all_gens = {f"data_rank{r}": _gen_from(s) for r, s in enumerate(gens)}
-        extra = {"world_size": dist.world_size, "sums": sums, "last_row": last_row,
-                 "torch_rng": [b64encode_tensor(s) for s in trngs]}
+        extra = {"world_size": dist.world_size, "sums": sums, "last_row": last_row}
         return save_checkpoint(ckpt_root, step=step, policy=policy, optimizer=opt, scheduler=sched,
-                               generators=all_gens, extra=extra, final=final)
+                               generators=all_gens, torch_states=trngs, extra=extra, final=final)
 
-    bar = progress(total=total, initial=start, desc="train", unit="step", enabled=dist.is_main)
+    bar = tqdm(total=total, initial=start, desc="train", unit="step", dynamic_ncols=True,
+               disable=None if dist.is_main else True)  # None: a bar only on a terminal
     with SigtermFlag() as sigterm:
         for step in range(start, total):
             batch = source.next(data_gen).to(device)
@@ -182,8 +157,8 @@ def train(
                     csv.write(last_row)
                     bar.set_postfix(loss=f"{last_row['loss']:.4f}")
                     if bar.disable:  # no bar in cluster logs: one plain line per logged row
-                        log(f"train: step {done}/{total} loss {last_row['loss']:.4f} "
-                            f"lr {last_row['lr']:.2e} {last_row['samples_per_s']:.0f} samples/s")
+                        log.info("train: step %d/%d loss %.4f lr %.2e %.0f samples/s", done, total,
+                                 last_row["loss"], last_row["lr"], last_row["samples_per_s"])
             stop = any_rank(sigterm.set, dist, device)
             if done % train_cfg.ckpt_every == 0 or done == total or stop:
                 ckpt_path = _save(done, final=done == total)

@@ -10,7 +10,7 @@ import pytest
 
 from analysis import scaling, tables
 from analysis.runs import load_runs
-from otter_exp.rundir import prepare_run_dir
+from otter_exp.runtime.rundir import prepare_run_dir
 
 
 def fake_run(compose, root, overrides, success, state="done", gflops=None):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from otter_exp.data.batches import BatchSource
 from otter_exp.data.dataset import DatasetWriter, DemoDataset, synthetic_episode
-from otter_exp.training.batches import BatchSource
 
 CAMS = ["primary", "wrist"]
 SIZE, S = 8, 5

@@ -1,4 +1,5 @@
 import itertools
+import logging
 
 import pandas as pd
 import pytest
@@ -26,7 +27,7 @@ def _run(tmp_path, plan, make_env=None, key=None, num_envs=3, groups=1, policy=N
 
     eps, summ = evaluate(pol, plan, make_env=make, out_dir=tmp_path / "eval", eval_key=key or {"k": 1},
                          num_envs=num_envs, cameras=["primary", "wrist"], max_steps=8,
-                         device=torch.device("cpu"), show_progress=False, log=lambda *_: None, groups=groups)
+                         device=torch.device("cpu"), show_progress=False, groups=groups)
     return eps, summ, built
 
 
@@ -157,7 +158,7 @@ def test_crashed_evaluation_resumes_with_the_missing_episodes(tmp_path):
 
 
 @pytest.mark.parametrize("damage", ["torn_line", "torn_header", "broken_key"])
-def test_torn_partial_file_is_cut_back_and_the_evaluation_resumes(tmp_path, damage):
+def test_torn_partial_file_is_cut_back_and_the_evaluation_resumes(tmp_path, damage, caplog):
     """A kill while a wave was appended leaves a torn last line: it is dropped (its episode runs again)
     and the result equals an uninterrupted evaluation's; an unreadable key file starts over."""
     plan = plan_episodes({"train": [("suiteA", 4)]}, episodes_per_task=2, seed=1, videos_per_task=0)
@@ -169,15 +170,15 @@ def test_torn_partial_file_is_cut_back_and_the_evaluation_resumes(tmp_path, dama
     lines = text.splitlines(keepends=True)
     torn = lines[0][:7] if damage == "torn_header" else "".join(lines[:3]) + lines[3][: len(lines[3]) // 2]
     (out / "episodes.partial.csv").write_text(torn)
-    logs = []
     torch.manual_seed(0)  # the policy _run made
-    eps, _ = evaluate(FakePolicy(FakeEncoder(), ["primary", "wrist"], exec_horizon=2), plan,
-                      make_env=lambda suite, n: make_fake_batched(n), out_dir=out,
-                      eval_key={"k": 1}, num_envs=3, cameras=["primary", "wrist"], max_steps=8,
-                      device=torch.device("cpu"), show_progress=False, log=logs.append)
+    with caplog.at_level(logging.INFO):
+        eps, _ = evaluate(FakePolicy(FakeEncoder(), ["primary", "wrist"], exec_horizon=2), plan,
+                          make_env=lambda suite, n: make_fake_batched(n), out_dir=out,
+                          eval_key={"k": 1}, num_envs=3, cameras=["primary", "wrist"], max_steps=8,
+                          device=torch.device("cpu"), show_progress=False)
     pd.testing.assert_frame_equal(eps.reset_index(drop=True).drop(columns="wall_s"),
                                   ref.reset_index(drop=True).drop(columns="wall_s"))
-    log = "\n".join(logs)
+    log = caplog.text
     if damage == "torn_line":
         assert "dropped the torn last line" in log and "2 of 8 episodes already done" in log
     elif damage == "broken_key":
@@ -202,7 +203,7 @@ def test_sigterm_ends_the_evaluation_after_its_wave_and_a_rerun_resumes(tmp_path
     import signal
 
     from otter_exp.evaluation.evaluator import EvalPreempted
-    from otter_exp.training.trainer import Preempted
+    from otter_exp.runtime.preempt import Preempted
 
     plan = plan_episodes({"train": [("suiteA", 3)]}, episodes_per_task=2, seed=1, videos_per_task=0)
     waves = {"n": 0}

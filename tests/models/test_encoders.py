@@ -10,13 +10,8 @@ from open_clip.model import convert_weights_to_lp
 from open_clip.transformer import QuickGELU
 
 from otter_exp.config import AblationConfig, EncoderConfig
-from otter_exp.models.encoders import (
-    Encoder,
-    build_encoder,
-    checkpoint_format,
-    load_open_clip,
-    read_state_dict,
-)
+from otter_exp.models.clip_weights import checkpoint_format, load_open_clip, read_state_dict
+from otter_exp.models.encoders import Encoder, build_encoder
 from tests.models.helpers import tiny_encoder, tokenize
 
 

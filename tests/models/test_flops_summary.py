@@ -7,7 +7,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from otter_exp.config import EncoderConfig
 from otter_exp.models.flops import image_gflops, measured_flops, vision_tower_flops
-from otter_exp.models.summary import format_summary
+from otter_exp.summary import format_summary
 
 
 @pytest.mark.parametrize("model, published", [("ViT-B-32", 8.82), ("ViT-B-16", 35.1), ("ViT-L-14", 162.0)])

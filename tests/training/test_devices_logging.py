@@ -2,8 +2,8 @@ import pandas as pd
 import pytest
 import torch
 
-from otter_exp.training.csvlog import MetricsCSV, progress
-from otter_exp.training.device import autocast, resolve_device
+from otter_exp.runtime.device import autocast, resolve_device
+from otter_exp.training.csvlog import MetricsCSV
 
 
 def test_device_auto_and_explicit():
@@ -23,12 +23,6 @@ def test_bf16_autocast_on_cpu():
         assert lin(torch.randn(2, 4)).dtype == torch.float32
     with pytest.raises(ValueError, match="precision"):
         autocast(torch.device("cpu"), "fp8")
-
-
-def test_progress_is_quiet_without_a_terminal():
-    bar = progress(total=3, desc="x")  # pytest captures stderr: not a TTY
-    assert bar.disable
-    bar.close()
 
 
 def test_metrics_csv_appends_flushed_rows_and_truncates_on_resume(tmp_path):

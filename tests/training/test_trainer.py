@@ -1,3 +1,4 @@
+import logging
 import os
 import signal
 from types import SimpleNamespace
@@ -7,10 +8,11 @@ import pytest
 import torch
 
 from otter_exp.data.augment import Augment, AugmentParams
+from otter_exp.data.batches import BatchSource
 from otter_exp.data.cache import build_cache
-from otter_exp.training.batches import BatchSource
-from otter_exp.training.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
-from otter_exp.training.trainer import Preempted, train
+from otter_exp.runtime.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from otter_exp.runtime.preempt import Preempted
+from otter_exp.training.trainer import train
 from tests.training.fakes import FakeEncoder, FakePolicy, synthetic_dataset
 
 
@@ -50,7 +52,7 @@ def _weights(policy):
 @pytest.mark.parametrize("cached", [True, False])
 def test_resume_after_kill_matches_uninterrupted_run(ds, tmp_path, cached):
     pol, src = _setup(ds, tmp_path, cached)
-    res = train(pol, src, _cfg(), tmp_path / "a", seed=0, log=lambda *_: None)
+    res = train(pol, src, _cfg(), tmp_path / "a", seed=0)
     ref_w, ref_csv = _weights(pol), pd.read_csv(tmp_path / "a" / "metrics.csv")
     assert res.step == 6 and list(ref_csv["step"]) == [2, 4, 6]
 
@@ -60,10 +62,10 @@ def test_resume_after_kill_matches_uninterrupted_run(ds, tmp_path, cached):
 
     pol, src = _setup(ds, tmp_path, cached)
     with pytest.raises(KeyboardInterrupt):
-        train(pol, src, _cfg(), tmp_path / "b", seed=0, on_step=kill, log=lambda *_: None)
+        train(pol, src, _cfg(), tmp_path / "b", seed=0, on_step=kill)
     assert latest_checkpoint(tmp_path / "b" / "checkpoints").name == "step_0000003"
     pol, src = _setup(ds, tmp_path, cached)
-    res = train(pol, src, _cfg(), tmp_path / "b", seed=0, log=lambda *_: None)
+    res = train(pol, src, _cfg(), tmp_path / "b", seed=0)
     assert res.resumed_from == 3
     got = pd.read_csv(tmp_path / "b" / "metrics.csv")
     assert list(got["step"]) == [2, 4, 6]
@@ -72,14 +74,13 @@ def test_resume_after_kill_matches_uninterrupted_run(ds, tmp_path, cached):
         assert torch.equal(v, ref_w[k]), k
     # Another seed gives another run: the comparison above can fail.
     pol, src = _setup(ds, tmp_path, cached)
-    train(pol, src, _cfg(), tmp_path / "c", seed=1, log=lambda *_: None)
+    train(pol, src, _cfg(), tmp_path / "c", seed=1)
     assert not all(torch.equal(v, ref_w[k]) for k, v in _weights(pol).items())
 
 
 def test_metrics_csv_schema_and_learning(ds, tmp_path):
     pol, src = _setup(ds, tmp_path)
-    train(pol, src, _cfg(steps=60, log_every=10, ckpt_every=30, warmup_steps=5), tmp_path / "r", seed=0,
-          log=lambda *_: None)
+    train(pol, src, _cfg(steps=60, log_every=10, ckpt_every=30, warmup_steps=5), tmp_path / "r", seed=0)
     df = pd.read_csv(tmp_path / "r" / "metrics.csv")
     assert {"step", "lr", "loss", "grad_norm", "mse", "samples_per_s"} <= set(df.columns)
     assert df["loss"].iloc[-1] < df["loss"].iloc[0]
@@ -96,18 +97,18 @@ def test_sigterm_saves_before_exiting(ds, tmp_path):
             os.kill(os.getpid(), signal.SIGTERM)
 
     with pytest.raises(Preempted, match="step 3"):
-        train(pol, src, _cfg(), tmp_path / "p", seed=0, on_step=term, log=lambda *_: None)
+        train(pol, src, _cfg(), tmp_path / "p", seed=0, on_step=term)
     assert latest_checkpoint(tmp_path / "p" / "checkpoints").name == "step_0000003"
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler restored
 
 
 def test_checkpoint_of_another_architecture_is_refused(ds, tmp_path):
     pol, src = _setup(ds, tmp_path)
-    train(pol, src, _cfg(steps=3), tmp_path / "r", seed=0, log=lambda *_: None)
+    train(pol, src, _cfg(steps=3), tmp_path / "r", seed=0)
     other, src2 = _setup(ds, tmp_path, hidden=32)
     before = (tmp_path / "r" / "checkpoints" / "step_0000003" / "weights.safetensors").read_bytes()
     with pytest.raises(CheckpointError, match="another architecture"):
-        train(other, src2, _cfg(steps=6), tmp_path / "r", seed=0, log=lambda *_: None)
+        train(other, src2, _cfg(steps=6), tmp_path / "r", seed=0)
     with pytest.raises(CheckpointError, match="another architecture"):
         load_checkpoint(tmp_path / "r" / "checkpoints" / "step_0000003", policy=other)
     assert (tmp_path / "r" / "checkpoints" / "step_0000003" / "weights.safetensors").read_bytes() == before
@@ -115,8 +116,8 @@ def test_checkpoint_of_another_architecture_is_refused(ds, tmp_path):
 
 def test_crash_during_save_keeps_the_previous_checkpoint(ds, tmp_path, monkeypatch):
     pol, src = _setup(ds, tmp_path)
-    train(pol, src, _cfg(steps=3), tmp_path / "r", seed=0, log=lambda *_: None)
-    import otter_exp.training.checkpoint as ck
+    train(pol, src, _cfg(steps=3), tmp_path / "r", seed=0)
+    import otter_exp.runtime.checkpoint as ck
 
     real = ck.torch.save
 
@@ -127,7 +128,7 @@ def test_crash_during_save_keeps_the_previous_checkpoint(ds, tmp_path, monkeypat
     monkeypatch.setattr(ck.torch, "save", boom)
     pol, src = _setup(ds, tmp_path)
     with pytest.raises(OSError, match="disk full"):
-        train(pol, src, _cfg(steps=6), tmp_path / "r", seed=0, log=lambda *_: None)
+        train(pol, src, _cfg(steps=6), tmp_path / "r", seed=0)
     monkeypatch.setattr(ck.torch, "save", real)
     latest = latest_checkpoint(tmp_path / "r" / "checkpoints")
     assert latest.name == "step_0000003"
@@ -151,20 +152,19 @@ def test_weight_decay_groups_and_schedule():
 
 def test_bf16_training_runs(ds, tmp_path):
     pol, src = _setup(ds, tmp_path)
-    res = train(pol, src, _cfg(steps=2, log_every=1), tmp_path / "r", seed=0, precision="bf16",
-                log=lambda *_: None)
+    res = train(pol, src, _cfg(steps=2, log_every=1), tmp_path / "r", seed=0, precision="bf16")
     assert res.step == 2 and pd.read_csv(tmp_path / "r" / "metrics.csv")["loss"].notna().all()
 
 
 @pytest.mark.parametrize("damage", ["weights", "optim", "weights_unrecorded", "optim_unrecorded"])
-def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(ds, tmp_path, damage):
+def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(ds, tmp_path, damage, caplog):
     """A truncated file of the latest checkpoint is reported by path and training resumes from the
     previous kept checkpoint, ending where an uninterrupted run ends (also for a checkpoint saved
     before digests were recorded: the file's parse error is what finds it)."""
     import json
 
     pol, src = _setup(ds, tmp_path)
-    train(pol, src, _cfg(), tmp_path / "ref", seed=0, log=lambda *_: None)
+    train(pol, src, _cfg(), tmp_path / "ref", seed=0)
     ref_w = _weights(pol)
 
     def kill(step):
@@ -173,7 +173,7 @@ def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(ds, tmp_path, 
 
     pol, src = _setup(ds, tmp_path)
     with pytest.raises(KeyboardInterrupt):  # a checkpoint every step, the newest two kept: 4 and 5
-        train(pol, src, _cfg(ckpt_every=1), tmp_path / "r", seed=0, on_step=kill, log=lambda *_: None)
+        train(pol, src, _cfg(ckpt_every=1), tmp_path / "r", seed=0, on_step=kill)
     ckpts = tmp_path / "r" / "checkpoints"
     latest = latest_checkpoint(ckpts)
     assert latest.name == "step_0000005" and (ckpts / "step_0000004").is_dir()
@@ -183,10 +183,10 @@ def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(ds, tmp_path, 
         state = json.loads((latest / "state.json").read_text())
         del state["files"]
         (latest / "state.json").write_text(json.dumps(state))
-    lines = []
     pol, src = _setup(ds, tmp_path)
-    res = train(pol, src, _cfg(ckpt_every=1), tmp_path / "r", seed=0, log=lines.append)
-    out = "\n".join(lines)
+    with caplog.at_level(logging.INFO):
+        res = train(pol, src, _cfg(ckpt_every=1), tmp_path / "r", seed=0)
+    out = caplog.text
     assert str(f) in out and "damaged" in out
     assert f"fell back to {ckpts / 'step_0000004'}" in out and res.resumed_from == 4 and res.step == 6
     got = pd.read_csv(tmp_path / "r" / "metrics.csv")
@@ -197,11 +197,11 @@ def test_damaged_latest_checkpoint_falls_back_to_the_previous_one(ds, tmp_path, 
 
 def test_every_checkpoint_damaged_is_an_error_naming_them(ds, tmp_path):
     pol, src = _setup(ds, tmp_path)
-    train(pol, src, _cfg(steps=3, ckpt_every=3), tmp_path / "r", seed=0, log=lambda *_: None)
+    train(pol, src, _cfg(steps=3, ckpt_every=3), tmp_path / "r", seed=0)
     f = tmp_path / "r" / "checkpoints" / "step_0000003" / "weights.safetensors"
     b = bytearray(f.read_bytes())
     b[-3] ^= 0xFF  # a flipped bit in the data: found by the digest, not by parsing
     f.write_bytes(bytes(b))
     pol, src = _setup(ds, tmp_path)
     with pytest.raises(CheckpointError, match=r"every checkpoint.*weights\.safetensors.*remove"):
-        train(pol, src, _cfg(steps=6), tmp_path / "r", seed=0, log=lambda *_: None)
+        train(pol, src, _cfg(steps=6), tmp_path / "r", seed=0)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import json
+import logging
 import os
 import socket
 import sys
@@ -25,6 +26,8 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+logger = logging.getLogger(__name__)
 
 RUN_LOCK = ".lock"  # in the run directory
 _NO_FLOCK = (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL)
@@ -93,8 +96,9 @@ class FileLock:
     the lock was left by a process that is gone."""
 
     def __init__(self, path: str | Path, what: str, *, hint: str = "wait for it to finish or stop it",
-                 log: Callable[[str], None] = print, poll: float = 2.0):
-        self.path, self.what, self.hint, self.log, self.poll = Path(path), what, hint, log, poll
+                 log: Callable[[str], None] | None = None, poll: float = 2.0):
+        self.path, self.what, self.hint, self.poll = Path(path), what, hint, poll
+        self.log = log or logger.info
         self.fd: int | None = None
         self.took_over: Holder | None = None
         self._flock = True
@@ -185,7 +189,7 @@ class FileLock:
         self.release()
 
 
-def run_lock(run_dir: str | Path, log: Callable[[str], None] = print) -> FileLock:
+def run_lock(run_dir: str | Path, log: Callable[[str], None] | None = None) -> FileLock:
     """The run directory's lock, refused (not waited for) when another live process holds it."""
     run_dir = Path(run_dir)
     return FileLock(run_dir / RUN_LOCK, f"run directory {run_dir}", log=log,
@@ -193,7 +197,7 @@ def run_lock(run_dir: str | Path, log: Callable[[str], None] = print) -> FileLoc
                          "(a rerun then resumes)").acquire(wait=False)
 
 
-def product_lock(product: str | Path, log: Callable[[str], None] = print) -> FileLock:
+def product_lock(product: str | Path, log: Callable[[str], None] | None = None) -> FileLock:
     """The lock for building ``product`` (a dataset or cache directory), next to it; waited for, so
     that a second run of a sweep reuses what the first builds."""
     product = Path(product)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import base64
 import json
+import logging
 import os
 import pickle
 import random
@@ -28,16 +29,19 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from otter_exp.appfiles import AppFileError, read_json
-from otter_exp.integrity import IntegrityError, check_digests, file_digest
-from otter_exp.locks import is_own_or_dead
-from otter_exp.rundir import atomic_write_text
+from otter_exp.runtime.appfiles import AppFileError, read_json
+from otter_exp.runtime.integrity import IntegrityError, check_digests, file_digest
+from otter_exp.runtime.locks import is_own_or_dead
+from otter_exp.runtime.rundir import atomic_write_text
 
+CKPT_DIR = "checkpoints"  # a run directory's checkpoints
 LATEST = "latest.json"
 WEIGHTS = "weights.safetensors"
 OPTIM = "optim.pt"
 STATE = "state.json"
 SEP = "/"
+
+log = logging.getLogger(__name__)
 
 
 class CheckpointError(RuntimeError):
@@ -139,10 +143,14 @@ def b64decode_tensor(s: str) -> torch.Tensor:
     return torch.frombuffer(bytearray(base64.b64decode(s)), dtype=torch.uint8)
 
 
-def rng_state(generators: dict[str, torch.Generator]) -> dict[str, Any]:
+def rng_state(generators: dict[str, torch.Generator],
+              torch_states: list[torch.Tensor] | None = None) -> dict[str, Any]:
+    """Every RNG a resumed run needs: torch's global one (``torch_states``: one per DDP rank, gathered
+    by the caller; this process's alone by default), CUDA's, numpy's, Python's and ``generators``."""
     np_state = np.random.get_state()
+    states = torch_states if torch_states is not None else [torch.get_rng_state()]
     return {
-        "torch": b64encode_tensor(torch.get_rng_state()),
+        "torch": [b64encode_tensor(s) for s in states],
         "cuda": [b64encode_tensor(s) for s in torch.cuda.get_rng_state_all()] if torch.cuda.is_available()
         else [],
         "numpy": [np_state[0], np_state[1].tolist(), *np_state[2:]],
@@ -151,8 +159,10 @@ def rng_state(generators: dict[str, torch.Generator]) -> dict[str, Any]:
     }
 
 
-def set_rng_state(state: dict[str, Any], generators: dict[str, torch.Generator]) -> None:
-    torch.set_rng_state(b64decode_tensor(state["torch"]))
+def set_rng_state(state: dict[str, Any], generators: dict[str, torch.Generator], rank: int = 0) -> None:
+    """Restore ``rng_state``'s record; torch's global RNG gets rank ``rank``'s state."""
+    per_rank = state["torch"] if isinstance(state["torch"], list) else [state["torch"]]  # str: one rank
+    torch.set_rng_state(b64decode_tensor(per_rank[rank]))
     if state["cuda"] and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
         torch.cuda.set_rng_state_all([b64decode_tensor(s) for s in state["cuda"]])
     n = state["numpy"]
@@ -183,6 +193,7 @@ def save_checkpoint(
     optimizer: torch.optim.Optimizer,
     scheduler,
     generators: dict[str, torch.Generator],
+    torch_states: list[torch.Tensor] | None = None,
     extra: dict[str, Any] | None = None,
     keep: int = 2,
     final: bool = False,
@@ -202,7 +213,7 @@ def save_checkpoint(
         "files": {name: file_digest(tmp / name) for name in (WEIGHTS, OPTIM)},
         "policy_meta": policy_meta,
         "scheduler": scheduler.state_dict(),
-        "rng": rng_state(generators),
+        "rng": rng_state(generators, torch_states),
         "extra": extra or {},
     }
     (tmp / STATE).write_text(json.dumps(state, default=_json_default))
@@ -214,6 +225,12 @@ def save_checkpoint(
     atomic_write_text(root / LATEST, json.dumps({"step": step, "dir": name, "final": final}))
     _prune(root, keep)
     return dst
+
+
+def weights_digest(ckpt_dir: str | Path) -> str:
+    """The first 16 hex digits of the sha256 of a checkpoint's weights (a full read): what a run records
+    for its final weights in products.json and compares before it evaluates them."""
+    return file_digest(Path(ckpt_dir) / WEIGHTS, "sha256", 16)
 
 
 def _json_default(o):
@@ -274,14 +291,14 @@ def latest_checkpoint(ckpt_root: str | Path) -> Path | None:
     return d
 
 
-def checkpoint_candidates(ckpt_root: str | Path, log=print) -> list[Path]:
+def checkpoint_candidates(ckpt_root: str | Path) -> list[Path]:
     """Every checkpoint of ``ckpt_root``, newest first: the one ``latest.json`` names, then the others
     by decreasing step. A damaged or missing ``latest.json`` is reported and skipped."""
     root = Path(ckpt_root)
     try:
         name = _latest_name(root)
     except (CheckpointError, AppFileError) as e:
-        log(f"train: {e}")
+        log.warning("train: %s", e)
         name = None
     rest = sorted((p for p in root.glob("step_*") if p.is_dir() and p.name != name), reverse=True)
     first = [root / name] if name is not None and (root / name).is_dir() else []
@@ -293,20 +310,21 @@ def has_checkpoint(ckpt_root: str | Path) -> bool:
     return any(p.is_dir() for p in Path(ckpt_root).glob("step_*"))
 
 
-def load_latest(ckpt_root: str | Path, *, log=print, **objects) -> tuple[Path | None, dict | None]:
+def load_latest(ckpt_root: str | Path, **objects) -> tuple[Path | None, dict | None]:
     """Load the newest intact checkpoint of ``ckpt_root`` into ``objects`` (``load_checkpoint``'s
     keywords) -> (its directory, its JSON state), or (None, None) when there is none. A damaged one is
     reported by path and the previous kept one is tried, saying so; if every one is damaged, raise."""
     damaged = []
-    for ckpt in checkpoint_candidates(ckpt_root, log=log):
+    for ckpt in checkpoint_candidates(ckpt_root):
         try:
             state = load_checkpoint(ckpt, **objects)
         except DamagedCheckpointError as e:
             damaged.append(str(e))
-            log(f"train: {e}; trying the previous kept checkpoint")
+            log.warning("train: %s; trying the previous kept checkpoint", e)
             continue
         if damaged:
-            log(f"train: fell back to {ckpt} (step {state['step']}): the newer checkpoint is damaged")
+            log.warning("train: fell back to %s (step %d): the newer checkpoint is damaged", ckpt,
+                        state["step"])
         return ckpt, state
     if damaged:
         raise CheckpointError(f"every checkpoint under {ckpt_root} is damaged ({'; '.join(damaged)}); "
@@ -328,8 +346,10 @@ def load_checkpoint(
     optimizer: torch.optim.Optimizer | None = None,
     scheduler=None,
     generators: dict[str, torch.Generator] | None = None,
+    rank: int = 0,
 ) -> dict[str, Any]:
-    """Restore what was saved into the given objects; returns the JSON state (step, extra ...)."""
+    """Restore what was saved into the given objects; returns the JSON state (step, extra ...).
+    ``rank``: whose torch RNG state to restore (with ``generators``)."""
     directory = Path(directory)
     state = _read_state(directory)
     verify_checkpoint(directory, state)  # before anything is loaded: damage leaves the objects as they were
@@ -353,5 +373,5 @@ def load_checkpoint(
     if scheduler is not None:
         scheduler.load_state_dict(state["scheduler"])
     if generators is not None:
-        set_rng_state(state["rng"], generators)
+        set_rng_state(state["rng"], generators, rank)
     return state

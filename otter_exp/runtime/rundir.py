@@ -16,9 +16,9 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from otter_exp.appfiles import read_json
-from otter_exp.integrity import stable_hash
-from otter_exp.locks import RUN_LOCK
+from otter_exp.runtime.appfiles import read_json
+from otter_exp.runtime.integrity import stable_hash
+from otter_exp.runtime.locks import RUN_LOCK
 
 # Keys that select what to do or where, not what is computed.
 VOLATILE_KEYS = ("stage", "device", "out_root", "out_dir", "data_root", "precision")

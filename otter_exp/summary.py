@@ -12,7 +12,8 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from otter_exp.models.build import build_policy, encoder_is_trainable
+from otter_exp.factories import make_policy
+from otter_exp.models.encoders import encoder_is_trainable
 from otter_exp.models.flops import image_gflops
 
 LABELS = {
@@ -28,14 +29,14 @@ LABELS = {
 }
 
 
-def format_summary(cfg: Any, state_dim: int = 0) -> str:
-    """The table; ``state_dim`` is the env's privileged-state width (needed by oracle_state)."""
+def format_summary(cfg: Any) -> str:
+    """The table of the run config ``cfg``."""
     cfg = copy.deepcopy(cfg)
     if encoder_is_trainable(cfg.ablation):
         if OmegaConf.is_config(cfg):
             OmegaConf.set_readonly(cfg, False)
         cfg.encoder.pretrained = "none"
-    policy = build_policy(cfg, with_encoder=False, state_dim=state_dim)
+    policy = make_policy(cfg, with_encoder=False)
     parts = policy.parameter_breakdown()
     total = sum(parts.values())
     try:

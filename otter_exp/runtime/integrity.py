@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import time
 from collections.abc import Callable, Mapping
@@ -32,6 +33,8 @@ from typing import Any
 CHUNK_BYTES = 1 << 24  # read size of a full digest
 SAMPLES = 16  # sampled blocks per file of a stamp (first and last included)
 SAMPLE_BYTES = 1 << 16
+
+log = logging.getLogger(__name__)
 
 
 class IntegrityError(RuntimeError):
@@ -121,15 +124,13 @@ def check_digests(files: Mapping[str, Path], digests: Mapping[str, str], *, algo
 
 
 def verify_on_reuse(files: Mapping[str, Path], recorded: Mapping[str, Any] | None,
-                    full_check: Callable[[], None], *, fresh: bool = False,
-                    log: Callable[[str], None] | None = None, what: str = "") -> dict[str, Any]:
+                    full_check: Callable[[], None], *, fresh: bool = False, what: str = "") -> dict[str, Any]:
     """Run ``full_check`` unless the product was just written (``fresh``) or every file's stamp equals
     the recorded one; return the stamps to record. ``full_check`` raises on damage."""
     if not fresh and changed_stamps(files, recorded):
         nbytes = sum(os.path.getsize(p) for p in files.values())
         t0 = time.perf_counter()
         full_check()
-        if log is not None:
-            log(f"{what}: verified {len(files)} files, {nbytes / 2**30:.2f} GiB, against the content "
-                f"hashes recorded when written ({time.perf_counter() - t0:.1f} s)")
+        log.info("%s: verified %d files, %.2f GiB, against the content hashes recorded when written "
+                 "(%.1f s)", what, len(files), nbytes / 2**30, time.perf_counter() - t0)
     return stamps(files)
