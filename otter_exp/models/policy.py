@@ -57,8 +57,8 @@ no episode state:
 
 Checkpoints: ``checkpoint_state()`` -> {"format", "arch" (JSON), "encoder" (JSON: name, weights_id),
 "weights" {name: tensor}} holds trainable weights and the normalisation buffers only, never a frozen
-encoder's weights. It loads with ``torch.load(weights_only=True)``; ``checkpoint.save_state`` also writes
-it as safetensors. ``load_checkpoint_state(state)`` refuses another architecture or encoder with a
+encoder's weights, in plain tensors and strings (``runtime.checkpoint`` writes it as safetensors and
+JSON). ``load_checkpoint_state(state)`` refuses another architecture or encoder with a
 message naming what differs.
 """
 

@@ -1,8 +1,9 @@
 """The contrastive pretraining loop of the embedded encoder (CPU-sized, resumable by rerunning).
 
 Why these choices: AdamW with decoupled weight decay on matrices only, linear warmup and a cosine
-decay, a learnable logit scale clipped at 100 (CLIP's recipe); the multi-positive loss of loss.py on
-batches of twin pairs (data.py); with ``dense`` on, the dense objective of loss.py next to it (each
+decay (the policy's ``training/optim.py``, with CLIP's embeddings exempt from decay and a floor of
+``min_lr_ratio``), a learnable logit scale clipped at 100 (CLIP's recipe); the multi-positive loss of
+loss.py on batches of twin pairs (data.py); with ``dense`` on, the dense objective of loss.py next to it (each
 patch against the entity texts covering it, and Eq. 4's softmax mass of entity texts and of
 instruction tokens on their patches), the stand-in for the dense alignment web-scale CLIP acquires
 implicitly (docs/encoder.md). A wall-clock cap (``max_minutes``) stops a run early on a busy
@@ -28,6 +29,7 @@ from otter_exp.pretrain.data import BatchSampler, Corpus
 from otter_exp.pretrain.dense_targets import SHAPE_MIN_COVER, SHAPE_TEXTS
 from otter_exp.pretrain.loss import multi_positive_loss, patch_entity_loss, patch_mass_loss
 from otter_exp.pretrain.readout import READOUTS, image_and_patches, preprocess
+from otter_exp.training.optim import lr_factor, param_groups
 
 
 @dataclass
@@ -75,24 +77,10 @@ def progress(step: int, minutes: float, s: TrainSettings) -> float:
 
 def lr_at(step: int, s: TrainSettings, minutes: float = 0.0) -> float:
     """Linear warmup over ``warmup_steps``, then cosine down to ``lr * min_lr_ratio`` at progress 1."""
-    if step < s.warmup_steps:
-        return s.lr * (step + 1) / s.warmup_steps
-    w = s.warmup_steps / max(1, s.steps)
-    t = min(1.0, max(0.0, (progress(step, minutes, s) - w) / max(1e-9, 1 - w)))
-    return s.lr * (s.min_lr_ratio + (1 - s.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
+    return s.lr * lr_factor(step, s.warmup_steps, s.steps, s.min_lr_ratio, progress(step, minutes, s))
 
 
-def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
-    """Decay on weight matrices only: not on gains, biases, embeddings or the logit scale."""
-    decay, no_decay = [], []
-    for name, p in model.named_parameters():
-        if not p.requires_grad:
-            continue
-        if p.ndim < 2 or "embedding" in name or "logit_scale" in name:
-            no_decay.append(p)
-        else:
-            decay.append(p)
-    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+NO_DECAY = ("embedding",)  # CLIP's token and position embeddings: exempt from weight decay
 
 
 class DenseScales(torch.nn.Module):
@@ -202,7 +190,7 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
     if s.shape_classes not in ("text", "prototype"):
         raise ValueError(f"shape_classes {s.shape_classes!r} is not one of text, prototype")
     scales = DenseScales(model.visual.output_dim)
-    groups = param_groups(model, s.weight_decay)
+    groups = param_groups(model, s.weight_decay, NO_DECAY)
     if s.dense:
         groups[1]["params"] += list(scales.parameters())
     opt = torch.optim.AdamW(groups, lr=s.lr, betas=(0.9, 0.98), eps=1e-6)

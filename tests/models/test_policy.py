@@ -135,7 +135,11 @@ def test_padding_either_side_gives_the_same_predictions():
 
 
 def test_checkpoint_round_trip_excludes_frozen_encoder(tmp_path):
-    from otter_exp.models.checkpoint import load_state, save_state
+    """checkpoint_state() through the run's checkpoint IO (safetensors + JSON) and through torch's
+    default-safe loader gives the same policy back."""
+    import json
+
+    from otter_exp.runtime.checkpoint import STATE, load_policy_state, policy_state_to_files
 
     policy = make_policy("otter")
     policy.set_stats(
@@ -147,15 +151,13 @@ def test_checkpoint_round_trip_excludes_frozen_encoder(tmp_path):
     state = policy.checkpoint_state()
     assert not any(k.startswith("encoder.") for k in state["weights"])
     assert "action_mean" in state["weights"]
-    for suffix in (".pt", ".safetensors"):
-        path = tmp_path / f"policy{suffix}"
-        save_state(state, path)
-        if suffix == ".pt":
-            torch.load(path, weights_only=True)  # the default-safe loader accepts it
+    (tmp_path / STATE).write_text(json.dumps({"policy_meta": policy_state_to_files(state, tmp_path)}))
+    torch.save(state, tmp_path / "policy.pt")
+    for loaded in (load_policy_state(tmp_path), torch.load(tmp_path / "policy.pt", weights_only=True)):
         other = make_policy("otter")
         with torch.no_grad():
             other.head.weight.zero_()
-        other.load_checkpoint_state(load_state(path))
+        other.load_checkpoint_state(loaded)
         for k, v in policy.state_dict().items():
             torch.testing.assert_close(other.state_dict()[k], v)
 
