@@ -183,7 +183,7 @@ class DataConfig:
     # hold and retreat. 0 ends a demo at the success frame, so the release is almost never supervised.
     post_success_steps: int = 10
     # DART noise (metres): scale of the per-episode perturbation of the executed expert actions
-    # (data.collect.DartNoise); the labels stay the expert's corrections. 0: clean demos.
+    # (data.expert_rollout.DartNoise); the labels stay the expert's corrections. 0: clean demos.
     dart_noise: float = 0.0
 
 

@@ -18,14 +18,12 @@ from __future__ import annotations
 import logging
 import shutil
 import time
-import zlib
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
 from otter_exp.config import cfg_get
@@ -36,6 +34,7 @@ from otter_exp.data.dataset import (
     DatasetWriter,
     DemoDataset,
 )
+from otter_exp.data.expert_rollout import episode_seed, rollout_expert
 from otter_exp.data.mixtures import SuiteCount, as_records, check_mixture, mixture_tasks
 from otter_exp.envs import catalog
 from otter_exp.envs.catalog import DEFAULT_SPLIT
@@ -143,130 +142,6 @@ def dataset_dir(root: str | Path, data_cfg: Any, key: str) -> Path:
 
 # ----------------------------------------------------------------------------------------------
 # Rollouts
-
-
-def episode_seed(seed: int, suite: str, episode: int, attempt: int) -> int:
-    """Layout seed of one attempt; independent of the suite's position in the mixture."""
-    ss = np.random.SeedSequence([seed, zlib.crc32(suite.encode()), episode, attempt])
-    return int(ss.generate_state(1)[0] % (2**31 - 1))
-
-
-@dataclass
-class Attempt:
-    """One expert rollout: the episode dict (as DatasetWriter takes it) and how it ended."""
-
-    episode: dict[str, Any]
-    success: bool
-    reason: str
-
-
-class DartNoise:
-    """DART-style perturbation of the executed position (Laskey et al., 2017), one draw per episode.
-
-    Why: a clean expert is always centred on its path, so the demos never show how to come back from
-    an off-centre pose. Here the *executed* target is offset by a temporally correlated (AR(1)) xyz
-    error whose scale is drawn per episode from U(0, scale), while the recorded label stays the
-    expert's own target, which it computes from the perturbed state: the demos then show the error
-    and its correction. ``scale == 0`` executes the expert's actions unchanged.
-    """
-
-    RHO = 0.8  # step-to-step correlation of the offset (0.5 s time constant at 10 Hz)
-    Z_SHARE = 0.5  # vertical offsets are smaller: a low target would push the fingers into the table
-    # The offset fades out below FADE_HI (m, gripper height) and is gone at FADE_LO: near the table a
-    # perturbed descent knocks the object over or away and the expert then fails the episode (measured:
-    # with a constant scale of 0.02 m, an episode of a sphere task failed all 5 attempts); the
-    # off-centre approaches and carries that DART is for happen higher up.
-    FADE_LO, FADE_HI = 0.05, 0.09
-
-    def __init__(self, scale: float, seed: int):
-        if not scale >= 0.0:
-            raise ValueError(f"DART noise scale must be >= 0 (metres), got {scale}")
-        self.rng = np.random.default_rng([int(seed), 7919])
-        self.sigma = float(scale) * float(self.rng.uniform(0.0, 1.0)) if scale > 0 else 0.0
-        self.offset = np.zeros(3)
-
-    def perturb(self, ee: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """The action that drives to ``target`` moved by the current offset (10,), float32."""
-        from otter_exp import geometry
-
-        if self.sigma == 0.0:
-            return geometry.delta_action(ee, target).astype(np.float32)
-        innov = self.rng.normal(0.0, self.sigma, 3) * np.array([1.0, 1.0, self.Z_SHARE])
-        self.offset = self.RHO * self.offset + np.sqrt(1 - self.RHO**2) * innov
-        moved = np.asarray(target, dtype=np.float64).copy()
-        fade = np.clip((ee[2] - self.FADE_LO) / (self.FADE_HI - self.FADE_LO), 0.0, 1.0)
-        moved[:3] += fade * self.offset
-        return geometry.delta_action(ee, moved).astype(np.float32)
-
-
-def rollout_expert(env, task_index: int, seed: int, *, post_success_steps: int = 0,
-                   dart_noise: float = 0.0) -> Attempt:
-    """Run the privileged expert for one episode of ``env`` (a TabletopTaskEnv) until it ends.
-
-    Step t stores the observation before action t, the action and its absolute target; the final
-    observation (after the last action) is not stored. After the scorer reports success the expert
-    keeps acting (holding the release, retreating) for ``post_success_steps`` more recorded steps:
-    without them no frame after the gripper opens is ever supervised. ``success_step`` is the index
-    of the step whose action completed the task. ``dart_noise`` perturbs the executed actions
-    (``DartNoise``); the recorded actions and targets stay the expert's labels.
-    """
-    obs = env.reset(task_index, seed)
-    noise = DartNoise(dart_noise, seed)
-    cams = list(env.cameras)
-    pixels: dict[str, list[np.ndarray]] = {c: [] for c in cams}
-    proprio, actions, targets = [], [], []
-    states = []  # the privileged task state per step (envs.state), when the env observes one
-    res, first, success_step = None, None, -1
-    for t in range(env.max_steps + post_success_steps):
-        action, target = env.expert_action()
-        for c in cams:
-            pixels[c].append(obs["pixels"][c])
-        proprio.append(obs["proprio"])
-        if "state" in obs:
-            states.append(obs["state"])
-        actions.append(action)
-        targets.append(target)
-        executed = noise.perturb(obs["proprio"].astype(np.float64), target) if noise.sigma else action
-        res = env.step(executed)
-        obs = res.obs
-        if first is None:
-            if res.terminated or res.truncated:
-                first = res
-                if not res.success:
-                    break
-                success_step = t
-        elif getattr(env, "reason", ""):  # physics failed after success: the later frames are not usable
-            return Attempt({"task": env.task.name}, False, f"after success: {env.reason}")
-        if first is not None and t - success_step >= post_success_steps:
-            break
-    res = first if first is not None else res
-    success = bool(res is not None and res.success)
-    if success:
-        reason = ""
-    elif res is None:
-        reason = "no steps"
-    elif res.reason:
-        reason = res.reason
-    elif res.terminated:
-        reason = f"task failed (score {res.score:g})"
-    else:
-        reason = "time limit"
-    ep = {
-        "pixels": {c: np.stack(v) for c, v in pixels.items()},  # (T, H, W, 3) uint8
-        "proprio": np.stack(proprio).astype(np.float32),  # (T, 10)
-        "action": np.stack(actions).astype(np.float32),  # (T, 10)
-        "target": np.stack(targets).astype(np.float32),  # (T, 10)
-        "task": env.task.name,
-        "suite": env.suite.name,
-        "instruction": env.instruction,
-        "score": float(res.score) if res is not None else 0.0,
-        "success": success,
-        "success_step": int(success_step),
-        "seed": int(seed),
-    }
-    if states:
-        ep["state"] = np.stack(states).astype(np.float32)  # (T, S)
-    return Attempt(ep, success, reason)
 
 
 def _make_env(suite: str, *, seed: int, image_size: int, cameras: list[str], max_steps: int,

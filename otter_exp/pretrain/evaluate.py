@@ -12,7 +12,7 @@
 
 Why the split: "robot-seen" objects are those the robot data may show (catalog.Split); the rest
 appear only in pretraining, and OTTER's claim rests on them. Pretraining held-out color-shape
-combinations (corpus.PRETRAIN_HELD_OUT) are reported too: they were never rendered for training.
+combinations (scenes.PRETRAIN_HELD_OUT) are reported too: they were never rendered for training.
 """
 
 from __future__ import annotations
@@ -28,10 +28,11 @@ import torch
 from otter_exp.envs import catalog
 from otter_exp.models.embedded import ASSETS, WordTokenizer, create_embedded, read_manifest
 from otter_exp.pretrain.captions import MIN_PX
-from otter_exp.pretrain.corpus import CORPUS_VERSION, PRETRAIN_HELD_OUT, generate, robot_seen
+from otter_exp.pretrain.corpus import CORPUS_VERSION, generate
 from otter_exp.pretrain.data import Corpus
 from otter_exp.pretrain.grounding import markdown_rows, token_grounding
 from otter_exp.pretrain.readout import READOUTS, patch_features, preprocess
+from otter_exp.pretrain.scenes import PRETRAIN_HELD_OUT, robot_seen
 
 HIT_COVERAGE = 0.125  # a patch is "on" the object if the object covers >= 1/8 of it (or most of it)
 PROBE_SMALL = {"n": 60, "seed": 123}  # the fixed probe set the tests re-render

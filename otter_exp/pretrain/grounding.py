@@ -24,9 +24,10 @@ import torch
 from otter_exp.envs.tasks import _phrase
 from otter_exp.models.encoders import text_features
 from otter_exp.pretrain.captions import MIN_PX
-from otter_exp.pretrain.corpus import CONTAINER_SEG, PRETRAIN_HELD_OUT, robot_seen
+from otter_exp.pretrain.corpus import CONTAINER_SEG
 from otter_exp.pretrain.dense_targets import POKE_EXTRA, coverage, on_patches, token_roles
 from otter_exp.pretrain.readout import READOUTS, patch_features, preprocess
+from otter_exp.pretrain.scenes import PRETRAIN_HELD_OUT, robot_seen
 
 OBJECT_ROLES = ("obj_color", "obj_shape", "eot")
 CONTAINER_ROLES = ("cont_color", "cont_kind")

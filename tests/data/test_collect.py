@@ -17,6 +17,7 @@ import torch
 from otter_exp import geometry
 from otter_exp.config import DataConfig, SuiteMix
 from otter_exp.data import collect as C
+from otter_exp.data import expert_rollout as X
 from otter_exp.data.dataset import MANIFEST, DemoDataset, IncompleteDatasetError
 from otter_exp.data.mixtures import UnseenLeakError
 
@@ -125,7 +126,7 @@ def test_collect_keeps_successes_and_counts_retries(tmp_path):
     expected_retries = 0
     for i in range(6):
         a = 0
-        while C.episode_seed(0, "pnp_train", i, a) % 4 == 0:
+        while X.episode_seed(0, "pnp_train", i, a) % 4 == 0:
             a += 1
         expected_retries += a
     assert rep["retries"] == expected_retries
@@ -355,20 +356,20 @@ def test_dart_noise_perturbs_what_runs_not_the_labels(tmp_path):
 
 
 def test_dart_noise_scale_is_drawn_per_episode_and_checked():
-    assert C.DartNoise(0.0, 3).sigma == 0.0
-    sigmas = [C.DartNoise(0.02, s).sigma for s in range(50)]
+    assert X.DartNoise(0.0, 3).sigma == 0.0
+    sigmas = [X.DartNoise(0.02, s).sigma for s in range(50)]
     assert all(0.0 <= s <= 0.02 for s in sigmas) and len(set(sigmas)) == 50
-    assert C.DartNoise(0.02, 7).sigma == C.DartNoise(0.02, 7).sigma  # reproducible per layout seed
+    assert X.DartNoise(0.02, 7).sigma == X.DartNoise(0.02, 7).sigma  # reproducible per layout seed
     ee = np.array([0, 0, 0.2, 1, 0, 0, 0, 1, 0, 1.0])
     tgt = ee.copy()
     tgt[:3] += 0.01
-    assert np.allclose(C.DartNoise(0.0, 1).perturb(ee, tgt), geometry.delta_action(ee, tgt), atol=1e-6)
+    assert np.allclose(X.DartNoise(0.0, 1).perturb(ee, tgt), geometry.delta_action(ee, tgt), atol=1e-6)
     with pytest.raises(ValueError, match="data.dart_noise"):
         C.key_fields(_cfg(dart_noise=-0.01), **KW)
     with pytest.raises(ValueError, match="data.post_success_steps"):
         C.key_fields(_cfg(post_success_steps=-1), **KW)
     with pytest.raises(ValueError, match=">= 0"):
-        C.DartNoise(-1.0, 0)
+        X.DartNoise(-1.0, 0)
 
 
 def test_real_expert_releases_and_retreats_after_success():
@@ -376,7 +377,7 @@ def test_real_expert_releases_and_retreats_after_success():
 
     env = TabletopTaskEnv("pnp_train", seed=0, image_size=16, max_steps=200)
     try:
-        att = C.rollout_expert(env, 0, C.episode_seed(0, "pnp_train", 0, 0), post_success_steps=10)
+        att = X.rollout_expert(env, 0, X.episode_seed(0, "pnp_train", 0, 0), post_success_steps=10)
     finally:
         env.close()
     ep = att.episode

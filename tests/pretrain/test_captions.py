@@ -2,7 +2,8 @@ import numpy as np
 
 from otter_exp.models.embedded import WordTokenizer
 from otter_exp.pretrain.captions import matches, positive_matrix, sample_caption
-from otter_exp.pretrain.corpus import PRETRAIN_HELD_OUT, load_records
+from otter_exp.pretrain.corpus import load_records
+from otter_exp.pretrain.scenes import PRETRAIN_HELD_OUT
 
 
 def test_positive_matrix_equals_pairwise_matching(train_corpus):
