@@ -100,15 +100,6 @@ def _draw_objects(
     return [(c, s, sp.size()) for c, s in objs]
 
 
-def _cap_shapes(objs: list[tuple[str, str, str]]) -> bool:
-    from otter_exp.envs import scene_model as sm
-
-    counts: dict[str, int] = {}
-    for _, s, _ in objs:
-        counts[s] = counts.get(s, 0) + 1
-    return max(counts.values()) <= sm.SLOTS_PER_SHAPE
-
-
 def draw_layout(rng: np.random.Generator, split: str, index: int) -> dict:
     """A scene plan: objects with xy/yaw, containers, drawer, gripper. Pure data, no rendering."""
     sp = Sampler(rng, split)
