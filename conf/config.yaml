@@ -23,7 +23,7 @@ out_dir: null
 data_root: data_cache
 
 hydra:
-  # The app picks its own run directory from the config hash (see otter_exp/rundir.py), so that
+  # The app picks its own run directory from the config hash (see otter_exp/runtime/rundir.py), so that
   # rerunning a command resumes it. Hydra itself writes nothing next to the run.
   output_subdir: null
   run:
