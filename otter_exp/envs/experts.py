@@ -353,3 +353,7 @@ class Expert:
             return Waypoint(self.pos + np.array([0.04, 0, 0.08]), rot, 1.0)
 
         return [*self._via(lambda: above().pos, 1.0, lambda: rot), above, descend, push, retreat]
+
+
+def make_expert(scene: TabletopScene, task: Task, layout: Layout, seed: int) -> Expert:
+    return Expert(scene, task, layout, seed)
