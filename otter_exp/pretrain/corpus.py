@@ -241,7 +241,8 @@ def generate(
     ]
     records: list[dict | None] = [None] * n
     t0 = time.time()
-    bar = tqdm(total=n, desc=f"render {split}", unit="img", disable=not progress)
+    bar = tqdm(total=n, desc=f"render {split}", unit="img",
+               disable=None if progress else True)  # None: a bar only on a terminal
     if workers <= 1:
         _init_worker(size)
         results = map(_render_groups, jobs)
