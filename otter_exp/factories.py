@@ -1,5 +1,5 @@
 """The parts of a run, each built from the composed config in one place: the encoder, the policy, the
-evaluation's env factory and the training batches.
+demo dataset and the feature cache, the evaluation's env factory and the training batches.
 
 Why one place: the training policy, the evaluated one and the one ``load_policy`` rebuilds from a run
 directory must be the same module with the same initial weights, so there is one build path
@@ -67,6 +67,55 @@ def augment_params(cfg: DictConfig):
     from otter_exp.data.augment import AugmentParams
 
     return AugmentParams.from_train_cfg(cfg.train) if cfg.train.augment else None
+
+
+def dataset_fields(cfg: DictConfig, data_cfg: Any = None) -> dict[str, Any]:
+    """The manifest fields (and ``key``) of ``data_cfg``'s dataset (default ``cfg.data``): the run's
+    encoder image size and cameras, the data option's own step limit, else ``tasks.max_steps``."""
+    from otter_exp.data import collect as C
+
+    data_cfg = cfg.data if data_cfg is None else data_cfg
+    return C.key_fields(data_cfg, int(cfg.encoder.image_size), list(cfg.data.cameras),
+                        C.demo_max_steps(data_cfg, cfg.tasks))
+
+
+def make_dataset(cfg: DictConfig, data_cfg: Any = None, *, use_path: bool = True, collect: bool = True,
+                 progress: bool = True, env_factory=None):
+    """The demo dataset of ``data_cfg`` (default ``cfg.data``).
+
+    With ``data.path`` set (and ``use_path``) that directory is opened and must match the config's
+    fields (a DatasetMismatchError names those that differ; nothing is collected). Otherwise it is the
+    keyed dataset under ``cfg.data_root``: reused when complete and matching, collected there when
+    ``collect`` (else only opened: DDP ranks that waited for rank 0 to collect it)."""
+    from otter_exp.data import collect as C
+    from otter_exp.data.dataset import DemoDataset
+
+    data_cfg = cfg.data if data_cfg is None else data_cfg
+    fields = dataset_fields(cfg, data_cfg)
+    explicit = data_cfg.get("path") if use_path else None
+    if explicit:
+        return DemoDataset.open(explicit, expect=fields)
+    if not collect:
+        return DemoDataset.open(C.dataset_dir(cfg.data_root, data_cfg, fields["key"]), expect=fields)
+    return C.load_or_collect(data_cfg, image_size=fields["image_size"], cameras=list(cfg.data.cameras),
+                             max_steps=fields["max_steps"], root=cfg.data_root, progress=progress,
+                             env_factory=env_factory)
+
+
+def make_cache(cfg: DictConfig, encoder, dataset, *, device: torch.device | str = "cpu",
+               progress: bool = True, log: Callable[[str], None] = print):
+    """The frozen ``encoder``'s feature cache of ``dataset`` under ``cfg.data_root``: built (or
+    resumed) when missing, else reused; ``train.cache_views`` augmented views per frame, one without
+    augmentation."""
+    from otter_exp.data.cache import build_cache
+
+    if getattr(encoder, "trainable", False):
+        raise ValueError("a trainable encoder has no feature cache: its batches carry pixels")
+    aug = augment_params(cfg)
+    views = int(cfg.train.cache_views) if aug is not None else 1
+    return build_cache(encoder, dataset, root=cfg.data_root, encoder_name=cfg.encoder.name,
+                       readout=encoder.readout, views=views, augment=aug, device=device, progress=progress,
+                       log=log)
 
 
 def make_batches(cfg: DictConfig, train_cfg: DictConfig, ds, cache, encoder, world_size: int = 1):

@@ -78,16 +78,13 @@ def test_damaged_dataset_is_refused_on_adoption_and_on_reuse(tiny_run, tmp_path,
 
 
 def test_zeroed_cached_features_are_refused_naming_the_cache(tiny_run, tmp_path):
-    """Cached features carry sha256 digests: zeroed arrays (header intact) are refused, not rebuilt
+    """Cached features carry sha256 digests: zeroed arrays (size intact) are refused, not rebuilt
     (the cache is shared by runs; it is removed by hand, then rebuilt by the next run)."""
     _copy(tiny_run, tmp_path, "data")
     data = tmp_path / "data"
     cache = next((data / "features").iterdir())
-    f = next(cache.glob("patches_*.npy"))
-    arr = np.load(f, mmap_mode="r+")
-    arr[:] = 0
-    arr.flush()
-    del arr
+    f = next((cache / "td" / "patches").glob("*.memmap"))
+    f.write_bytes(bytes(f.stat().st_size))
     cfg = compose([*TINY, f"out_dir={tmp_path / 'run'}", f"data_root={data}", "stage=cache"])
     with pytest.raises(IntegrityError, match=rf"feature cache .*{f}.*delete {cache} and rerun"):
         pipeline.run(cfg)

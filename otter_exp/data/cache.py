@@ -1,4 +1,4 @@
-"""Frozen-encoder feature cache: per-frame encoder outputs computed once, stored on disk as fp16 memmaps.
+"""Frozen-encoder feature cache: per-frame encoder outputs computed once, stored on disk as fp16.
 
 With a frozen encoder, running it at every training step is the dominant cost (B x T x cameras images)
 and gives the same features every time. The cache encodes every frame of a dataset ``views`` times,
@@ -7,36 +7,38 @@ trainer picks one of the K views per frame. Instruction features are cached once
 
 Layout of ``<root>/features/<encoder>-<key>/``::
 
-    patches_<cam>.npy  fp16 (N, K, P, D)   per-patch features f_v of each view
-    cls_<cam>.npy      fp16 (N, K, D)      the pooled/CLS feature of each view
-    text.safetensors   features fp32 (U, L, D), mask bool (U, L): one row per distinct instruction
-    progress.json      frames encoded so far (the build resumes from it after a crash)
-    meta.json          the key fields, shapes, size, each file's bytes and sha256, and ``complete: true``,
-                       written last
+    td/        the store (data/store.py, the dataset's format: a TensorDict memmap), batch size []:
+               ("patches", cam) fp16 (N, K, P, D)  per-patch features f_v of each view
+               ("cls", cam)     fp16 (N, K, D)     the pooled/CLS feature of each view
+               encoded          bool (N, K)        set once a chunk's features of every camera are on
+                                                   disk: the build resumes after the last set chunk
+               ("text", "features") fp32 (U, L, D), ("text", "mask") bool (U, L): one row per distinct
+                                                   instruction (``meta.json`` lists them)
+    meta.json  the key fields, the store format, size, each file's bytes and sha256, and
+               ``complete: true``, written last
 
 The key hashes everything that changes the stored numbers: the encoder's ``weights_id`` and readout,
 the dataset's content hash, the cameras, the augmentation parameters and the number of views. A
-directory whose ``meta.json`` disagrees with the expected key fields is refused, never used. Each
-chunk of frames draws its augmentation from a generator seeded by (key, chunk), so a resumed build
-writes exactly the bytes an uninterrupted one would. ``FeatureCache.verify`` compares the files with
-the sha256 digests recorded when the build finished (the pipeline does so when a run adopts the cache).
+directory whose ``meta.json`` disagrees with the expected key fields is refused, never used; so is one
+of the older layout (``.npy`` arrays, store format 1), naming the command that rebuilds it. Each chunk
+of frames draws its augmentation from a generator seeded by (key, chunk), so a resumed build writes
+exactly the bytes an uninterrupted one would. ``FeatureCache.verify`` compares the files with the
+sha256 digests recorded when the build finished (the pipeline does so when a run adopts the cache).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from otter_exp.data import store
 from otter_exp.data.augment import Augment, AugmentParams
 from otter_exp.runtime.appfiles import AppFileError, read_json
 from otter_exp.runtime.diskspace import DiskFullError, disk_full, ensure_free, is_disk_full, preallocate
@@ -44,12 +46,14 @@ from otter_exp.runtime.integrity import IntegrityError, check_digests, file_dige
 from otter_exp.runtime.locks import product_lock
 from otter_exp.runtime.rundir import atomic_write_text
 
-FORMAT_VERSION = 1
+KEY_VERSION = 1  # of the stored numbers (part of the key): unchanged by the store format
+FORMAT_VERSION = 2  # of the layout: 1 was .npy arrays + progress.json, 2 the TensorDict store
 META = "meta.json"
-PROGRESS = "progress.json"
-TEXT = "text.safetensors"
+TD_DIR = "td"
 # Frames per chunk. Fixed, because the augmentation seed of a chunk depends on where it starts.
 CHUNK_FRAMES = 128
+_FIX = "delete {path} and rerun (`python -m otter_exp stage=cache` with the run's overrides): the cache " \
+       "is encoded again"
 
 
 class CacheError(RuntimeError):
@@ -67,7 +71,7 @@ def key_fields(encoder, dataset, *, views: int, augment: AugmentParams | None, r
     if augment is None and views > 1:
         raise ValueError(f"train.cache_views={views} without augmentation would store identical views; use 1")
     return {
-        "format_version": FORMAT_VERSION,
+        "format_version": KEY_VERSION,
         "weights_id": str(encoder.weights_id),
         "readout": readout,
         "dataset_hash": dataset.manifest["content_hash"],
@@ -84,16 +88,18 @@ def cache_dir(root: str | Path, encoder_name: str, fields: dict[str, Any]) -> Pa
 
 @dataclass
 class FeatureCache:
-    """An opened, complete cache. ``gather`` returns the stored fp16 features of the chosen views."""
+    """An opened, complete cache (its store mapped copy-on-write). ``gather`` returns the stored fp16
+    features of the chosen views."""
 
     path: Path
     meta: dict[str, Any]
-    patches: dict[str, np.ndarray]  # cam -> memmap (N, K, P, D) fp16
-    cls: dict[str, np.ndarray]  # cam -> memmap (N, K, D) fp16
-    text: torch.Tensor  # (U, L, D) float32
-    text_mask: torch.Tensor  # (U, L) bool
+    td: TensorDict  # the store: ("patches", cam) (N, K, P, D), ("cls", cam) (N, K, D), text, encoded
     instructions: list[str]
     verified: bool = False  # set when this process built it or ran verify()
+
+    def __reduce__(self):
+        # Pickle by path (DataLoader workers): reopening maps the files again, nothing is copied.
+        return (open_cache, (self.path, self.meta["key"]))
 
     @property
     def views(self) -> int:
@@ -103,28 +109,45 @@ class FeatureCache:
     def nbytes(self) -> int:
         return int(self.meta["bytes"])
 
+    @property
+    def patches(self) -> dict[str, torch.Tensor]:
+        """cam -> (N, K, P, D) fp16, on disk."""
+        return {cam: self.td["patches", cam] for cam in self.meta["key"]["cameras"]}
+
+    @property
+    def cls(self) -> dict[str, torch.Tensor]:
+        """cam -> (N, K, D) fp16, on disk."""
+        return {cam: self.td["cls", cam] for cam in self.meta["key"]["cameras"]}
+
+    @property
+    def text(self) -> torch.Tensor:  # (U, L, D) float32
+        return self.td["text", "features"]
+
+    @property
+    def text_mask(self) -> torch.Tensor:  # (U, L) bool
+        return self.td["text", "mask"]
+
     def gather(self, frames: torch.Tensor, views: torch.Tensor) -> dict[tuple[str, str], torch.Tensor]:
         """frames, views: (B, T) long -> {("patches", cam): (B, T, P, D), ("cls", cam): (B, T, D)}, fp16 as
         stored (the policy upcasts; converting here would copy the largest tensors of the batch twice)."""
-        f = frames.reshape(-1).numpy()
-        v = views.reshape(-1).numpy()
+        f, v = frames.reshape(-1), views.reshape(-1)  # (B*T,)
         out = {}
-        for cam in self.patches:
-            p = torch.from_numpy(self.patches[cam][f, v])  # (B*T, P, D)
-            c = torch.from_numpy(self.cls[cam][f, v])  # (B*T, D)
+        for cam in self.meta["key"]["cameras"]:
+            p = self.td["patches", cam][f, v]  # (B*T, P, D)
+            c = self.td["cls", cam][f, v]  # (B*T, D)
             out["patches", cam] = p.reshape(*frames.shape, *p.shape[1:])
             out["cls", cam] = c.reshape(*frames.shape, c.shape[-1])
         return out
 
     def files(self) -> dict[str, Path]:
-        """The files whose digests meta.json records ({} for a cache built before digests were)."""
-        return {name: self.path / name for name in self.meta.get("files", {})}
+        """The files whose digests meta.json records, by their path under the cache directory."""
+        return {name: self.path / name for name in self.meta["files"]}
 
     def verify(self, fix: str | None = None) -> None:
         """Recompute every file's sha256 (a full read, ~2 s per GB); raise DamagedCacheError naming the
         first damaged file and ``fix`` (default: delete the cache, the next run encodes it again)."""
-        fix = fix or f"delete {self.path} and rerun: the cache is encoded again"
-        digests = {name: rec["sha256"] for name, rec in self.meta.get("files", {}).items()}
+        fix = fix or _FIX.format(path=self.path)
+        digests = {name: rec["sha256"] for name, rec in self.meta["files"].items()}
         check_digests(self.files(), digests, algo="sha256", what=f"feature cache {self.path}", fix=fix,
                       error=DamagedCacheError)
         self.verified = True
@@ -137,13 +160,24 @@ class FeatureCache:
         return torch.tensor([pos[s] for s in instructions], dtype=torch.long)
 
 
+def _refuse_old_layout(path: Path, meta: dict[str, Any] | None) -> None:
+    """A directory of store format 1 (``.npy`` arrays, ``progress.json``) is refused, never rewritten."""
+    old = (meta is not None and meta.get("format_version") != FORMAT_VERSION) or any(path.glob("*.npy")) \
+        or (path / "progress.json").is_file()
+    if old:
+        found = meta.get("format_version", 1) if meta is not None else 1
+        raise CacheError(f"feature cache {path} has the layout of store format {found} (.npy arrays), "
+                         f"this version reads format {FORMAT_VERSION} (a TensorDict store); "
+                         + _FIX.format(path=path))
+
+
 def open_cache(path: str | Path, expect: dict[str, Any]) -> FeatureCache:
     """Open a complete cache whose key fields equal ``expect``; raise CacheError otherwise."""
     path = Path(path)
     meta_file = path / META
     if not meta_file.is_file():
         raise CacheError(f"{path} holds no {META}: the cache is missing or its build did not finish")
-    fix = f"delete {path} and rerun: the cache is encoded again"
+    fix = _FIX.format(path=path)
     try:
         meta = read_json(meta_file, fix)
     except AppFileError as e:
@@ -155,25 +189,29 @@ def open_cache(path: str | Path, expect: dict[str, Any]) -> FeatureCache:
     if diffs:
         detail = "; ".join(f"{k}: cache has {found.get(k)!r}, config needs {expect.get(k)!r}" for k in diffs)
         raise CacheError(f"feature cache {path} does not match the config ({detail})")
-    patches, cls = {}, {}
-    n, k = expect["n_frames"], expect["views"]
-    sizes = {name: rec["bytes"] for name, rec in meta.get("files", {}).items()}
+    _refuse_old_layout(path, meta)
+    sizes = {name: rec["bytes"] for name, rec in meta["files"].items()}
     wrong = [n for n, b in sizes.items() if not (path / n).is_file() or (path / n).stat().st_size != b]
     if wrong:
         raise DamagedCacheError(f"feature cache {path} is damaged: {', '.join(wrong)} not of the size "
                                 f"recorded when built; {fix}")
     try:
-        for cam in expect["cameras"]:
-            patches[cam] = np.load(path / f"patches_{cam}.npy", mmap_mode="r")
-            cls[cam] = np.load(path / f"cls_{cam}.npy", mmap_mode="r")
-            if patches[cam].shape[:2] != (n, k) or cls[cam].shape[:2] != (n, k):
-                raise CacheError(f"{path}: arrays of camera {cam} have shape {patches[cam].shape}, "
-                                 f"expected ({n}, {k}, ...); {fix}")
-        text = load_file(str(path / TEXT))
-    except (OSError, ValueError, SafetensorError) as e:
-        raise DamagedCacheError(f"feature cache {path} is damaged ({type(e).__name__}: {e}); {fix}") from e
-    return FeatureCache(path, meta, patches, cls, text["features"].float(), text["mask"].bool(),
-                        list(meta["instructions"]))
+        td = store.open_store(path / TD_DIR)
+    except store.StoreError as e:
+        raise DamagedCacheError(f"feature cache {path} is damaged ({e}); {fix}") from e
+    _check_shapes(td, path, expect, fix)
+    return FeatureCache(path, meta, td, list(meta["instructions"]))
+
+
+def _check_shapes(td: TensorDict, path: Path, key: dict[str, Any], fix: str) -> None:
+    n, k = key["n_frames"], key["views"]
+    for cam in key["cameras"]:
+        for part in ("patches", "cls"):
+            leaf = td.get((part, cam), None)
+            if leaf is None or tuple(leaf.shape[:2]) != (n, k):
+                shape = None if leaf is None else tuple(leaf.shape)
+                raise CacheError(f"{path}: {part} of camera {cam} has shape {shape}, expected "
+                                 f"({n}, {k}, ...); {fix}")
 
 
 @torch.inference_mode()
@@ -217,37 +255,58 @@ def build_cache(
 _FULL_FIX = "free space there or point data_root at a larger disk; the partial cache was removed"
 
 
+def encoded_frames(td: TensorDict) -> int:
+    """Frames of a (partial) store encoded in full: those before the first frame with a view unset."""
+    done = td["encoded"].all(dim=1)  # (N,)
+    return int(done.long().cumprod(0).sum())
+
+
+def _spec(n: int, views: int, cams: list[str], p: torch.Tensor, c: torch.Tensor, f_l: torch.Tensor,
+          mask: torch.Tensor) -> TensorDict:
+    """The store's layout as meta tensors, from one chunk's outputs p (b, P, D), c (b, D) and the text
+    features (U, L, D), mask (U, L)."""
+    meta = lambda shape, dtype: torch.empty(shape, dtype=dtype, device="meta")
+    leaves = {"encoded": meta((n, views), torch.bool),
+              ("text", "features"): meta(tuple(f_l.shape), torch.float32),
+              ("text", "mask"): meta(tuple(mask.shape), torch.bool)}
+    for cam in cams:
+        leaves["patches", cam] = meta((n, views, *p.shape[1:]), torch.float16)
+        leaves["cls", cam] = meta((n, views, c.shape[-1]), torch.float16)
+    return TensorDict(leaves, batch_size=[], device="meta")
+
+
+def _allocate(path: Path, spec: TensorDict, n_arrays: int) -> TensorDict:
+    """Create the store, every file allocated on disk first (a full disk: an error now, not SIGBUS)."""
+    need = sum(store.nbytes(leaf) for leaf in spec.values(include_nested=True, leaves_only=True))
+    ensure_free(path, need, f"the feature cache ({n_arrays} arrays)", _FULL_FIX)
+    td = store.allocate_store(path / TD_DIR, spec)
+    for f in store.leaf_files(path / TD_DIR, spec).values():
+        preallocate(f, "the feature cache", _FULL_FIX)
+    return td
+
+
 def _build(encoder, dataset, path: Path, fields: dict[str, Any], *, views: int,
            augment: AugmentParams | None, device, progress: bool, log) -> FeatureCache:
     """Encode what ``path`` (holding this cache's lock) still lacks, then mark it complete."""
     path.mkdir(parents=True, exist_ok=True)
+    _refuse_old_layout(path, None)
     n, cams = len(dataset), sorted(dataset.cameras)
     aug = Augment(augment) if augment is not None else None
     seed = int(stable_hash(fields, 12), 16) % (2**62)
+    instructions = sorted(set(dataset.episodes["instruction"].astype(str)))
+    f_l, mask = encoder.encode_text(instructions)  # (U, L, D), (U, L)
 
-    done = 0
-    if (path / PROGRESS).is_file():
-        prog = read_json(path / PROGRESS, f"delete {path} to encode the cache from the start")
-        if prog.get("key") != fields:
-            raise CacheError(f"{path} holds a partial build for another key; remove the directory")
-        done = int(prog["done"])
-    arrays: dict[str, np.ndarray] = {}
-
-    def _open(name: str, shape: tuple[int, ...]) -> np.ndarray:
-        f = path / f"{name}.npy"
-        if done > 0 and f.is_file():
-            a = np.load(f, mmap_mode="r+")
-            if a.shape != shape:
-                raise CacheError(f"{f} has shape {a.shape}, expected {shape}; remove {path}")
-        else:
-            a = np.lib.format.open_memmap(f, mode="w+", dtype=np.float16, shape=shape)
-        preallocate(f, "the feature cache", _FULL_FIX)  # a full disk: an error now, not SIGBUS later
-        return a
-
-    def _check_space(shapes: list[tuple[int, ...]]) -> None:
-        need = sum(2 * int(np.prod(sh)) for sh in shapes)  # fp16
-        have = sum(f.stat().st_blocks * 512 for f in path.glob("*.npy")) if done > 0 else 0
-        ensure_free(path, need - have, f"the feature cache ({len(shapes)} arrays)", _FULL_FIX)
+    td, done = None, 0
+    if (path / TD_DIR / store.META).is_file():  # an interrupted build: resume after its last whole chunk
+        try:
+            td = store.open_writable(path / TD_DIR)
+        except store.StoreError as e:
+            raise CacheError(f"{path} holds a damaged partial build ({e}); delete it and rerun") from e
+        _check_shapes(td, path, fields, f"delete {path} and rerun")
+        for f in store.leaf_files(path / TD_DIR).values():
+            preallocate(f, "the feature cache", _FULL_FIX)
+        done = encoded_frames(td)
+        done = n if done >= n else done - done % CHUNK_FRAMES
 
     was_training = getattr(encoder, "training", False)
     if hasattr(encoder, "eval"):
@@ -263,35 +322,31 @@ def _build(encoder, dataset, path: Path, fields: dict[str, Any], *, views: int,
                 for k in range(views):
                     imgs = aug(pix, gen) if aug is not None else pix
                     feats = encoder.encode_image(encoder.preprocess(imgs.to(device)))
-                    p = feats["patches"].float().cpu().numpy().astype(np.float16)  # (b, P, D)
-                    c = feats["cls"].float().cpu().numpy().astype(np.float16)  # (b, D)
-                    if not arrays:
-                        _check_space([s for cm in cams for s in ((n, views, *p.shape[1:]),
-                                                                  (n, views, c.shape[-1]))])
-                        for cm in cams:
-                            arrays[f"patches_{cm}"] = _open(f"patches_{cm}", (n, views, *p.shape[1:]))
-                            arrays[f"cls_{cm}"] = _open(f"cls_{cm}", (n, views, c.shape[-1]))
-                    arrays[f"patches_{cam}"][start:stop, k] = p
-                    arrays[f"cls_{cam}"][start:stop, k] = c
-            for a in arrays.values():
-                a.flush()
-            atomic_write_text(path / PROGRESS, json.dumps({"key": fields, "done": stop}))
+                    p = feats["patches"].float().cpu().half()  # (b, P, D)
+                    c = feats["cls"].float().cpu().half()  # (b, D)
+                    if td is None:
+                        td = _allocate(path, _spec(n, views, cams, p, c, f_l, mask), 2 * len(cams))
+                    td["patches", cam][start:stop, k] = p
+                    td["cls", cam][start:stop, k] = c
+            store.sync(path / TD_DIR)  # the chunk's features are on disk before it is marked encoded
+            td["encoded"][start:stop] = True
+            store.sync(path / TD_DIR)
             bar.update(stop - start)
     finally:
         bar.close()
         if was_training:
             encoder.train()
 
-    instructions = sorted(set(dataset.episodes["instruction"].astype(str)))
-    f_l, mask = encoder.encode_text(instructions)  # (U, L, D), (U, L)
-    tmp = path / f".{TEXT}.tmp{os.getpid()}"
-    save_file({"features": f_l.float().cpu().contiguous(), "mask": mask.bool().cpu().contiguous()}, str(tmp))
-    os.replace(tmp, path / TEXT)
-    nbytes = sum(f.stat().st_size for f in path.iterdir() if f.is_file())
-    names = [f"{k}.npy" for k in sorted(arrays)] + [TEXT]
-    files = {n: {"bytes": (path / n).stat().st_size, "sha256": file_digest(path / n)} for n in names}
-    meta = {"key": fields, "instructions": instructions, "bytes": nbytes, "complete": True,
-            "shapes": {k: list(a.shape) for k, a in arrays.items()}, "files": files}
+    td["text", "features"].copy_(f_l.float().cpu())
+    td["text", "mask"].copy_(mask.bool().cpu())
+    store.sync(path / TD_DIR)
+    files = {str(f.relative_to(path)): f for f in store.leaf_files(path / TD_DIR).values()}
+    nbytes = sum(f.stat().st_size for f in files.values())
+    meta = {"key": fields, "format_version": FORMAT_VERSION, "instructions": instructions, "bytes": nbytes,
+            "shapes": {store.key_name(k): list(v.shape) for k, v in td.items(True, True)},
+            "files": {name: {"bytes": f.stat().st_size, "sha256": file_digest(f)}
+                      for name, f in files.items()},
+            "complete": True}
     atomic_write_text(path / META, json.dumps(meta, indent=1))
     log(f"feature cache: built {path} ({nbytes / 2**20:.1f} MiB: {n} frames x {views} views x "
         f"{len(cams)} cameras)")

@@ -12,7 +12,6 @@ from collections.abc import Callable
 import torch
 from omegaconf import DictConfig
 
-from otter_exp.factories import augment_params
 from otter_exp.runconfig import check_dataset_state, is_oracle
 from otter_exp.runtime import distributed as D
 from otter_exp.runtime.integrity import verify_on_reuse
@@ -25,24 +24,19 @@ def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo, data_cf
                   name: str = "collect"):
     """A demo dataset (``cfg.data`` unless given): reused or collected under cfg.data_root (rank 0
     collects, the others wait); ``data.path`` names an existing one instead (it must match)."""
-    from otter_exp.data import collect as C
-    from otter_exp.data.dataset import DemoDataset
+    from otter_exp.factories import dataset_fields, make_dataset
 
     data_cfg = cfg.data if data_cfg is None else data_cfg
-    image_size = int(cfg.encoder.image_size)
-    cameras = list(cfg.data.cameras)
-    max_steps = C.demo_max_steps(data_cfg, cfg.tasks)
     explicit = data_cfg.get("path") if name == "collect" else None
-    fields = C.key_fields(data_cfg, image_size, cameras, max_steps)
+    fields = dataset_fields(cfg, data_cfg)
     if explicit:
-        ds = DemoDataset.open(explicit, expect=fields)  # a mismatch raises, naming the fields
+        ds = make_dataset(cfg, data_cfg)  # a mismatch raises, naming the fields
     else:
         if dist.is_main:
-            ds = C.load_or_collect(data_cfg, image_size=image_size, cameras=cameras, max_steps=max_steps,
-                                   root=cfg.data_root)
+            ds = make_dataset(cfg, data_cfg, use_path=False)
         D.barrier(dist)
         if not dist.is_main:
-            ds = DemoDataset.open(C.dataset_dir(cfg.data_root, data_cfg, fields["key"]), expect=fields)
+            ds = make_dataset(cfg, data_cfg, use_path=False, collect=False)
     check_dataset_state(cfg, ds, name)
     products.require_same(name, "content_hash", ds.manifest["content_hash"], "dataset content")
     fix = (f"restore {ds.path}, or drop data.path so that the pipeline collects its own dataset" if explicit
@@ -67,7 +61,7 @@ def _verified_stamps(record: dict, files: dict, full_check: Callable[[], None], 
 def stage_cache(cfg: DictConfig, encoder, ds, products: Products, dist: D.DistInfo, device: torch.device,
                 name: str = "cache"):
     """Frozen encoders: the fp16 feature cache with K augmented views. Trainable encoders: None."""
-    from otter_exp.data.cache import build_cache
+    from otter_exp.factories import make_cache
 
     if is_oracle(cfg):
         log.info("%s: skipped (ablation.step_input=oracle_state reads the privileged state, no images)", name)
@@ -77,25 +71,16 @@ def stage_cache(cfg: DictConfig, encoder, ds, products: Products, dist: D.DistIn
         log.info("%s: skipped (the encoder trains, batches carry pixels)", name)
         products.set(name, {"path": None, "reason": "trainable encoder"})
         return None
-    aug = augment_params(cfg)
-    views = int(cfg.train.cache_views) if aug is not None else 1
-    kw = dict(root=cfg.data_root, encoder_name=cfg.encoder.name, readout=encoder.readout, views=views,
-              augment=aug, device=device)
     if dist.is_main:
-        cache = build_cache(encoder, ds, progress=True, log=log.info, **kw)
+        cache = make_cache(cfg, encoder, ds, device=device, log=log.info)
     D.barrier(dist)
     if not dist.is_main:
-        cache = build_cache(encoder, ds, progress=False, log=lambda *_: None, **kw)
+        cache = make_cache(cfg, encoder, ds, device=device, progress=False, log=lambda *_: None)
     key = cache.path.name
     products.require_same(name, "key", key, "feature cache")
-    stamps = None
-    if cache.files():
-        stamps = _verified_stamps(products.get(name), cache.files(), cache.verify, cache.verified, dist,
-                                  f"{name}: feature cache {cache.path}")
-    else:
-        log.warning("%s: feature cache %s was built before content hashes were recorded, so its content "
-                    "cannot be verified; delete it to rebuild it with hashes", name, cache.path)
-    products.set(name, {"path": str(cache.path), "key": key, "bytes": cache.nbytes, "views": views,
+    stamps = _verified_stamps(products.get(name), cache.files(), cache.verify, cache.verified, dist,
+                              f"{name}: feature cache {cache.path}")
+    products.set(name, {"path": str(cache.path), "key": key, "bytes": cache.nbytes, "views": cache.views,
                         "stamps": stamps})
-    log.info("%s: %s (%.1f MiB, %d views per frame)", name, cache.path, cache.nbytes / 2**20, views)
+    log.info("%s: %s (%.1f MiB, %d views per frame)", name, cache.path, cache.nbytes / 2**20, cache.views)
     return cache

@@ -3,6 +3,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 
 from otter_exp.data import cache as cache_mod
 from otter_exp.data.augment import AugmentParams
@@ -26,7 +27,7 @@ def _build(enc, ds, root, views=2, augment=PAPER_AUG):
 def test_cache_shapes_dtype_reuse_and_gather(ds, tmp_path):
     enc = FakeEncoder()
     c = _build(enc, ds, tmp_path / "c")
-    assert c.patches["primary"].shape == (len(ds), 2, 4, 8) and c.patches["primary"].dtype == np.float16
+    assert c.patches["primary"].shape == (len(ds), 2, 4, 8) and c.patches["primary"].dtype == torch.float16
     assert c.cls["wrist"].shape == (len(ds), 2, 8)
     assert c.nbytes > 0 and c.text.shape[0] == 2 and c.text_mask.dtype == torch.bool
     # The two views differ (augmented), and match the encoder run on the same augmented frames.
@@ -35,7 +36,7 @@ def test_cache_shapes_dtype_reuse_and_gather(ds, tmp_path):
     views = torch.tensor([[0, 1], [1, 0]])
     g = c.gather(frames, views)
     assert g["patches", "wrist"].shape == (2, 2, 4, 8) and g["cls", "primary"].dtype == torch.float16
-    assert torch.equal(g["cls", "primary"][1, 1], torch.tensor(c.cls["primary"][182, 0]).float())
+    assert torch.equal(g["cls", "primary"][1, 1], c.cls["primary"][182, 0])
     # A second call reuses the directory without encoding anything.
     enc.encode_image = lambda *a: (_ for _ in ()).throw(AssertionError("re-encoded"))
     c2 = _build(enc, ds, tmp_path / "c")
@@ -46,7 +47,7 @@ def test_without_augmentation_views_equal_the_plain_encoder(ds, tmp_path):
     enc = FakeEncoder()
     c = _build(enc, ds, tmp_path / "c", views=1, augment=None)
     want = enc.encode_image(enc.preprocess(ds.td["pixels", "primary"][:4].clone()))["patches"]
-    assert torch.allclose(torch.tensor(c.patches["primary"][:4, 0]).float(), want, atol=2e-3)
+    assert torch.allclose(c.patches["primary"][:4, 0].float(), want, atol=2e-3)
     with pytest.raises(ValueError, match="identical views"):
         _build(enc, ds, tmp_path / "c", views=2, augment=None)
 
@@ -64,10 +65,11 @@ def test_mismatching_cache_is_refused_not_used(ds, tmp_path):
     meta = json.loads((c.path / "meta.json").read_text())
     meta["key"]["weights_id"] = "someone-else"
     (c.path / "meta.json").write_text(json.dumps(meta))
-    before = (c.path / "patches_primary.npy").read_bytes()
+    leaf = c.path / "td" / "patches" / "primary.memmap"
+    before = leaf.read_bytes()
     with pytest.raises(CacheError, match="weights_id"):
         _build(enc, ds, tmp_path / "c")
-    assert (c.path / "patches_primary.npy").read_bytes() == before
+    assert leaf.read_bytes() == before
     fields = cache_mod.key_fields(enc, ds, views=2, augment=AugmentParams(), readout="attn")
     with pytest.raises(CacheError, match="readout"):
         open_cache(c.path, fields)
@@ -89,11 +91,41 @@ def test_interrupted_build_resumes_to_identical_bytes(ds, tmp_path):
         _build(enc, ds, tmp_path / "c")
     d = cache_mod.cache_dir(tmp_path / "c", "fake", cache_mod.key_fields(
         enc, ds, views=2, augment=AugmentParams(), readout="value"))
-    assert json.loads((d / "progress.json").read_text())["done"] == cache_mod.CHUNK_FRAMES
+    assert cache_mod.encoded_frames(TensorDict.load_memmap(d / "td")) == cache_mod.CHUNK_FRAMES
     with pytest.raises(CacheError, match="not marked complete|no meta"):
         open_cache(d, {})
     enc.encode_image = real
     c = _build(enc, ds, tmp_path / "c")
     for cam in ("primary", "wrist"):
-        assert np.array_equal(c.patches[cam], ref.patches[cam])
-        assert np.array_equal(c.cls[cam], ref.cls[cam])
+        assert torch.equal(c.patches[cam], ref.patches[cam])
+        assert torch.equal(c.cls[cam], ref.cls[cam])
+    for name, rec in c.meta["files"].items():
+        assert rec["sha256"] == ref.meta["files"][name]["sha256"], name
+
+
+def test_cache_of_the_npy_layout_is_refused_naming_the_rebuild_and_left_as_it_is(ds, tmp_path):
+    """A cache written by store format 1 (.npy arrays + progress.json) under the same key directory:
+    complete or partial, it is refused with the command that rebuilds it, and nothing is overwritten."""
+    enc = FakeEncoder()
+    fields = cache_mod.key_fields(enc, ds, views=2, augment=PAPER_AUG, readout="value")
+    d = cache_mod.cache_dir(tmp_path / "c", "fake", fields)
+    d.mkdir(parents=True)
+    np.save(d / "patches_primary.npy", np.zeros((len(ds), 2, 4, 8), np.float16))
+    (d / "progress.json").write_text(json.dumps({"key": fields, "done": 128}))
+    before = {f.name: f.read_bytes() for f in d.iterdir()}
+    with pytest.raises(CacheError, match=r"store format 1 .*stage=cache"):
+        _build(enc, ds, tmp_path / "c")  # partial
+    (d / "meta.json").write_text(json.dumps({"key": fields, "complete": True, "files": {}, "bytes": 0,
+                                             "instructions": []}))
+    before["meta.json"] = (d / "meta.json").read_bytes()
+    with pytest.raises(CacheError, match=rf"store format 1 .*delete {d}"):
+        _build(enc, ds, tmp_path / "c")  # complete
+    assert {f.name: f.read_bytes() for f in d.iterdir()} == before
+
+
+def test_cache_pickles_by_path(ds, tmp_path):
+    import pickle
+
+    c = _build(FakeEncoder(), ds, tmp_path / "c")
+    clone = pickle.loads(pickle.dumps(c))
+    assert clone.path == c.path and torch.equal(clone.cls["wrist"], c.cls["wrist"])
