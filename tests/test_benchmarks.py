@@ -11,6 +11,7 @@ from benchmarks import (
     bench_integrity,
     bench_memory,
     bench_rollout,
+    bench_store,
     bench_train,
     bench_versions,
 )
@@ -49,6 +50,14 @@ def test_bench_train():
     out = bench_train.main(["--encoder", "emb_tiny", "--steps", "1", "--batch", "4", "--reencode-batch", "2",
                             "--episodes", "2", "--length", "8", "--threads", "1"])
     assert out
+
+
+def test_bench_store():
+    out = bench_store.main(["--encoder", "emb_tiny", "--episodes", "2", "--length", "8", "--batch", "4",
+                            "--steps", "1", "--rounds", "1"])
+    assert [r["what"] for r in out["rows"]] == ["cache gather", "pixels gather", "batch (cache)",
+                                                "batch (pixels)"]
+    assert all(float(r["new ms"]) > 0 for r in out["rows"])
 
 
 def test_bench_env_layers():

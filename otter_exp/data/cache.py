@@ -130,11 +130,13 @@ class FeatureCache:
     def gather(self, frames: torch.Tensor, views: torch.Tensor) -> dict[tuple[str, str], torch.Tensor]:
         """frames, views: (B, T) long -> {("patches", cam): (B, T, P, D), ("cls", cam): (B, T, D)}, fp16 as
         stored (the policy upcasts; converting here would copy the largest tensors of the batch twice)."""
-        f, v = frames.reshape(-1), views.reshape(-1)  # (B*T,)
+        # Row (frame, view) of the (N*K, ...) views: index_select copies whole rows, where advanced
+        # indexing with two index tensors is ~10x slower on CPU (benchmarks/bench_store.py).
+        rows = frames.reshape(-1) * self.views + views.reshape(-1)  # (B*T,)
         out = {}
         for cam in self.meta["key"]["cameras"]:
-            p = self.td["patches", cam][f, v]  # (B*T, P, D)
-            c = self.td["cls", cam][f, v]  # (B*T, D)
+            p = self.td["patches", cam].flatten(0, 1).index_select(0, rows)  # (B*T, P, D)
+            c = self.td["cls", cam].flatten(0, 1).index_select(0, rows)  # (B*T, D)
             out["patches", cam] = p.reshape(*frames.shape, *p.shape[1:])
             out["cls", cam] = c.reshape(*frames.shape, c.shape[-1])
         return out
