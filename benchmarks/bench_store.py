@@ -32,11 +32,12 @@ import torch
 from tensordict import TensorDict
 
 from benchmarks.bench_train import make_dataset
-from benchmarks.common import compose, load, machine, table
+from benchmarks.common import load, machine, table
+from otter_exp.config import compose
 from otter_exp.data.augment import AugmentParams
+from otter_exp.data.batches import BatchSource
 from otter_exp.data.cache import build_cache
 from otter_exp.models.encoders import build_encoder
-from otter_exp.training.batches import BatchSource
 
 
 class NpyCache:
@@ -90,7 +91,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    cfg = compose([f"encoder={args.encoder}", "encoder.pretrained=none"])
+    cfg = compose([f"encoder={args.encoder}", "encoder.pretrained=none"], check=True)
     cams = sorted(cfg.data.cameras)
     enc = build_encoder(cfg.encoder, cfg.ablation).eval()
     print(f"machine: {machine()}; {load()}")

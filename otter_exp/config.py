@@ -239,11 +239,7 @@ class TrainConfig:
 class EvalConfig:
     name: str = MISSING
     episodes_per_task: int = 10
-    num_envs: int = 8
-    parallel: bool = False  # SerialEnv by default: Mesa already uses both cores
-    # env groups, each stepped by its own thread while the policy acts for another (1: one batch, in
-    # turn with the policy). 8 envs on 2 cores: 57-65% of raw physics+render with 1, 78-85% with 2.
-    groups: int = 2
+    num_envs: int = 8  # envs of TorchRL's threaded pool the evaluator steps at once (evaluation.envpool)
     videos_per_task: int = 1
     video_format: VideoFormat = VideoFormat.gif
 

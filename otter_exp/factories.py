@@ -50,14 +50,15 @@ def make_policy(cfg: DictConfig, encoder=None, *, with_encoder: bool = True):
 
 
 def make_env_factory(cfg: DictConfig) -> Callable[[str, int], Any]:
-    """``make(suite, n)`` -> the evaluation's batched env of ``n`` sub-envs on ``suite``."""
-    from otter_exp.envs import make_batched_env
+    """``make(suite, n)`` -> the evaluation's batched env of ``n`` sub-envs on ``suite``: TorchRL's
+    threaded env pool (``evaluation.envpool``, the fastest measured: docs/performance.md)."""
+    from otter_exp.evaluation.envpool import make_env_pool
 
     def make(suite: str, n: int):
-        return make_batched_env(suite, n, parallel=bool(cfg.eval.parallel), seed=int(cfg.seed),
-                                image_size=int(cfg.encoder.image_size), cameras=sorted(cfg.data.cameras),
-                                max_steps=int(cfg.tasks.max_steps), control_hz=float(cfg.tasks.control_hz),
-                                distractors=tuple(int(d) for d in cfg.tasks.distractors))
+        return make_env_pool(suite, n, seed=int(cfg.seed), image_size=int(cfg.encoder.image_size),
+                             cameras=sorted(cfg.data.cameras), max_steps=int(cfg.tasks.max_steps),
+                             control_hz=float(cfg.tasks.control_hz),
+                             distractors=tuple(int(d) for d in cfg.tasks.distractors))
 
     return make
 

@@ -41,9 +41,15 @@ def test_bench_versions_against_the_checked_out_commit():
     assert len(rows) == 1 and float(rows[0]["max action diff"]) >= 0
 
 
-def test_bench_rollout_with_one_and_two_groups():
-    out = bench_rollout.main(["--envs", "2", "--steps", "2", "--encoder", "emb_tiny", "--groups", "1,2"])
-    assert float(out["rows"][0]["eval groups=2 steps/s"]) > 0
+def test_bench_rollout_pool_and_serial_against_raw():
+    out = bench_rollout.main(["--envs", "2", "--steps", "2", "--rounds", "1", "--variants", "pool,serial"])
+    assert [r["variant"] for r in out["rows"]] == ["raw", "pool", "serial"]
+    assert all(float(r["episodes/s"]) > 0 for r in out["rows"])
+
+
+@pytest.mark.slow
+def test_bench_rollout_script():
+    bench_rollout.main(["--envs", "2", "--steps", "2", "--rounds", "1"])  # ParallelEnv's workers included
 
 
 def test_bench_train():

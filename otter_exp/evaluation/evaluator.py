@@ -16,7 +16,6 @@ import logging
 import re
 import zlib
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -43,67 +42,6 @@ log = logging.getLogger(__name__)
 def eval_seed(seed: int, suite: str, task_index: int, episode: int) -> int:
     ss = np.random.SeedSequence([_EVAL_TAG, seed, zlib.crc32(suite.encode()), task_index, episode])
     return int(ss.generate_state(1)[0] % (2**31 - 1))
-
-
-class EnvGroups:
-    """``n`` envs of one suite as ``groups`` batched envs (near-equal sizes). With one group the env
-    lives in this thread and the policy acts directly, as ``run_wave`` alone does. With more, each
-    group's env is created, reset, stepped, rendered and closed by the group's own worker thread (GL
-    contexts belong to the thread that made them) and the policy acts for it with the group's own
-    closed-loop state (no lock): while it computes one group's actions the other groups' worlds
-    step. Measured here (``benchmarks/bench_rollout.py --groups 1,2``, 2 cores): 8 envs at 57-65% of raw
-    physics+render with one group, 78-85% with two (docs/performance.md)."""
-
-    def __init__(self, make_env, suite: str, n: int, groups: int, policy):
-        g = max(1, min(groups, n))
-        self.sizes = [n // g + (j < n % g) for j in range(g)]
-        self.pools = [ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"eval-group{j}")
-                      for j in range(g)] if g > 1 else []
-        self.envs: list = []
-        try:
-            if self.pools:
-                made = [pool.submit(make_env, suite, k) for pool, k in zip(self.pools, self.sizes)]
-                errors = [f.exception() for f in made]  # waits for every group: none left half-made
-                self.envs = [None if e else f.result() for f, e in zip(made, errors)]  # one per pool
-                for e in errors:
-                    if e is not None:
-                        raise e
-            else:
-                self.envs = [make_env(suite, n)]
-        except BaseException:
-            self.close()
-            raise
-        self.policy = policy
-
-    def run_wave(self, specs: list[EpisodeSpec], **kw) -> tuple[list[dict], dict[int, dict]]:
-        """``run_wave`` over all groups at once: rows in ``specs`` order, videos keyed by row."""
-        if not self.pools:
-            return run_wave(self.envs[0], self.policy, specs, **kw)
-        starts = [sum(self.sizes[:j]) for j in range(len(self.sizes))]
-        futures = [pool.submit(run_wave, env, self.policy, specs[a:a + k], **kw)
-                   for pool, env, a, k in zip(self.pools, self.envs, starts, self.sizes)]
-        rows, videos = [], {}
-        for a, f in zip(starts, futures):
-            r, v = f.result()
-            rows += r
-            videos |= {a + j: frames for j, frames in v.items()}
-        return rows, videos
-
-    def close(self) -> None:
-        """Close every env in the thread that made it, then stop the threads."""
-        def close(env) -> None:
-            if env is not None and not getattr(env, "is_closed", False):  # a never-started env is closed
-                env.close()
-
-        try:
-            for j, env in enumerate(self.envs):
-                if self.pools:
-                    self.pools[j].submit(close, env).result()
-                else:
-                    close(env)
-        finally:
-            for pool in self.pools:
-                pool.shutdown()
 
 
 def plan_episodes(splits: dict[str, list[tuple[str, int]]], *, episodes_per_task: int, seed: int,
@@ -167,21 +105,19 @@ def evaluate(
     video_format: str = "gif",
     fps: float = 10.0,
     show_progress: bool = True,
-    groups: int = 1,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Run ``plan``; ``make_env(suite, n)`` builds a batched env of n sub-envs -> (episodes, summary),
-    written into ``out_dir`` (the pipeline gives each evaluation its own: ``evaluation.results``).
-    ``groups`` > 1 splits the ``num_envs`` envs into that many batched envs, each created, stepped and
-    closed by its own worker thread, so that their physics and rendering overlap the policy's step
-    (``EnvGroups``); the episodes are the same, the policy's batches smaller. SIGTERM ends the
-    evaluation after the current wave (its episodes kept) with ``EvalPreempted``; rerun to resume."""
-    if groups < 1:
-        raise ValueError(f"eval.groups={groups} must be >= 1")
+    """Run ``plan``; ``make_env(suite, n)`` builds a batched env of n sub-envs (the pipeline's: TorchRL's
+    threaded env pool, ``evaluation.envpool``) -> (episodes, summary), written into ``out_dir`` (the
+    pipeline gives each evaluation its own: ``evaluation.results``). The policy must be on ``device``
+    already. SIGTERM ends the evaluation after the current wave (its episodes kept) with
+    ``EvalPreempted``; rerun to resume."""
+    params = next(iter(policy.parameters()), None)
+    if params is not None and params.device.type != torch.device(device).type:
+        raise ValueError(f"the policy is on {params.device}, the evaluation runs on {device}: move it first")
     with SigtermFlag() as sigterm:
         return _evaluate(policy, plan, make_env=make_env, out=Path(out_dir), eval_key=eval_key,
-                         num_envs=num_envs, cameras=cameras, max_steps=max_steps, device=device,
-                         video_format=video_format, fps=fps, show_progress=show_progress,
-                         groups=groups, sigterm=sigterm)
+                         num_envs=num_envs, cameras=cameras, max_steps=max_steps,
+                         video_format=video_format, fps=fps, show_progress=show_progress, sigterm=sigterm)
 
 
 class EvalPreempted(Preempted):
@@ -193,8 +129,8 @@ class EvalPreempted(Preempted):
         self.step, self.path, self.episodes = None, path, done
 
 
-def _evaluate(policy, plan, *, make_env, out: Path, eval_key, num_envs, cameras, max_steps, device,
-              video_format, fps, show_progress, groups, sigterm) -> tuple[pd.DataFrame, pd.DataFrame]:
+def _evaluate(policy, plan, *, make_env, out: Path, eval_key, num_envs, cameras, max_steps,
+              video_format, fps, show_progress, sigterm) -> tuple[pd.DataFrame, pd.DataFrame]:
     out.mkdir(parents=True, exist_ok=True)
     partial = out / PARTIAL
     key_file = out / KEY_FILE
@@ -216,13 +152,13 @@ def _evaluate(policy, plan, *, make_env, out: Path, eval_key, num_envs, cameras,
         by_suite.setdefault(s.suite, []).append(s)
     for suite, specs in by_suite.items():
         n = min(num_envs, len(specs))
-        envs = EnvGroups(make_env, suite, n, groups, policy)
+        env = make_env(suite, n)
         try:
             for i in range(0, len(specs), n):
                 wave = specs[i:i + n]
                 real = len(wave)
                 wave = wave + [wave[-1]] * (n - real)  # pad the last wave; the extra rows are dropped
-                rows, videos = envs.run_wave(wave, cameras=cameras, max_steps=max_steps, device=device)
+                rows, videos = run_wave(env, policy, wave, cameras=cameras, max_steps=max_steps)
                 rows = rows[:real]
                 for j, frames in videos.items():
                     if j < real:
@@ -242,7 +178,8 @@ def _evaluate(policy, plan, *, make_env, out: Path, eval_key, num_envs, cameras,
                 if sigterm.set:
                     raise EvalPreempted(finished, len(plan), partial)
         finally:
-            envs.close()
+            if not getattr(env, "is_closed", False):  # a never-started env is closed already
+                env.close()
     bar.close()
 
     episodes = read_csv(partial, _RESTART.format(partial), keep_default_na=False)

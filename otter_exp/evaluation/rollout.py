@@ -1,15 +1,14 @@
 """Batched closed-loop rollouts of a policy through a TorchRL batched env.
 
 Episodes run in waves of ``num_envs``: each wave resets every sub-env to a chosen (task, layout seed),
-then ``env.rollout(..., break_when_all_done=True)`` steps them together, and TorchRL's partial steps
-stop stepping (and rendering) the sub-envs whose episode ended. Each row records why its episode
-ended (``end_reason``, the world's ``scoring.END_REASONS``), the first step the target was lifted
-(``lift_step``, -1: never) and the first grasp's xy distance to the target (``grasp_xy``, metres;
-NaN: the gripper never closed). The policy acts through
-``step`` on the whole batch, so its temporal ensembling and receding horizon are the ones used in
-deployment; each wave starts a closed-loop state from its instructions (text encoded once per
-episode). With several env groups (``evaluator.evaluate(groups=...)``) each group runs its own waves
-in its own thread, with its own state: the policy module holds none.
+then ``env.rollout(..., break_when_all_done=True)`` steps them together with the policy's stateless
+TensorDict module (``models.actor.ClosedLoopActor``: the closed-loop state travels in the tensordict,
+started from the wave's instructions, text encoded once per episode), and TorchRL's partial steps stop
+stepping (and rendering) the sub-envs whose episode ended. The policy acts through ``step`` on the
+whole batch, so its temporal ensembling and receding horizon are the ones used in deployment. Each
+row records why its episode ended (``end_reason``, the world's ``scoring.END_REASONS``), the first step
+the target was lifted (``lift_step``, -1: never) and the first grasp's xy distance to the target
+(``grasp_xy``, metres; NaN: the gripper never closed).
 """
 
 from __future__ import annotations
@@ -19,7 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict
+
+from otter_exp.models.actor import STATE_KEY, ClosedLoopActor
 
 # Reset keys the world reads to choose each sub-env's episode (see otter_exp.envs).
 TASK_KEY, SEED_KEY = "reset_task_index", "reset_episode_seed"
@@ -33,32 +34,6 @@ class EpisodeSpec:
     episode: int  # k-th evaluation episode of this task
     seed: int  # layout seed
     video: bool = False
-
-
-class PolicyActor:
-    """The policy as the callable ``env.rollout`` expects: reads the step's observation, writes "action".
-
-    It holds this batch of environments' closed-loop state (``policy.init_state`` at the wave's
-    reset, ``policy.step`` at each step); the policy module keeps none, so several actors (env
-    groups in their own threads) share one policy with no lock."""
-
-    def __init__(self, policy, cameras: list[str], device: torch.device, instructions: list[str] | None,
-                 batch: int):
-        self.policy, self.cameras, self.device = policy, sorted(cameras), device
-        self.state = bool(getattr(policy, "oracle", False))
-        # without instructions (a world that gives none) the text comes from each observation
-        self.closed_loop = policy.init_state(instructions) if instructions else policy.init_state(batch=batch)
-
-    def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        # a plain dict with tuple keys (the policy's ``lookup`` reads both): no TensorDict per step
-        obs = {"proprio": td["proprio"].to(self.device)}
-        for cam in self.cameras:
-            obs["pixels", cam] = td["pixels", cam].to(self.device)  # (B, H, W, 3) uint8
-        if self.state:
-            obs["state"] = td["state"].to(self.device)  # (B, S) privileged state (oracle_state)
-        action, self.closed_loop = self.policy.step(obs, self.closed_loop)  # (B, 10)
-        td["action"] = action.to(td.device if td.device is not None else "cpu", torch.float32)
-        return td
 
 
 def _strings(x) -> list[str]:
@@ -83,7 +58,7 @@ def _end_reason(code: int) -> str:
 
 
 def run_wave(
-    env, policy, specs: list[EpisodeSpec], *, cameras: list[str], max_steps: int, device: torch.device
+    env, policy, specs: list[EpisodeSpec], *, cameras: list[str], max_steps: int
 ) -> tuple[list[dict], dict[int, dict[str, np.ndarray]]]:
     """One wave: len(specs) == env.batch_size[0]. Returns episode rows and videos {row: {cam: frames}}."""
     b = env.batch_size[0]
@@ -99,7 +74,10 @@ def run_wave(
     td = env.reset(reset)
     instructions = _strings(td.get("instruction")) if "instruction" in td.keys() else None
     tasks = _strings(td.get("task")) if "task" in td.keys() else [str(s.task_index) for s in specs]
-    actor = PolicyActor(policy, cameras, device, instructions, b)  # the text is encoded here, once
+    # the text is encoded here, once; without instructions (a world that gives none) it comes from
+    # each observation
+    td.set(STATE_KEY, policy.init_state(instructions) if instructions else policy.init_state(batch=b))
+    actor = ClosedLoopActor(policy, cameras)
     stamps: list[float] = []
     t0 = time.perf_counter()
     traj = env.rollout(

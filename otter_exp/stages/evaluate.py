@@ -81,8 +81,7 @@ def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.dev
         episodes, summary = evaluate(
             policy, plan, make_env=make_env or make_env_factory(cfg), out_dir=out, eval_key=key,
             num_envs=int(e.num_envs), cameras=sorted(cfg.data.cameras), max_steps=int(cfg.tasks.max_steps),
-            device=device, video_format=e.video_format, fps=float(cfg.tasks.control_hz),
-            groups=int(e.groups))
+            device=device, video_format=e.video_format, fps=float(cfg.tasks.control_hz))
     except EvalPreempted as err:
         R.record(run_dir, key, "preempted", episodes=err.episodes)
         raise

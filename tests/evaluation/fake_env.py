@@ -24,6 +24,8 @@ class FakeTaskEnv(EnvBase):
             task=NonTensor(shape=()), score=Unbounded((1,)), success=Unbounded((1,), dtype=torch.bool))
         self.action_spec = Unbounded((10,))
         self.reward_spec = Unbounded((1,))
+        flag = lambda: Bounded(0, 1, (1,), dtype=torch.bool)
+        self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag())  # as the world's
 
     def _obs(self):
         pix = {c: torch.full((self.size, self.size, 3), (self.t * 20) % 255, dtype=torch.uint8)

@@ -6,6 +6,7 @@ import pytest
 import torch
 from PIL import Image
 
+from otter_exp.evaluation.envpool import EnvPool, PartialSteps
 from otter_exp.evaluation.evaluator import evaluate, plan_episodes
 from otter_exp.evaluation.metrics import EPISODE_COLUMNS, format_table, summarize
 from tests.evaluation.fake_env import FakeTaskEnv, make_fake_batched
@@ -15,7 +16,7 @@ SUMMARY_COLUMNS = {"split", "task", "level", "n", "success_mean", "success_stder
                    "success_ci95_high", "score_mean", "score_stderr", "length_mean"}
 
 
-def _run(tmp_path, plan, make_env=None, key=None, num_envs=3, groups=1, policy=None):
+def _run(tmp_path, plan, make_env=None, key=None, num_envs=3, policy=None):
     torch.manual_seed(0)
     pol = policy or FakePolicy(FakeEncoder(), ["primary", "wrist"], exec_horizon=2)
     built = []
@@ -27,49 +28,41 @@ def _run(tmp_path, plan, make_env=None, key=None, num_envs=3, groups=1, policy=N
 
     eps, summ = evaluate(pol, plan, make_env=make, out_dir=tmp_path / "eval", eval_key=key or {"k": 1},
                          num_envs=num_envs, cameras=["primary", "wrist"], max_steps=8,
-                         device=torch.device("cpu"), show_progress=False, groups=groups)
+                         device=torch.device("cpu"), show_progress=False)
     return eps, summ, built
 
 
-class ThreadRecordingPolicy(FakePolicy):
-    """FakePolicy that notes which thread called it and with how many envs."""
-
-    def __init__(self):
-        super().__init__(FakeEncoder(), ["primary", "wrist"], exec_horizon=2)
-        self.threads, self.batches = set(), []
-
-    def step(self, obs, state):
-        import threading
-        import time
-
-        self.threads.add(threading.current_thread().name)
-        self.batches.append(obs["proprio"].shape[0])
-        time.sleep(0.001)  # let the other group step meanwhile: each keeps its own state
-        return super().step(obs, state)
+class PooledFake(PartialSteps, FakeTaskEnv):
+    """The fake world as the pool holds the real one (``envpool.PooledEnv``)."""
 
 
-def test_env_groups_give_the_same_episodes_from_their_own_threads(tmp_path):
+def _fake_pool(n):
+    """The fake world in TorchRL's threaded env pool, as the pipeline builds the real one."""
+    return EnvPool([PooledFake for _ in range(n)])
+
+
+def test_the_threaded_env_pool_gives_the_serial_envs_episodes_and_steps_only_running_envs(tmp_path):
     plan = plan_episodes({"train": [("suiteA", 3)], "unseen": [("suiteB", 2)]}, episodes_per_task=2, seed=3,
                          videos_per_task=1)
-    one, summ1, _ = _run(tmp_path / "one", plan, num_envs=4, groups=1)
-    pol = ThreadRecordingPolicy()
-    two, summ2, built = _run(tmp_path / "two", plan, num_envs=4, groups=2, policy=pol)
-    cols = [c for c in one.columns if c != "wall_s"]
-    pd.testing.assert_frame_equal(one[cols].reset_index(drop=True), two[cols].reset_index(drop=True))
+    before = FakeTaskEnv.total_steps
+    serial, summ1, _ = _run(tmp_path / "serial", plan, num_envs=4)
+    serial_steps = FakeTaskEnv.total_steps - before
+    pool, summ2, built = _run(tmp_path / "pool", plan, num_envs=4, make_env=_fake_pool)
+    assert FakeTaskEnv.total_steps - before == 2 * serial_steps  # partial steps through the pool too
+    cols = [c for c in serial.columns if c != "wall_s"]
+    pd.testing.assert_frame_equal(serial[cols].reset_index(drop=True), pool[cols].reset_index(drop=True))
     pd.testing.assert_frame_equal(summ1, summ2)
-    assert {t.split("_")[0] for t in pol.threads} == {"eval-group0", "eval-group1"}
-    assert max(pol.batches) == 2  # each group acts on its half of the 4 envs
-    assert [env.batch_size[0] for env in built] == [2, 2, 2, 2] and all(env.is_closed for env in built)
-    videos = sorted(p.name for p in (tmp_path / "two" / "eval" / "videos").glob("*.gif"))
-    assert videos == sorted(p.name for p in (tmp_path / "one" / "eval" / "videos").glob("*.gif"))
+    assert [env.batch_size[0] for env in built] == [4, 4] and all(env.is_closed for env in built)
+    assert all(sub.is_closed for env in built for sub in env.envs)  # the pool closes its envs too
+    videos = sorted(p.name for p in (tmp_path / "pool" / "eval" / "videos").glob("*.gif"))
+    assert videos == sorted(p.name for p in (tmp_path / "serial" / "eval" / "videos").glob("*.gif"))
     assert len(videos) == 5
 
 
-def test_env_groups_refuse_bad_counts_and_close_what_was_made(tmp_path):
-    plan = plan_episodes({"train": [("suiteA", 2)]}, episodes_per_task=1, seed=0, videos_per_task=0)
-    with pytest.raises(ValueError, match="groups"):
-        _run(tmp_path, plan, groups=0)
-    made, calls = [], itertools.count()  # next() is atomic: the two groups call from two threads
+def test_an_env_that_fails_is_reported_and_what_was_made_is_closed(tmp_path):
+    plan = plan_episodes({"train": [("suiteA", 2)], "unseen": [("suiteB", 2)]}, episodes_per_task=1, seed=0,
+                         videos_per_task=0)
+    made, calls = [], itertools.count()
 
     def second_fails(n):
         if next(calls) == 1:
@@ -78,21 +71,12 @@ def test_env_groups_refuse_bad_counts_and_close_what_was_made(tmp_path):
         return made[-1]
 
     with pytest.raises(RuntimeError, match="no GL context"):
-        _run(tmp_path / "x", plan, make_env=second_fails, num_envs=2, groups=2)
+        _run(tmp_path / "x", plan, make_env=second_fails, num_envs=2)
     assert len(made) == 1 and made[0].is_closed
-    started = []
-
-    def started_then_fails(n):
-        if next(calls) == 3:
-            raise RuntimeError("no GL context")
-        env = make_fake_batched(n)
-        env.reset()  # started: it holds resources that must be released
-        started.append(env)
-        return env
-
-    with pytest.raises(RuntimeError, match="no GL context"):
-        _run(tmp_path / "y", plan, make_env=started_then_fails, num_envs=2, groups=2)
-    assert len(started) == 1 and started[0].is_closed
+    with pytest.raises(ValueError, match="the policy is on cpu, the evaluation runs on meta"):
+        evaluate(FakePolicy(FakeEncoder(), ["primary", "wrist"]), plan, make_env=second_fails,
+                 out_dir=tmp_path / "y", eval_key={}, num_envs=2, cameras=["primary", "wrist"], max_steps=8,
+                 device=torch.device("meta"), show_progress=False)
 
 
 def test_batched_rollouts_write_episode_and_summary_csvs(tmp_path):

@@ -11,6 +11,7 @@ import hashlib
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from tensordict import TensorDict
 
 
 class FakeEncoder(nn.Module):
@@ -62,6 +63,7 @@ class FakePolicy(nn.Module):
                                  nn.GELU(), nn.Dropout(0.1), nn.Linear(hidden, horizon * 10))
         self.logit_scale = nn.Parameter(torch.tensor(2.0))
         self.exec_horizon = exec_horizon
+        self.register_buffer("action_mean", torch.zeros(10), persistent=False)  # the device, for actors
 
     def set_stats(self, stats: dict) -> None:
         self.stats = stats
@@ -93,24 +95,24 @@ class FakePolicy(nn.Module):
         return loss, {"mse": loss.detach()}
 
     # -- inference ---------------------------------------------------------------------------------
-    def init_state(self, instructions: list[str]) -> dict:
-        """The closed-loop state of a batch of envs (the policy keeps none itself)."""
-        return {"text": self.encoder.encode_text(list(instructions)), "plan": None, "i": 0}
+    def init_state(self, instructions: list[str] | None = None, batch: int | None = None) -> TensorDict:
+        """The closed-loop state of a batch of envs as a TensorDict (the policy keeps none itself)."""
+        text, mask = self.encoder.encode_text(list(instructions))
+        b = len(instructions)
+        return TensorDict({"text": text, "text_mask": mask, "plan": torch.zeros(b, self.horizon, 10),
+                           "i": torch.full((b,), self.exec_horizon)}, batch_size=[b])
 
     @torch.no_grad()
-    def step(self, obs, state: dict) -> tuple[torch.Tensor, dict]:
-        from tensordict import TensorDict
-
+    def step(self, obs, state: TensorDict) -> tuple[torch.Tensor, TensorDict]:
         b = obs["proprio"].shape[0]
-        plan, i = state["plan"], state["i"]
-        if plan is None or i >= self.exec_horizon:
-            text, mask = state["text"]
-            batch = TensorDict({"text": text, "text_mask": mask, "proprio": obs["proprio"][:, None]},
-                               batch_size=[b])
+        plan, i = state["plan"], int(state["i"][0])
+        if i >= self.exec_horizon:
+            batch = TensorDict({"text": state["text"], "text_mask": state["text_mask"],
+                                "proprio": obs["proprio"][:, None]}, batch_size=[b])
             for cam in self.cameras:
                 batch["pixels", cam] = obs["pixels", cam][:, None]
             plan, i = self.net(self._features(batch))[:, 0].unflatten(-1, (self.horizon, 10)), 0
-        return plan[:, i], {"text": state["text"], "plan": plan, "i": i + 1}
+        return plan[:, i], state.update({"plan": plan, "i": torch.full((b,), i + 1)})
 
     # -- checkpoints -------------------------------------------------------------------------------
     def checkpoint_state(self) -> dict:
