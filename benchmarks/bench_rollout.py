@@ -8,7 +8,7 @@ TensorDict module ``models.actor.ClosedLoopActor``) on the same n episodes (layo
 within ``--steps``), timed from the end of its reset to its last step, on n envs of one kind:
 
 - ``pool``: TorchRL's threaded env pool (``AsyncEnvPool(backend="threading")``) of n single envs, as
-  the evaluator builds it (``evaluation.envpool.make_env_pool``): its threads step the envs at once.
+  the evaluator builds it (``envpool.make_env_pool``): its threads step the envs at once.
 - ``serial``: one SerialEnv (the envs step in turn, in this thread).
 - ``parallel``: TorchRL's ``ParallelEnv`` (one worker process per env, spawned).
 
@@ -38,7 +38,7 @@ from benchmarks.common import load, machine, peak_rss_mb, table
 from otter_exp.config import compose
 from otter_exp.envs import make_batched_env
 from otter_exp.envs.episode import TabletopTaskEnv
-from otter_exp.evaluation.envpool import make_env_pool
+from otter_exp.envpool import make_env_pool
 from otter_exp.evaluation.rollout import EpisodeSpec, run_wave
 from otter_exp.factories import make_policy
 from otter_exp.models.encoders import build_encoder

@@ -239,7 +239,7 @@ class TrainConfig:
 class EvalConfig:
     name: str = MISSING
     episodes_per_task: int = 10
-    num_envs: int = 8  # envs of TorchRL's threaded pool the evaluator steps at once (evaluation.envpool)
+    num_envs: int = 8  # envs of TorchRL's threaded pool the evaluator steps at once (envpool.py)
     videos_per_task: int = 1
     video_format: VideoFormat = VideoFormat.gif
 

@@ -51,8 +51,8 @@ def make_policy(cfg: DictConfig, encoder=None, *, with_encoder: bool = True):
 
 def make_env_factory(cfg: DictConfig) -> Callable[[str, int], Any]:
     """``make(suite, n)`` -> the evaluation's batched env of ``n`` sub-envs on ``suite``: TorchRL's
-    threaded env pool (``evaluation.envpool``, the fastest measured: docs/performance.md)."""
-    from otter_exp.evaluation.envpool import make_env_pool
+    threaded env pool (``envpool``, the fastest measured: docs/performance.md)."""
+    from otter_exp.envpool import make_env_pool
 
     def make(suite: str, n: int):
         return make_env_pool(suite, n, seed=int(cfg.seed), image_size=int(cfg.encoder.image_size),

@@ -23,7 +23,7 @@ COUNTS = (
     ("train", "ckpt_every", 1, False), ("train", "warmup_steps", 0, False),
     ("train", "cache_views", 1, False), ("train", "pretrain_steps", 1, True),
     ("train", "pretrain_episodes", 1, True),
-    ("eval", "episodes_per_task", 1, False), ("eval", "num_envs", 1, False), ("eval", "groups", 1, False),
+    ("eval", "episodes_per_task", 1, False), ("eval", "num_envs", 1, False),
     ("eval", "videos_per_task", 0, False), ("tasks", "max_steps", 1, False), ("data", "max_steps", 1, True),
     ("data", "post_success_steps", 0, False), ("encoder", "image_size", 1, False),
     ("encoder", "text_tokens", 1, False), ("policy", "n_layers", 1, False), ("policy", "n_heads", 1, False),

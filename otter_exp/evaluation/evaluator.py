@@ -107,7 +107,7 @@ def evaluate(
     show_progress: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run ``plan``; ``make_env(suite, n)`` builds a batched env of n sub-envs (the pipeline's: TorchRL's
-    threaded env pool, ``evaluation.envpool``) -> (episodes, summary), written into ``out_dir`` (the
+    threaded env pool, ``envpool``) -> (episodes, summary), written into ``out_dir`` (the
     pipeline gives each evaluation its own: ``evaluation.results``). The policy must be on ``device``
     already. SIGTERM ends the evaluation after the current wave (its episodes kept) with
     ``EvalPreempted``; rerun to resume."""

@@ -6,7 +6,7 @@ import pytest
 import torch
 from PIL import Image
 
-from otter_exp.evaluation.envpool import EnvPool, PartialSteps
+from otter_exp.envpool import EnvPool, PartialSteps
 from otter_exp.evaluation.evaluator import evaluate, plan_episodes
 from otter_exp.evaluation.metrics import EPISODE_COLUMNS, format_table, summarize
 from tests.evaluation.fake_env import FakeTaskEnv, make_fake_batched
