@@ -3,9 +3,9 @@ world envs.
 
 Why the pool: its threads step the envs at once (MuJoCo's physics and rendering release the GIL), so
 8 envs on the machine's 2 cores ran at 107% of raw physics+render (the same envs stepped in turn,
-with no policy), against 92% for the two env groups the evaluator had, 78% for one SerialEnv group
-and 86% for ``ParallelEnv`` (``benchmarks/bench_rollout.py``, best of 8 interleaved rounds, load
-average ~8; docs/performance.md).
+with no policy), against 92% for the two env groups the evaluator had, 75-83% for one SerialEnv and
+71-86% for ``ParallelEnv`` (``benchmarks/bench_rollout.py``, best of 8 interleaved rounds, load
+average 7-10; docs/performance.md).
 
 The pool's threads take whichever env is next, but an EGL context can be current in one thread
 only, and MuJoCo's renderer leaves its context current after a render: the same env rendered by
@@ -42,6 +42,8 @@ class PartialSteps:
     def step(self, tensordict):
         run = tensordict.pop("_step", None)
         if run is not None and not bool(run.all()):
+            # TorchRL's own placeholder for a skipped step (what EnvBase.step returns for one; a
+            # private method: tests/evaluation's pool test fails if a TorchRL release changes it)
             return tensordict.set("next", self._skip_tensordict(tensordict))
         return super().step(tensordict)
 
