@@ -24,34 +24,20 @@ format is split by job: ``format`` (names, keys, errors, manifest), ``writer`` (
 """
 
 from otter_exp.data.format import (
-    EPISODE_COLUMNS,
-    EPISODES,
     FORMAT_VERSION,
-    INDEX_KEYS,
     MANIFEST,
     STAGING_PREFIX,
-    STAT_KEYS,
     STATE_KEY,
-    STATS,
-    TD_DIR,
-    VEC_DIM,
-    VEC_KEYS,
     DamagedDatasetError,
     DatasetError,
     DatasetMismatchError,
     IncompleteDatasetError,
-    leaf_shapes,
-    manifest_diffs,
-    read_manifest,
-    step_keys,
 )
 from otter_exp.data.reader import DemoDataset
 from otter_exp.data.synthetic import synthetic_episode
 from otter_exp.data.writer import DatasetWriter
 
 __all__ = [
-    "EPISODES", "EPISODE_COLUMNS", "FORMAT_VERSION", "INDEX_KEYS", "MANIFEST", "STAGING_PREFIX", "STATE_KEY",
-    "STATS", "STAT_KEYS", "TD_DIR", "VEC_DIM", "VEC_KEYS", "DamagedDatasetError", "DatasetError",
-    "DatasetMismatchError", "DatasetWriter", "DemoDataset", "IncompleteDatasetError", "leaf_shapes",
-    "manifest_diffs", "read_manifest", "step_keys", "synthetic_episode",
+    "FORMAT_VERSION", "MANIFEST", "STAGING_PREFIX", "STATE_KEY", "DamagedDatasetError", "DatasetError",
+    "DatasetMismatchError", "DatasetWriter", "DemoDataset", "IncompleteDatasetError", "synthetic_episode",
 ]
