@@ -36,9 +36,9 @@ import torch
 
 from benchmarks.common import load, machine, peak_rss_mb, table
 from otter_exp.config import compose
+from otter_exp.envpool import make_env_pool
 from otter_exp.envs import make_batched_env
 from otter_exp.envs.episode import TabletopTaskEnv
-from otter_exp.envpool import make_env_pool
 from otter_exp.evaluation.rollout import EpisodeSpec, run_wave
 from otter_exp.factories import make_policy
 from otter_exp.models.encoders import build_encoder

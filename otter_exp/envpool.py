@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from functools import partial
 
+from torchrl.envs import ThreadingAsyncEnvPool
+
 from otter_exp.envs.torchrl_env import TabletopEnv
 
 
@@ -70,12 +72,22 @@ class PooledEnv(PartialSteps, TabletopEnv):
             release_gl_context()
 
 
-def make_env_pool(task_suite: str, num_envs: int, *, seed: int = 0, **kwargs):
-    """``num_envs`` world envs of a suite in a threaded ``AsyncEnvPool`` (batch size (num_envs,)):
-    sub-env i seeded ``seed + i``, as ``make_batched_env`` seeds them. kwargs go to each env."""
-    from torchrl.envs import AsyncEnvPool
+class EnvPool(ThreadingAsyncEnvPool):
+    """TorchRL's threaded pool that also closes its envs (its own ``close`` stops the threads only,
+    leaving every env's MuJoCo model and GL renderers to the garbage collector)."""
 
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        try:
+            super().close(raise_if_closed=raise_if_closed)
+        finally:
+            for env in getattr(self, "envs", []):
+                if not env.is_closed:
+                    env.close()
+
+
+def make_env_pool(task_suite: str, num_envs: int, *, seed: int = 0, **kwargs):
+    """``num_envs`` world envs of a suite in a threaded ``EnvPool`` (batch size (num_envs,)): sub-env
+    i seeded ``seed + i``, as ``make_batched_env`` seeds them. kwargs go to each env."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-    makers = [partial(PooledEnv, task_suite, seed=seed + i, **kwargs) for i in range(num_envs)]
-    return AsyncEnvPool(makers, backend="threading")
+    return EnvPool([partial(PooledEnv, task_suite, seed=seed + i, **kwargs) for i in range(num_envs)])
