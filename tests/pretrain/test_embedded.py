@@ -43,7 +43,9 @@ def probe_dir(tmp_path_factory):
 
 @pytest.mark.parametrize("model", SHIPPED)
 def test_shipped_weights_reproduce_recorded_zero_shot(model, probe_dir):
-    clip, tok = embedded.load_embedded({**DEFAULT, "name": model, "model": model})
+    embedded.register_model_configs()
+    size = open_clip.get_model_config(model)["vision_cfg"]["image_size"]
+    clip, tok = embedded.load_embedded({**DEFAULT, "name": model, "model": model, "image_size": size})
     assert isinstance(clip, open_clip.CLIP) and not clip.training
     metrics = json.loads((embedded.ASSETS / "metrics" / f"{model}.json").read_text())
     got = probe_small_accuracy(clip, tok, probe_dir)
