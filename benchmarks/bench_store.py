@@ -32,12 +32,10 @@ import torch
 from tensordict import TensorDict
 
 from benchmarks.bench_train import make_dataset
-from benchmarks.common import load, machine, table
-from otter_exp.config import compose
+from benchmarks.common import load, machine, random_encoder_setup, table
 from otter_exp.data.augment import AugmentParams
 from otter_exp.data.batches import BatchSource
 from otter_exp.data.cache import build_cache
-from otter_exp.models.encoders import build_encoder
 
 
 class NpyCache:
@@ -89,11 +87,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
     args = ap.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    cfg = compose([f"encoder={args.encoder}", "encoder.pretrained=none"], check=True)
-    cams = sorted(cfg.data.cameras)
-    enc = build_encoder(cfg.encoder, cfg.ablation).eval()
+    cfg, cams, enc = random_encoder_setup(args.encoder, args.threads)
     print(f"machine: {machine()}; {load()}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

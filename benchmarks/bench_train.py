@@ -21,14 +21,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.common import load, machine, peak_rss_mb, table
-from otter_exp.config import compose
+from benchmarks.common import load, machine, peak_rss_mb, random_encoder_setup, table
 from otter_exp.data.augment import Augment, AugmentParams
 from otter_exp.data.batches import BatchSource
 from otter_exp.data.cache import build_cache
 from otter_exp.data.dataset import DatasetWriter, DemoDataset, synthetic_episode
 from otter_exp.factories import make_policy
-from otter_exp.models.encoders import build_encoder
 from otter_exp.training.optim import make_optimizer
 
 INSTRUCTIONS = ["put the red cube in the black bowl", "put the blue sphere in the gray plate"]
@@ -119,11 +117,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--profile", action="store_true", help="phases and top operators of the cached step")
     args = ap.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    cfg = compose([f"encoder={args.encoder}", "encoder.pretrained=none"], check=True)
-    cams = sorted(cfg.data.cameras)
-    enc = build_encoder(cfg.encoder, cfg.ablation).eval()
+    cfg, cams, enc = random_encoder_setup(args.encoder, args.threads)
     policy = make_policy(cfg, enc)
     opt = make_optimizer(policy, cfg.train)
     aug = AugmentParams.from_train_cfg(cfg.train)

@@ -96,3 +96,17 @@ def run_grid(measure: Callable[..., dict], points) -> list[dict]:
     print(f"\nall rows ({load()}):")
     print(table(rows, list(rows[0])))
     return rows
+
+
+def random_encoder_setup(encoder: str, threads: int):
+    """(config, cameras, frozen encoder) of a benchmark: ``threads`` torch threads (0: torch's
+    default), the composed config with seeded random encoder weights (no download, any machine)."""
+    import torch
+
+    from otter_exp.config import compose
+    from otter_exp.models.encoders import build_encoder
+
+    if threads:
+        torch.set_num_threads(threads)
+    cfg = compose([f"encoder={encoder}", "encoder.pretrained=none"], check=True)
+    return cfg, sorted(cfg.data.cameras), build_encoder(cfg.encoder, cfg.ablation).eval()
