@@ -4,7 +4,8 @@
 # Runs land in runs/sweeps/single_primitive under the working directory (or out_root=DIR); finished runs
 # are reused. Extra arguments narrow or change the grid: 'variant=otter,dfp' seed=0 hydra/launcher=local
 set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/resuming.bash"
 out=runs/sweeps/single_primitive
 for a in "$@"; do case $a in out_root=*) out=${a#out_root=} ;; esac; done
-python -m otter_exp -m +experiment=single_primitive "$@"
+resuming python -m otter_exp -m +experiment=single_primitive "$@"
 python -m analysis.tables "$out"

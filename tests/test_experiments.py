@@ -131,3 +131,43 @@ def test_a_sweep_script_passes_its_arguments_and_follows_out_root(tmp_path):
     calls = log.read_text().splitlines()
     assert calls == ["-m otter_exp -m +experiment=single_primitive variant=otter,dfp out_root=elsewhere/sp",
                      "-m analysis.tables elsewhere/sp"]
+
+
+def _stub_python(tmp_path, crashes: int, code: str = "kill -SEGV $$"):
+    """A `python` on PATH that records its arguments and dies (``code``) on its first ``crashes``
+    sweep calls; the analysis call always succeeds."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    log, count = tmp_path / "calls.txt", tmp_path / "count"
+    (bin_dir / "python").write_text(
+        "#!/usr/bin/env bash\n"
+        f'echo "$*" >> {log}\n'
+        f'case "$*" in *analysis*) exit 0 ;; esac\n'
+        f'n=$(cat {count} 2>/dev/null || echo 0); echo $((n + 1)) > {count}\n'
+        f'if [ "$n" -lt {crashes} ]; then {code}; fi\n')
+    (bin_dir / "python").chmod(0o755)
+    return {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "OTTER_SWEEP_RETRIES": "2"}, log
+
+
+def test_a_sweep_killed_by_a_renderer_crash_is_rerun_and_resumes(tmp_path):
+    env, log = _stub_python(tmp_path, crashes=2)
+    p = subprocess.run(["bash", str(REPO / "sweeps" / "encoder_scaling.sh"), "seed=0"], env=env,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    calls = log.read_text().splitlines()
+    assert calls == ["-m otter_exp -m +experiment=encoder_scaling seed=0"] * 3 + [
+        "-m analysis.scaling runs/sweeps/encoder_scaling"]
+    assert p.stderr.count("died of signal 11") == 2
+
+
+def test_a_sweep_that_keeps_crashing_or_fails_otherwise_is_not_rerun_forever(tmp_path):
+    env, log = _stub_python(tmp_path, crashes=5)
+    p = subprocess.run(["bash", str(REPO / "sweeps" / "encoder_scaling.sh")], env=env, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 139 and "giving up after 2 reruns" in p.stderr
+    assert len(log.read_text().splitlines()) == 3  # the first try and two reruns; no analysis
+    (tmp_path / "b").mkdir()
+    env, log = _stub_python(tmp_path / "b", crashes=1, code="exit 2")
+    p = subprocess.run(["bash", str(REPO / "sweeps" / "encoder_scaling.sh")], env=env, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2 and len(log.read_text().splitlines()) == 1
