@@ -43,6 +43,7 @@ from otter_exp.runtime.status import (
     PipelineError,
     Products,
     StageClock,
+    earlier_seconds,
     holding_run_lock,
     write_failed_status,
     write_status,
@@ -101,9 +102,11 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
     main = dist.is_main
     products = Products(run_dir, write=main)
     last = ORDER.index(cfg.stage) if cfg.stage in ORDER else len(ORDER) - 1
-    write_status(run_dir, main, "running", stage=cfg.stage)
+    clock = StageClock(earlier_seconds(run_dir))
+    clock.on_stage = lambda: write_status(run_dir, main, "running", stage=cfg.stage, seconds=clock.seconds,
+                                          earlier_calls=clock.earlier)
+    write_status(run_dir, main, "running", stage=cfg.stage, earlier_calls=clock.earlier)
     log.info("run: %s (stage=%s, device=%s, world_size=%d)", run_dir, cfg.stage, device, dist.world_size)
-    clock = StageClock()
     try:
         encoder = None
         if cfg.stage != "eval":
@@ -121,7 +124,8 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
                     stage_train(cfg, policy, encoder, ds, cache, run_dir, products, dist, device,
                                 on_step=on_step, pretrained=pre)
         if last < 3 or not main:
-            write_status(run_dir, main, "partial", stage=cfg.stage, seconds=clock.seconds)
+            write_status(run_dir, main, "partial", stage=cfg.stage, seconds=clock.seconds,
+                         earlier_calls=clock.earlier)
             return None
         with clock("eval"):
             if encoder is None:
@@ -130,12 +134,14 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
             episodes, summary, key = stage_eval(cfg, policy, run_dir, products, device, make_env=make_env)
         result = write_results(cfg, encoder, policy, summary, run_dir, key, products)
         log.info("stage seconds: %s", ", ".join(f"{k} {v:.0f}" for k, v in clock.seconds.items()))
-        write_status(run_dir, main, "done", stage=cfg.stage, seconds=clock.seconds)
+        write_status(run_dir, main, "done", stage=cfg.stage, seconds=clock.seconds,
+                     earlier_calls=clock.earlier)
         return result
     except Preempted as e:
-        write_status(run_dir, main, "preempted", stage=cfg.stage, step=e.step)
+        write_status(run_dir, main, "preempted", stage=cfg.stage, step=e.step, seconds=clock.seconds,
+                     earlier_calls=clock.earlier)
         log.warning("%s", e)
         raise
     except BaseException as e:
-        write_failed_status(run_dir, main, cfg.stage, e)
+        write_failed_status(run_dir, main, cfg.stage, e, seconds=clock.seconds, earlier_calls=clock.earlier)
         raise

@@ -63,6 +63,10 @@ def test_end_to_end_tiny_run_writes_every_product(tiny_run, logged):
     assert "train:" in out and "samples/s" not in out
     assert "success" in out and "±" in out  # the results table
     assert _files(run / "eval") == before
+    # The reused stages took ~0 s this time; the first call's stage times are kept beside them.
+    status = json.loads((run / "status.json").read_text())
+    first = status["earlier_calls"][-1]
+    assert set(first) == {"collect", "cache", "train", "eval"} and first["train"] > status["seconds"]["train"]
 
 
 def test_resume_after_kill_matches_the_uninterrupted_run(tiny_run):
@@ -76,8 +80,10 @@ def test_resume_after_kill_matches_the_uninterrupted_run(tiny_run):
 
     with pytest.raises(KeyboardInterrupt):
         pipeline.run(cfg2, on_step=kill)
-    assert json.loads((out / "status.json").read_text())["state"] == "failed"
+    failed = json.loads((out / "status.json").read_text())
+    assert failed["state"] == "failed" and set(failed["seconds"]) == {"collect", "cache", "train"}
     pipeline.run(cfg2)
+    assert json.loads((out / "status.json").read_text())["earlier_calls"] == [failed["seconds"]]
     # The uninterrupted reference is trained here, in the same process state (torch threads decide
     # float reduction order), from the same products.
     whole = root / "uninterrupted"

@@ -61,13 +61,13 @@ def write_status(run_dir: Path, write: bool, state: str, **kw) -> None:
         atomic_write_text(run_dir / STATUS, json.dumps({"state": state, "time": time.time(), **kw}, indent=1))
 
 
-def write_failed_status(run_dir: Path, write: bool, stage: str, e: BaseException) -> None:
+def write_failed_status(run_dir: Path, write: bool, stage: str, e: BaseException, **kw) -> None:
     """status "failed" with the reason; never raises, so that the first error is the one reported
     (on a full disk even status.json may not be writable: then a short record is written in place)."""
     error = f"{type(e).__name__}: {e}"
     try:
         write_status(run_dir, write, "failed", stage=stage, error=error,
-                     traceback=traceback.format_exc(limit=8))
+                     traceback=traceback.format_exc(limit=8), **kw)
     except OSError:
         try:
             with open(run_dir / STATUS, "r+") as f:  # the blocks of the "running" record are reused
@@ -78,11 +78,25 @@ def write_failed_status(run_dir: Path, write: bool, stage: str, e: BaseException
             log.error("run: could not record status failed in %s: %s", run_dir / STATUS, e2)
 
 
-class StageClock:
-    """Wall seconds per stage of this call (logged, and kept in status.json)."""
+def earlier_seconds(run_dir: Path) -> list[dict]:
+    """Stage seconds of the earlier calls on this run (oldest first), from its status.json: a rerun
+    that resumes reuses the finished stages in ~0 s, and without these the time they took is lost."""
+    try:
+        prev = json.loads((Path(run_dir) / STATUS).read_text())
+    except (OSError, ValueError):
+        return []
+    calls = [c for c in prev.get("earlier_calls", []) if isinstance(c, dict)]
+    return calls + ([prev["seconds"]] if isinstance(prev.get("seconds"), dict) else [])
 
-    def __init__(self):
+
+class StageClock:
+    """Wall seconds per stage of this call (logged, and kept in status.json as ``seconds``; the
+    earlier calls' stay under ``earlier_calls``)."""
+
+    def __init__(self, earlier: list[dict] | None = None, on_stage=None):
         self.seconds: dict[str, float] = {}
+        self.earlier = list(earlier or [])
+        self.on_stage = on_stage  # after each stage: status.json keeps the times of a call a crash ends
 
     @contextlib.contextmanager
     def __call__(self, name: str):
@@ -91,6 +105,8 @@ class StageClock:
             yield
         finally:
             self.seconds[name] = round(time.perf_counter() - t0, 1)
+        if self.on_stage is not None:
+            self.on_stage()
 
 
 @contextlib.contextmanager
