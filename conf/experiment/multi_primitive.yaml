@@ -1,5 +1,6 @@
 # @package _global_
-# Multi-primitive table (paper Table 2): all four primitives, evaluated on their unseen suites.
+# Multi-primitive table (paper Table 2): all four primitives, evaluated on their unseen suites; DFP beside
+# OTTER tests the central claim (text-aware selection) across primitives.
 #   python -m otter_exp -m +experiment=multi_primitive
 # CPU scale: OTTER-L rows are large_narrow; the paper-scale table is multi_primitive_paper.
 defaults:
@@ -10,5 +11,5 @@ out_root: runs/sweeps/multi_primitive
 hydra:
   sweeper:
     params:
-      variant: otter,otter_l_narrow,otter_pre,otter_l_pre_narrow
+      variant: otter,dfp,otter_l_narrow,otter_pre,otter_l_pre_narrow
       seed: 0,1,2

@@ -10,5 +10,5 @@ out_root: runs/sweeps/multi_primitive_paper
 hydra:
   sweeper:
     params:
-      variant: otter,otter_l,otter_pre,otter_l_pre
+      variant: otter,dfp,otter_l,otter_pre,otter_l_pre
       seed: 0,1,2
