@@ -64,9 +64,15 @@ def first_frames(suite: str, episodes: int, size: int, seed: int = 1000) -> list
 
 
 @torch.no_grad()
-def _patches(clip, rgb: np.ndarray, readout: str) -> torch.Tensor:
-    x = preprocess(torch.from_numpy(np.ascontiguousarray(rgb)[None]), clip)  # (1, 3, H, W)
-    return patch_features(clip, x, readout)[0]  # (N, D)
+def _patches(clip, frame: dict, cam: str, readout: str) -> torch.Tensor:
+    """The frame's (N, D) patch features from ``cam``, encoded once per frame, camera and readout
+    (pointing and the shape probe read the same frames)."""
+    memo = frame.setdefault("_patches", {})  # (cam, readout) -> (the encoder, its features)
+    hit = memo.get((cam, readout))
+    if hit is None or hit[0] is not clip:  # the memo holds the encoder it came from: no stale reuse
+        x = preprocess(torch.from_numpy(np.ascontiguousarray(frame["rgb"][cam])[None]), clip)  # (1, 3, H, W)
+        hit = memo[(cam, readout)] = (clip, patch_features(clip, x, readout)[0])  # (N, D)
+    return hit[1]
 
 
 def _role_positions(words: list[str], color: str, shape: str) -> dict[str, int]:
@@ -93,7 +99,7 @@ def pointing(clip, tok, frames: list[dict], readout: str) -> pd.DataFrame:
         pos = _role_positions(tok.words(f["instruction"]), color, shape)
         for cam in CAMERAS:
             seg = f["seg"][cam]
-            fv = _patches(clip, f["rgb"][cam], readout)  # (N, D)
+            fv = _patches(clip, f, cam, readout)  # (N, D)
             on = on_patches(coverage(seg, [0], grid)[:, 0])  # (N,)
             twin_on = (coverage(seg, twins, grid).max(1) >= HIT_COVERAGE) if twins else np.zeros_like(on)
             for role, p in pos.items():
@@ -112,7 +118,7 @@ def _object_features(clip, frames: list[dict], readout: str, min_px: int = 6):
     for f in frames:
         for cam in CAMERAS:
             seg = f["seg"][cam]
-            fv = _patches(clip, f["rgb"][cam], readout)  # (N, D)
+            fv = _patches(clip, f, cam, readout)  # (N, D)
             cov = torch.from_numpy(coverage(seg, list(range(len(f["objects"]))), grid))  # (N, E)
             for i, (color, shape) in enumerate(f["objects"]):
                 if (seg == i).sum() < min_px:

@@ -35,7 +35,7 @@ def test_pointing_hits_exactly_where_the_features_point(frames, tiny, monkeypatc
     grid = clip.visual.grid_size[0]
     target = {}
 
-    def fake_patches(clip_, rgb, readout):  # the target's patches along e0, every other along e1
+    def fake_patches(clip_, frame, cam, readout):  # the target's patches along e0, every other along e1
         seg = target["seg"]
         on = torch.from_numpy(on_patches(coverage(seg, [0], grid)[:, 0])).float()  # (N,)
         return torch.stack([on, 1 - on], 1)  # (N, 2)
@@ -92,3 +92,20 @@ def test_bad_input_fails_clearly():
         rp.load_encoder("vitb32")
     with pytest.raises(ValueError, match="does not name"):
         rp._role_positions(["move", "the", "red", "cube"], "blue", "cube")
+
+
+def test_each_frame_is_encoded_once_per_camera(frames, tiny, monkeypatch):
+    """Pointing and the shape probe read the same frames: the encoder runs once per frame and camera."""
+    clip, tok = tiny
+    calls = []
+    real = rp.patch_features
+
+    def counting(clip_, x, readout):
+        calls.append(readout)
+        return real(clip_, x, readout)
+
+    monkeypatch.setattr(rp, "patch_features", counting)
+    few = [{k: v for k, v in f.items() if k != "_patches"} for f in frames[:2]]
+    rp.pointing(clip, tok, few, "attn")
+    rp._object_features(clip, few, "attn")
+    assert len(calls) == len(few) * len(rp.CAMERAS)
