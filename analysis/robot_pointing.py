@@ -8,6 +8,8 @@ the episode gives. Two questions, answered per camera and per distractor conditi
 - **pointing**: does the top patch of f_l f_v^T (the per-token features Eq. 4 selects with: the
   object's colour word, its shape word, EOT) lie on the target object? And how often on a distractor of
   the same colour instead (where only shape can decide)?
+- **containers**: does the top patch of the container's colour and kind words lie on the target
+  container, or on the other one (split by whether it shares the target's colour or kind)?
 - **shape**: is shape in the patch features at all? A linear probe on each object's coverage-weighted
   patch feature (trained on 70% of the objects, tested on the rest) next to the zero-shot shape read
   through the text tower (the shape word of "the {colour} {shape}", the true colour given). A probe
@@ -31,6 +33,7 @@ from otter_exp.envs import catalog
 from otter_exp.envs.episode import TabletopTaskEnv
 from otter_exp.models.embedded import load_embedded
 from otter_exp.models.encoders import text_features
+from otter_exp.pretrain.corpus import CONTAINER_SEG, label_fixtures
 from otter_exp.pretrain.dense_targets import HIT_COVERAGE, coverage, on_patches
 from otter_exp.pretrain.readout import patch_features, preprocess
 
@@ -43,18 +46,21 @@ SHAPES = tuple(catalog.SHAPES)
 
 def first_frames(suite: str, episodes: int, size: int, seed: int = 1000) -> list[dict]:
     """The first frame of ``episodes`` episodes (task i % tasks, episode seed seed + i) of a suite:
-    {suite, instruction, objects [(color, shape)], rgb {camera: (H, W, 3)}, seg {camera: (H, W)}};
-    the target is object 0, seg codes are object indices (-1 elsewhere)."""
+    {suite, instruction, objects [(color, shape)], containers [(color, kind)], rgb {camera: (H, W, 3)},
+    seg {camera: (H, W)}}; the target is object 0 and the target container container 0; seg codes are
+    object indices, containers CONTAINER_SEG + j (-1 elsewhere)."""
     env = TabletopTaskEnv(suite, seed=0, image_size=size, cameras=CAMERAS)
     out = []
     try:
         for i in range(episodes):
             obs = env.reset(task_index=i % len(env.suite), episode_seed=seed + i)
+            label_fixtures(env.scene)  # containers segmented too (CONTAINER_SEG + j)
             frames = {c: env.scene.render(c, size=size, segmentation=True) for c in CAMERAS}
             out.append({
                 "suite": suite,
                 "instruction": obs["instruction"],
                 "objects": [(o.color, o.shape) for o in env.layout.objects],
+                "containers": [(c.color, c.kind) for c in env.layout.containers],
                 "rgb": {c: f[0] for c, f in frames.items()},
                 "seg": {c: f[1] for c, f in frames.items()},
             })
@@ -110,6 +116,49 @@ def pointing(clip, tok, frames: list[dict], readout: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _container_positions(words: list[str], color: str, kind: str) -> dict[str, int]:
+    """Token positions (SOT = 0) of the target container's colour and kind words."""
+    for i in range(len(words) - 2, -1, -1):  # the container comes last in every phrasing
+        if words[i : i + 2] == [color, kind]:
+            return {"cont_color": i + 1, "cont_kind": i + 2}
+    raise ValueError(f"the instruction {' '.join(words)!r} does not name the {color} {kind}")
+
+
+@torch.no_grad()
+def container_pointing(clip, tok, frames: list[dict], readout: str) -> pd.DataFrame:
+    """One row per (frame with containers, camera, container word): hit (top patch on the target
+    container), on_other (on the other container instead), condition (same_color_container when the
+    other container has the target's colour, same_kind_container when its kind, else other). Where a
+    policy puts the object down is decided by these words."""
+    grid = clip.visual.grid_size[0]
+    rows = []
+    for f in frames:
+        conts = f.get("containers", [])
+        if not conts:
+            continue
+        color, kind = conts[0]
+        others = list(range(1, len(conts)))
+        cond = ("same_color_container" if any(conts[j][0] == color for j in others)
+                else "same_kind_container" if any(conts[j][1] == kind for j in others) else "other")
+        tokens = tok([f["instruction"]])  # (1, L)
+        f_l, _ = text_features(clip, tokens, tokens.shape[1])  # (1, L, D)
+        pos = _container_positions(tok.words(f["instruction"]), color, kind)
+        for cam in CAMERAS:
+            seg = f["seg"][cam]
+            if not (seg == CONTAINER_SEG).any():
+                continue  # the target container is out of this camera's view
+            fv = _patches(clip, f, cam, readout)  # (N, D)
+            on = on_patches(coverage(seg, [CONTAINER_SEG], grid)[:, 0])  # (N,)
+            codes = [CONTAINER_SEG + j for j in others]
+            other_on = (coverage(seg, codes, grid).max(1) >= HIT_COVERAGE) if codes else np.zeros_like(on)
+            for role, p in pos.items():
+                top = int((f_l[0, p] @ fv.T).argmax())
+                rows.append({"suite": f["suite"], "camera": cam, "condition": cond, "role": role,
+                             "hit": bool(on[top]), "on_other": bool(other_on[top]),
+                             "target_px": int((seg == CONTAINER_SEG).sum())})
+    return pd.DataFrame(rows)
+
+
 @torch.no_grad()
 def _object_features(clip, frames: list[dict], readout: str, min_px: int = 6):
     """Coverage-weighted mean patch feature of every visible object: (M, D), shape ids (M,), colours."""
@@ -160,10 +209,11 @@ def shape_probe(clip, tok, frames: list[dict], readout: str, steps: int = 1500, 
             "majority": round(float(np.bincount(y[te].numpy()).max() / len(te)), 3)}
 
 
-def summarise(df: pd.DataFrame) -> pd.DataFrame:
-    """Hit and same-colour-distractor rates per suite, camera, condition and role."""
+def summarise(df: pd.DataFrame, wrong: str = "on_same_color") -> pd.DataFrame:
+    """Hit and wrong-entity rates (``wrong``: on_same_color for objects, on_other for containers) per
+    suite, camera, condition and role."""
     return (df.groupby(["suite", "camera", "condition", "role"])
-              .agg(n=("hit", "size"), hit=("hit", "mean"), on_same_color=("on_same_color", "mean"),
+              .agg(n=("hit", "size"), hit=("hit", "mean"), **{wrong: (wrong, "mean")},
                    target_px=("target_px", "median"))
               .round(3).reset_index())
 
@@ -195,13 +245,16 @@ def main(argv: list[str] | None = None) -> None:
     frames = [f for s in SUITES for f in first_frames(s, a.episodes, size)]
     df = pointing(clip, tok, frames, readout)
     table = summarise(df)
+    conts = summarise(container_pointing(clip, tok, frames, readout), wrong="on_other")
     probe = shape_probe(clip, tok, frames, readout)
     print(table.to_string(index=False))
+    print(conts.to_string(index=False))
     print(json.dumps(probe))
     if a.out:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
         table.to_csv(out / "pointing.csv", index=False)
+        conts.to_csv(out / "container_pointing.csv", index=False)
         (out / "summary.json").write_text(json.dumps(
             {"encoder": a.encoder, "weights": a.weights or "shipped", "readout": readout,
              "episodes": a.episodes, "shape": probe}, indent=1))

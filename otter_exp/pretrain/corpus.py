@@ -84,7 +84,7 @@ def _render(scene, layout: dict, cam: dict, size: int) -> tuple[np.ndarray, np.n
         camera = cam["kind"]
     else:
         camera = CameraPose(tuple(cam["lookat"]), cam["distance"], cam["azimuth"], cam["elevation"])
-    _label_fixtures(scene)
+    label_fixtures(scene)
     rgb, seg = scene.render(camera, size=size, segmentation=True)  # (H, W, 3) uint8, (H, W) int32
     ys, xs = np.mgrid[0:size, 0:size]
     objects = []
@@ -131,7 +131,7 @@ def _render(scene, layout: dict, cam: dict, size: int) -> tuple[np.ndarray, np.n
     return rgb, seg.astype(np.int8), rec
 
 
-def _label_fixtures(scene) -> None:
+def label_fixtures(scene) -> None:
     """Give the placed containers, the drawer cabinet and the gripper their own segmentation codes.
 
     Why here and not in the world: the robot env needs object indices only; the corpus labels the

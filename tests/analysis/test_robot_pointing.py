@@ -109,3 +109,32 @@ def test_each_frame_is_encoded_once_per_camera(frames, tiny, monkeypatch):
     rp.pointing(clip, tok, few, "attn")
     rp._object_features(clip, few, "attn")
     assert len(calls) == len(few) * len(rp.CAMERAS)
+
+
+def test_container_words_hit_where_the_features_point(frames, tiny, monkeypatch):
+    """Features that put the target container along e0 and everything else along e1: every container
+    word whose token reads e0 hits it; read along e1, none does."""
+    clip, tok = tiny
+    grid = clip.visual.grid_size[0]
+    assert all(f["containers"] for f in frames)  # pick-and-place scenes hold their containers
+    assert any((f["seg"]["primary"] == rp.CONTAINER_SEG).any() for f in frames)  # and segment them
+
+    def fake_patches(clip_, frame, cam, readout):
+        on = torch.from_numpy(on_patches(coverage(frame["seg"][cam], [rp.CONTAINER_SEG], grid)[:, 0])).float()
+        return torch.stack([on, 1 - on], 1)  # (N, 2)
+
+    monkeypatch.setattr(rp, "_patches", fake_patches)
+    def along(v):
+        return lambda c, t, k: (torch.tensor([[v] * t.shape[1]]), None)  # every token along v
+
+    monkeypatch.setattr(rp, "text_features", along([1.0, 0.0]))
+    df = rp.container_pointing(clip, tok, frames, "attn")
+    assert len(df) > 0 and set(df.role) == {"cont_color", "cont_kind"}
+    assert df.hit.all() and not df.on_other.any()
+    assert set(df.condition) <= {"same_color_container", "same_kind_container", "other"}
+    table = rp.summarise(df, wrong="on_other")
+    assert "on_other" in table.columns and table.n.sum() == len(df)
+    monkeypatch.setattr(rp, "text_features", along([0.0, 1.0]))
+    assert not rp.container_pointing(clip, tok, frames, "attn").hit.any()
+    with pytest.raises(ValueError, match="does not name"):
+        rp._container_positions(["move", "the", "red", "cube", "to", "the", "gray", "bowl"], "tan", "bowl")
