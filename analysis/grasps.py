@@ -10,7 +10,8 @@ lands on nothing, between objects, is a position failure (the readout or control
 
     python -m analysis.grasps runs/<run> [--split train] [--failed-only] [--max 40] [--near 0.04]
 
-writes <run>/grasps/grasps.csv and summary.json and prints the share of each category. The replay is
+writes <run>/grasps/grasps-<split>[-failed][-<reason>].csv and summary-<same>.json and prints the share
+of each category. The replay is
 checked against the evaluation: the replayed grasp distance is reported next to the recorded one.
 """
 
@@ -87,21 +88,21 @@ def replay_first_grasp(policy, cfg, row, near: float, to_end: bool = False) -> d
                               f"{obs['instruction']!r} is not the evaluated {row.instruction!r} "
                               "(world changed since the evaluation?)")
         policy.reset([obs["instruction"]])
-        objects = [(np.asarray(o.xy, float), o.color, o.shape) for o in env.layout.objects]
+        names = [(o.color, o.shape) for o in env.layout.objects]
         out = {"suite": row.suite, "task": row.task, "seed": int(row.seed), "success": bool(row.success),
                "end_reason": row.end_reason, "grasp_xy_eval": float(row.grasp_xy)}
         for step in range(env.max_steps):
             action = act(policy, obs, env.cameras)
             if action[9] >= GRIP_CLOSED:
                 grip = env.scene.gripper_pos()[:2].copy()
-                live = [(env.scene.object_pose(i)[0][:2], c, s) for i, (_, c, s) in enumerate(objects)]
+                live = [(env.scene.object_pose(i)[0][:2], c, s) for i, (c, s) in enumerate(names)]
                 conts = [env.scene.container_pos(j)[:2] for j in range(len(env.layout.containers))]
                 cat, d = classify(grip, live, conts, near)
                 out.update(step=step, category=cat, nearest_m=round(d, 4),
                            target_m=round(float(np.linalg.norm(grip - live[0][0])), 4))
                 if not to_end:
                     return out
-                out.update(after_grasp(policy, env, obs, action))
+                out.update(after_grasp(policy, env, action))
                 return out
             r = env.step(action)
             obs = r.obs
@@ -116,12 +117,11 @@ def replay_first_grasp(policy, cfg, row, near: float, to_end: bool = False) -> d
 LIFT_M = 0.03  # the target counts as carried this far above where it rested
 
 
-def after_grasp(policy, env, obs, action) -> dict:
+def after_grasp(policy, env, action) -> dict:
     """Step on from the first closing command to the episode's end: did the target leave the table,
     and when the carried target came down, was it released (the first opening command while lifted:
     gripper xy distance to the target container, to the nearest other one, and height then) or did it
-    slip with the gripper
-    closed? Separates a release in the wrong place from a grasp that does not hold."""
+    slip with the gripper closed? Separates a release in the wrong place from a grasp that does not hold."""
     from otter_exp.envs.scoring import GRIP_CLOSED
 
     rest_z = float(env.scene.object_pose(0)[0][2])
