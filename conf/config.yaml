@@ -18,6 +18,7 @@ stage: all
 seed: 0
 device: auto
 precision: fp32
+workers: 0  # cores for collection, cache and training; 0: auto (OMP_NUM_THREADS if set, else all)
 out_root: runs
 out_dir: null
 data_root: data_cache

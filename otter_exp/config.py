@@ -261,6 +261,10 @@ class OtterConfig:
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     precision: Precision = Precision.fp32  # bf16: autocast in training, bf16 encoder + transformer in eval
+    # CPU cores of the collection processes and of the cache's and training's torch threads; 0: auto
+    # (OTTER_THREADS / OMP_NUM_THREADS if set, else the machine's cores; runtime/cores.py). Not in the
+    # run's identity: it changes the speed, not the result.
+    workers: int = 0
     out_root: str = "runs"
     out_dir: Optional[str] = None  # default: <out_root>/<run name>-<config hash>
     data_root: str = "data_cache"  # shared datasets and feature caches, reused across runs

@@ -81,13 +81,14 @@ def dataset_fields(cfg: DictConfig, data_cfg: Any = None) -> dict[str, Any]:
 
 
 def make_dataset(cfg: DictConfig, data_cfg: Any = None, *, use_path: bool = True, collect: bool = True,
-                 progress: bool = True, env_factory=None):
+                 progress: bool = True, env_factory=None, workers: int = 1):
     """The demo dataset of ``data_cfg`` (default ``cfg.data``).
 
     With ``data.path`` set (and ``use_path``) that directory is opened and must match the config's
     fields (a DatasetMismatchError names those that differ; nothing is collected). Otherwise it is the
     keyed dataset under ``cfg.data_root``: reused when complete and matching, collected there when
-    ``collect`` (else only opened: DDP ranks that waited for rank 0 to collect it)."""
+    ``collect`` (else only opened: DDP ranks that waited for rank 0 to collect it), by ``workers``
+    processes (the dataset does not depend on their number)."""
     from otter_exp.data import collect as C
     from otter_exp.data.dataset import DemoDataset
 
@@ -100,7 +101,7 @@ def make_dataset(cfg: DictConfig, data_cfg: Any = None, *, use_path: bool = True
         return DemoDataset.open(C.dataset_dir(cfg.data_root, data_cfg, fields["key"]), expect=fields)
     return C.load_or_collect(data_cfg, image_size=fields["image_size"], cameras=list(cfg.data.cameras),
                              max_steps=fields["max_steps"], root=cfg.data_root, progress=progress,
-                             env_factory=env_factory)
+                             env_factory=env_factory, workers=workers)
 
 
 def make_cache(cfg: DictConfig, encoder, dataset, *, device: torch.device | str = "cpu",

@@ -36,6 +36,7 @@ from otter_exp.config import validate
 from otter_exp.factories import make_encoder, make_policy
 from otter_exp.runconfig import check_oracle
 from otter_exp.runtime import distributed as D
+from otter_exp.runtime.cores import resolve_workers, torch_threads
 from otter_exp.runtime.device import resolve_device
 from otter_exp.runtime.preempt import Preempted
 from otter_exp.runtime.rundir import prepare_run_dir
@@ -107,17 +108,20 @@ def _run(cfg: DictConfig, dist: D.DistInfo, *, on_step, make_env) -> float | Non
                                           earlier_calls=clock.earlier)
     write_status(run_dir, main, "running", stage=cfg.stage, earlier_calls=clock.earlier)
     log.info("run: %s (stage=%s, device=%s, world_size=%d)", run_dir, cfg.stage, device, dist.world_size)
+    # The batched stages (cache, training) use the job's cores; evaluation keeps the entry point's
+    # thread count (batch-8 inference beside the env pool's render threads).
+    threads = resolve_workers(int(cfg.workers), dist.world_size)
     try:
         encoder = None
         if cfg.stage != "eval":
             with clock("collect"):
                 ds = stage_collect(cfg, products, dist)
             if last >= 1:
-                with clock("cache"):
+                with clock("cache"), torch_threads(threads):
                     encoder = make_encoder(cfg, device)
                     cache = stage_cache(cfg, encoder, ds, products, dist, device)
             if last >= 2:
-                with clock("train"):
+                with clock("train"), torch_threads(threads):
                     policy = make_policy(cfg, encoder)
                     pre = stage_pretrain(cfg, policy, encoder, run_dir, products, dist, device,
                                          on_step=on_step)

@@ -43,6 +43,8 @@ def check_counts(cfg: Any) -> None:
             continue
         if value is None or int(value) < least:
             raise ConfigError(f"{group}.{key}={value} must be >= {least}")
+    if int(cfg.get("workers", 0)) < 0:
+        raise ConfigError(f"workers={cfg.workers} must be >= 0 (0: auto, the machine's cores)")
     world = int(os.environ.get("WORLD_SIZE", "1"))  # torchrun's processes: each takes a share
     if cfg.train.batch_size % world:
         raise ConfigError(f"train.batch_size={cfg.train.batch_size} is not divisible by the {world} "

@@ -289,3 +289,21 @@ def test_pretrain_episodes_scales_the_mixture_in_proportion(compose):
         assert m.episodes == max(1, round(f.episodes * 100 / total))
     with pytest.raises(pipeline.PipelineError, match="fewer than"):
         pretrain_data_config(compose(["data@pretrain_data=all", "train.pretrain_episodes=1"]))
+
+
+def test_training_uses_the_configured_cores(tiny_run):
+    """``workers`` sets the training stage's torch threads (and the previous count comes back after);
+    it is not part of the run's identity, so the same command with another count is the same run."""
+    root, _, _ = tiny_run
+    before = torch.get_num_threads()
+    seen = []
+    cfg = compose([*TINY, f"out_dir={root / 'threads'}", f"data_root={root / 'data'}", "stage=train",
+                   f"workers={before + 1}"])
+    pipeline.run(cfg, on_step=lambda step: seen.append(torch.get_num_threads()))
+    assert seen and set(seen) == {before + 1}
+    assert torch.get_num_threads() == before
+    again = compose([*TINY, f"out_dir={root / 'threads'}", f"data_root={root / 'data'}", "stage=train",
+                     "workers=1"])
+    seen.clear()
+    pipeline.run(again, on_step=lambda step: seen.append(step))
+    assert seen == []  # the finished run was found and nothing trained again

@@ -10,7 +10,7 @@ from otter_exp.runtime.rundir import RunDirError, atomic_write_text, prepare_run
 
 def test_name_is_stable_and_ignores_stage(compose, tmp_path):
     a = compose([f"out_root={tmp_path}", "stage=train"])
-    b = compose([f"out_root={tmp_path}", "stage=eval", "device=cpu"])
+    b = compose([f"out_root={tmp_path}", "stage=eval", "device=cpu", "workers=2"])
     assert resolve_run_dir(a) == resolve_run_dir(b)
     c = compose([f"out_root={tmp_path}", "seed=1"])
     d = compose([f"out_root={tmp_path}", "train.lr=1e-4"])

@@ -19,6 +19,7 @@ from tests.conftest import compose_config as compose
     ("train.ckpt_every=0", "train.ckpt_every=0 must be >= 1"),
     ("eval.episodes_per_task=0", "eval.episodes_per_task=0 must be >= 1"),
     ("eval.num_envs=0", "eval.num_envs=0 must be >= 1"),
+    ("workers=-1", "workers=-1 must be >= 0"),
     ("tasks.unseen_suites=[pnp_unsen]",
      "tasks.unseen_suites: unknown suite 'pnp_unsen' \\(did you mean 'pnp_unseen'"),
     ("data.mixture=[{suite: pnp_trian, episodes: 2}]", "data.mixture\\[0\\]: unknown suite 'pnp_trian'"),

@@ -2,9 +2,9 @@
 
 A run directory is ``<out_root>/<encoder>-<policy>-<ablation>-<data>-s<seed>-<hash>``, where the hash
 covers the resolved config minus the keys that do not change what is computed (the stage, paths,
-devices, the evaluation's settings: ``eval`` and which suites ``tasks`` evaluates). Two different
-jobs started in the same second therefore never share a directory, and every rank of one DDP job
-computes the same one. A directory that already holds a different run is refused.
+devices, the worker count, the evaluation's settings: ``eval`` and which suites ``tasks`` evaluates).
+Two different jobs started in the same second therefore never share a directory, and every rank of
+one DDP job computes the same one. A directory that already holds a different run is refused.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from otter_exp.runtime.integrity import stable_hash
 from otter_exp.runtime.locks import RUN_LOCK
 
 # Keys that select what to do or where, not what is computed.
-VOLATILE_KEYS = ("stage", "device", "out_root", "out_dir", "data_root", "precision")
+VOLATILE_KEYS = ("stage", "device", "out_root", "out_dir", "data_root", "precision", "workers")
 CONFIG_FILE = "config.yaml"
 IDENTITY_FILE = "run.json"
 

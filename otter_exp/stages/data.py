@@ -14,6 +14,7 @@ from omegaconf import DictConfig
 
 from otter_exp.runconfig import check_dataset_state, is_oracle
 from otter_exp.runtime import distributed as D
+from otter_exp.runtime.cores import collection_workers, resolve_workers
 from otter_exp.runtime.integrity import verify_on_reuse
 from otter_exp.runtime.status import Products
 
@@ -32,8 +33,10 @@ def stage_collect(cfg: DictConfig, products: Products, dist: D.DistInfo, data_cf
     if explicit:
         ds = make_dataset(cfg, data_cfg)  # a mismatch raises, naming the fields
     else:
-        if dist.is_main:
-            ds = make_dataset(cfg, data_cfg, use_path=False)
+        if dist.is_main:  # the other ranks only wait: rank 0 may use all the cores
+            n = sum(int(m.episodes) for m in data_cfg.mixture)
+            workers = collection_workers(resolve_workers(int(cfg.workers)), n)
+            ds = make_dataset(cfg, data_cfg, use_path=False, workers=workers)
         D.barrier(dist)
         if not dist.is_main:
             ds = make_dataset(cfg, data_cfg, use_path=False, collect=False)
