@@ -76,11 +76,9 @@ def replay_first_grasp(policy, cfg, row, near: float, to_end: bool = False) -> d
     on to the episode's end, with ``after_grasp``'s record of the carry and the release)."""
     from otter_exp.envs.episode import TabletopTaskEnv
     from otter_exp.envs.scoring import GRIP_CLOSED
+    from otter_exp.factories import env_kwargs
 
-    env = TabletopTaskEnv(row.suite, image_size=int(cfg.encoder.image_size),
-                          cameras=tuple(sorted(cfg.data.cameras)), max_steps=int(cfg.tasks.max_steps),
-                          control_hz=float(cfg.tasks.control_hz),
-                          distractors=tuple(int(d) for d in cfg.tasks.distractors))
+    env = TabletopTaskEnv(row.suite, **env_kwargs(cfg))
     try:
         obs = env.reset(task_index=int(row.task_index), episode_seed=int(row.seed))
         if obs["instruction"] != row.instruction:

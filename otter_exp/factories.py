@@ -49,16 +49,21 @@ def make_policy(cfg: DictConfig, encoder=None, *, with_encoder: bool = True):
                        state_dim=STATE_DIM)
 
 
+def env_kwargs(cfg: DictConfig) -> dict[str, Any]:
+    """The world env's settings of a run's evaluation (image size, cameras, time limit, control rate,
+    distractors): one place for the evaluator and the tools that replay its episodes."""
+    return {"image_size": int(cfg.encoder.image_size), "cameras": tuple(sorted(cfg.data.cameras)),
+            "max_steps": int(cfg.tasks.max_steps), "control_hz": float(cfg.tasks.control_hz),
+            "distractors": tuple(int(d) for d in cfg.tasks.distractors)}
+
+
 def make_env_factory(cfg: DictConfig) -> Callable[[str, int], Any]:
     """``make(suite, n)`` -> the evaluation's batched env of ``n`` sub-envs on ``suite``: TorchRL's
     threaded env pool (``envpool``, the fastest measured: docs/performance.md)."""
     from otter_exp.envpool import make_env_pool
 
     def make(suite: str, n: int):
-        return make_env_pool(suite, n, seed=int(cfg.seed), image_size=int(cfg.encoder.image_size),
-                             cameras=sorted(cfg.data.cameras), max_steps=int(cfg.tasks.max_steps),
-                             control_hz=float(cfg.tasks.control_hz),
-                             distractors=tuple(int(d) for d in cfg.tasks.distractors))
+        return make_env_pool(suite, n, seed=int(cfg.seed), **env_kwargs(cfg))
 
     return make
 
