@@ -34,11 +34,27 @@ class GraspsError(RuntimeError):
 
 def eval_episodes(run_dir: Path) -> pd.DataFrame:
     """The run's evaluated episodes (the newest evaluation folder), or a GraspsError."""
+    return pd.read_csv(newest_eval(run_dir) / "episodes.csv")
+
+
+def newest_eval(run_dir: Path) -> Path:
+    """The folder of the run's newest evaluation (holding episodes.csv), or a GraspsError."""
     files = sorted((run_dir / "eval").glob("*/episodes.csv"), key=lambda p: p.stat().st_mtime)
     files = files or [p for p in [run_dir / "eval" / "episodes.csv"] if p.exists()]
     if not files:
         raise GraspsError(f"{run_dir} has no eval/*/episodes.csv: run its evaluation (stage=eval) first")
-    return pd.read_csv(files[-1])
+    return files[-1].parent
+
+
+def execution_of(eval_dir: Path) -> dict:
+    """The execution overrides (eval.exec_horizon, ...) the evaluation in ``eval_dir`` ran with, so
+    that the replay executes chunks as it did; {} for none (or an evaluation without a key file)."""
+    from otter_exp.stages.evaluate import execution_overrides
+
+    key_file = eval_dir / "eval_key.json"
+    if not key_file.is_file():
+        return {}
+    return execution_overrides(json.loads(key_file.read_text()).get("eval", {}))
 
 
 def classify(grip_xy: np.ndarray, objects: list, containers: list, near: float) -> tuple[str, float]:
@@ -193,6 +209,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"no episodes of split {a.split!r} to replay in {run_dir}")
     torch.set_num_threads(1)
     policy, cfg, _ = load_policy(run_dir, device="cpu")
+    policy.set_execution(**execution_of(newest_eval(run_dir)))
     rows = [replay_first_grasp(policy, cfg, r, a.near, a.to_end) for r in eps.itertuples()]
     df = pd.DataFrame(rows)
     out = run_dir / "grasps"

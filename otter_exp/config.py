@@ -242,6 +242,12 @@ class EvalConfig:
     num_envs: int = 8  # envs of TorchRL's threaded pool the evaluator steps at once (envpool.py)
     videos_per_task: int = 1
     video_format: VideoFormat = VideoFormat.gif
+    # Execution overrides (None: the policy config's exec_horizon / ensemble / ensemble_k). They act at
+    # inference only, so an evaluation sweeps them on the same trained weights; they enter the
+    # evaluation's key (its folder) only when set.
+    exec_horizon: Optional[int] = None
+    ensemble: Optional[Ensemble] = None
+    ensemble_k: Optional[float] = None
 
 
 @dataclass

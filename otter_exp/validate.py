@@ -43,6 +43,9 @@ def check_counts(cfg: Any) -> None:
             continue
         if value is None or int(value) < least:
             raise ConfigError(f"{group}.{key}={value} must be >= {least}")
+    eh = cfg.eval.get("exec_horizon")
+    if eh is not None and not 1 <= int(eh) <= int(cfg.policy.horizon):
+        raise ConfigError(f"eval.exec_horizon={eh} must lie in [1, policy.horizon={cfg.policy.horizon}]")
     if int(cfg.get("workers", 0)) < 0:
         raise ConfigError(f"workers={cfg.workers} must be >= 0 (0: auto, the machine's cores)")
     world = int(os.environ.get("WORLD_SIZE", "1"))  # torchrun's processes: each takes a share

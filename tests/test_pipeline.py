@@ -307,3 +307,34 @@ def test_training_uses_the_configured_cores(tiny_run):
     seen.clear()
     pipeline.run(again, on_step=lambda step: seen.append(step))
     assert seen == []  # the finished run was found and nothing trained again
+
+
+def test_execution_overrides_evaluate_the_same_weights_under_their_own_key(tiny_run, tmp_path, monkeypatch):
+    """eval.exec_horizon / eval.ensemble act at inference only: stage=eval with them runs the trained
+    weights with that execution rule, into an evaluation folder of its own; unset, the key (and the
+    folder) stays the one the run already has. analysis.grasps replays with the newest evaluation's rule."""
+    from analysis import grasps
+    from otter_exp.models.ensemble import TemporalEnsembler
+
+    root, _, _ = tiny_run
+    run = tmp_path / "run"
+    shutil.copytree(root / "run", run)
+    default_key = json.loads((run / "products.json").read_text())["eval"]["key"]
+    base = [*TINY, f"out_dir={run}", f"data_root={root / 'data'}", "stage=eval"]
+    pipeline.run(compose(base))
+    assert json.loads((run / "products.json").read_text())["eval"]["key"] == default_key  # reused
+    rules = set()
+    bind = TemporalEnsembler.bind
+
+    def recording_bind(self, buffers=None):
+        rules.add((self.exec_horizon, self.mode))
+        return bind(self, buffers)
+
+    monkeypatch.setattr(TemporalEnsembler, "bind", recording_bind)
+    pipeline.run(compose([*base, "eval.exec_horizon=1", "eval.ensemble=none"]))
+    assert rules == {(1, "none")}
+    after = json.loads((run / "products.json").read_text())["eval"]
+    assert after["key"] != default_key and after["episodes"] > 0
+    newest = grasps.newest_eval(run)
+    assert grasps.execution_of(newest) == {"exec_horizon": 1, "ensemble": "none"}
+    assert len(list((run / "eval").glob("*/episodes.csv"))) == 2

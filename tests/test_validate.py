@@ -20,6 +20,7 @@ from tests.conftest import compose_config as compose
     ("eval.episodes_per_task=0", "eval.episodes_per_task=0 must be >= 1"),
     ("eval.num_envs=0", "eval.num_envs=0 must be >= 1"),
     ("workers=-1", "workers=-1 must be >= 0"),
+    ("eval.exec_horizon=0", "eval.exec_horizon=0 must lie in \\[1, policy.horizon="),
     ("tasks.unseen_suites=[pnp_unsen]",
      "tasks.unseen_suites: unknown suite 'pnp_unsen' \\(did you mean 'pnp_unseen'"),
     ("data.mixture=[{suite: pnp_trian, episodes: 2}]", "data.mixture\\[0\\]: unknown suite 'pnp_trian'"),

@@ -218,6 +218,18 @@ class OtterPolicy(ClosedLoop, PolicyRecords, nn.Module):
         self.inference_dtype = dtype
         return self
 
+    def set_execution(self, exec_horizon: int | None = None, ensemble: str | None = None,
+                      k: float | None = None) -> OtterPolicy:
+        """Execute chunks with other settings than the policy config's (None keeps each): the
+        receding horizon E, the ensembling mode and its weight k. Why: they act only at inference
+        (training predicts whole H-step chunks), so an evaluation may sweep them on the same weights
+        (``eval.exec_horizon`` / ``eval.ensemble`` / ``eval.ensemble_k``). Call before ``reset``."""
+        old = self.ensembler
+        self.ensembler = TemporalEnsembler(
+            old.horizon, old.exec_horizon if exec_horizon is None else int(exec_horizon),
+            old.mode if ensemble is None else str(ensemble), old.k if k is None else float(k))
+        return self
+
     # ----------------------------------------------------------------- features
     def _grad_ctx(self, part: str):
         trainable = self.encoder is not None and getattr(self.encoder, f"{part}_trainable")

@@ -32,6 +32,15 @@ from otter_exp.runtime.status import PipelineError, Products
 log = logging.getLogger(__name__)
 
 
+# eval.* execution overrides -> OtterPolicy.set_execution's arguments
+EXECUTION_KEYS = {"exec_horizon": "exec_horizon", "ensemble": "ensemble", "ensemble_k": "k"}
+
+
+def execution_overrides(eval_cfg) -> dict:
+    """The execution settings an evaluation overrides (``set_execution`` keywords), none if unset."""
+    return {arg: eval_cfg.get(key) for key, arg in EXECUTION_KEYS.items() if eval_cfg.get(key) is not None}
+
+
 def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.device, make_env=None):
     """Evaluate the final checkpoint into the evaluation's own folder (``evaluation.results``), reusing
     it when this evaluation (same weights, eval and tasks settings, seed, precision) already finished.
@@ -59,7 +68,12 @@ def stage_eval(cfg, policy, run_dir: Path, products: Products, device: torch.dev
         raise DamagedCheckpointError(f"{err}; {fix}") from err
     policy.to(device)
     e = cfg.eval
-    key = {"weights": weights, "eval": OmegaConf.to_container(e, resolve=True),
+    execution = execution_overrides(e)
+    if execution:
+        policy.set_execution(**execution)
+    eval_settings = {k: v for k, v in OmegaConf.to_container(e, resolve=True).items()
+                     if k not in EXECUTION_KEYS or v is not None}  # unset overrides: keys as before
+    key = {"weights": weights, "eval": eval_settings,
            "tasks": OmegaConf.to_container(cfg.tasks, resolve=True), "seed": int(cfg.seed)}
     if cfg.precision != "fp32":  # in the key only when set: float32 evaluations keep their keys
         policy.set_inference_dtype(cfg.precision)
