@@ -171,3 +171,18 @@ def test_a_sweep_that_keeps_crashing_or_fails_otherwise_is_not_rerun_forever(tmp
     p = subprocess.run(["bash", str(REPO / "sweeps" / "encoder_scaling.sh")], env=env, capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 2 and len(log.read_text().splitlines()) == 1
+
+
+def test_cpu_tables_keep_the_budget_they_were_measured_at():
+    """The CPU-scale tables pin 1500 steps (and 200 pick-and-place demos) while the main job's default
+    is 3000 x 400: the committed tables' commands reproduce them; the command line still wins."""
+    main = compose_config([])
+    assert (main.train.steps, main.data.mixture[0].episodes) == (3000, 400)
+    for name in ("single_primitive", "encoder_scaling"):
+        t = compose_config([f"+experiment={name}", "variant=otter"])
+        assert (t.train.steps, t.data.name, t.data.mixture[0].episodes) == (1500, "pnp", 200), name
+        for key in ("dart_noise", "post_success_steps", "cameras"):  # only the demo count differs
+            assert t.data[key] == main.data[key], (name, key)
+    multi = compose_config(["+experiment=multi_primitive", "variant=otter"])
+    assert multi.train.steps == 1500 and multi.data.name == "all"
+    assert compose_config(["+experiment=single_primitive", "scale=cpu"]).train.steps == 3000

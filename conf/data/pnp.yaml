@@ -2,7 +2,7 @@
 defaults: [{/schema/data@_here_: base}, _self_]
 name: pnp
 mixture:
-  - {suite: pnp_train, episodes: 200}
+  - {suite: pnp_train, episodes: 400}  # 200 until 2026-12-20: the policy is data-bound (conf/train/cpu.yaml)
 # DART recovery data (data.expert_rollout.DartNoise): the executed expert actions are perturbed by an offset
 # of per-episode scale U(0, 2 cm), the labels are the expert's corrections. Measured on the main job
 # with the densely aligned emb_small over seeds 0 and 1 (results/main_job): 47.5% / 32% success train

@@ -4,6 +4,7 @@
 #   python -m otter_exp -m +experiment=multi_primitive
 # CPU scale: OTTER-L rows are large_narrow; the paper-scale table is multi_primitive_paper.
 defaults:
+  - override /scale: cpu_table  # the tables' budget: 1500 steps (conf/scale/cpu_table.yaml)
   - override /data: all
   - override /tasks: all
 

@@ -4,6 +4,10 @@
 #   python -m otter_exp -m +experiment=single_primitive
 # CPU scale: OTTER is base_narrow and OTTER-L large_narrow; the paper-scale table is single_primitive_paper.
 # Tables: python -m analysis.tables runs/sweeps/single_primitive
+defaults:
+  - override /scale: cpu_table  # the tables' budget: 1500 steps (conf/scale/cpu_table.yaml)
+  - override /data: pnp_table  # and 200 demos (conf/data/pnp_table.yaml)
+
 out_root: runs/sweeps/single_primitive
 hydra:
   sweeper:

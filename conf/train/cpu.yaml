@@ -1,6 +1,8 @@
-# CPU-sized budget for the default run (2 shared cores). With the narrow default policy a step at batch
-# 64 takes ~0.15-0.3 s on one thread under load, so 1500 steps take ~4-6 min; collection (~2-3 min), the
-# emb cache and evaluation share the rest of the 15 minutes.
+# CPU-sized budget for the default run (2 cores). With the narrow default policy a step at batch 64 takes
+# ~0.13 s on the machine's two threads (`workers`, runtime/cores.py), so 3000 steps take ~7 min (402 s
+# measured); collection of the 400 demos (120 s), the emb cache (88 s) and evaluation (~70 s) share the
+# rest of the 15 minutes. 3000 steps over 400 demos are the 10 epochs of the earlier 1500 over 200:
+# 58.8% / 60.7% train / unseen against 52.5% / 53.6% at seed 0 (results/policy_budget).
 # Two deviations from the paper's recipe (Table 5), both measured here (docs/architecture.md):
 # - lr 1e-3 instead of 3e-4: within a CPU budget of a few thousand steps the policy underfits its own
 #   demos, and the higher rate reached a lower loss at every step count tried;
@@ -10,7 +12,7 @@
 #   loss 0.138, 0/30; without: 0.124, 1/30, both 2500 steps). `train.augment=true` restores it.
 defaults: [{/schema/train@_here_: base}, _self_]
 name: cpu
-steps: 1500
+steps: 3000
 batch_size: 64
 lr: 1.0e-3
 warmup_steps: 100
