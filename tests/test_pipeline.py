@@ -338,3 +338,9 @@ def test_execution_overrides_evaluate_the_same_weights_under_their_own_key(tiny_
     newest = grasps.newest_eval(run)
     assert grasps.execution_of(newest) == {"exec_horizon": 1, "ensemble": "none"}
     assert len(list((run / "eval").glob("*/episodes.csv"))) == 2
+    # The index names it apart: selecting the option's name keeps the default rule's evaluation.
+    from otter_exp.evaluation.results import find_eval
+
+    assert find_eval(run) == newest
+    assert find_eval(run, "tiny+exec_horizon=1+ensemble=none") == newest
+    assert find_eval(run, "tiny") != newest and find_eval(run, "tiny") is not None

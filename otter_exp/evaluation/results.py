@@ -45,6 +45,19 @@ def folder_name(key: dict) -> str:
     return f"{name}-{stable_hash(key)}"
 
 
+# eval.* keys that change how the policy executes its chunks -> OtterPolicy.set_execution's arguments
+EXECUTION_KEYS = {"exec_horizon": "exec_horizon", "ensemble": "ensemble", "ensemble_k": "k"}
+
+
+def eval_label(key: dict) -> str:
+    """The index's name of an evaluation: the eval option's name, plus its execution overrides when
+    set (``cpu+exec_horizon=4``), so that selecting ``cpu`` never picks an evaluation that ran
+    the policy under another execution rule."""
+    e = key.get("eval") or {}
+    extra = "".join(f"+{k}={e[k]}" for k in EXECUTION_KEYS if e.get(k) is not None)
+    return f"{e.get('name')}{extra}" if e.get("name") is not None else None
+
+
 def eval_dir(run_dir: str | Path, key: dict) -> Path:
     return Path(run_dir) / EVAL_DIR / folder_name(key)
 
@@ -61,7 +74,7 @@ def record(run_dir: str | Path, key: dict, state: str, **info) -> None:
     tasks = key.get("tasks") or {}
     old = index["evaluations"].get(folder, {})
     entry = {**old, "key": stable_hash(key), "state": state,
-             "eval": (key.get("eval") or {}).get("name"),
+             "eval": eval_label(key),
              "episodes_per_task": (key.get("eval") or {}).get("episodes_per_task"),
              "train_suites": tasks.get("train_suites"), "unseen_suites": tasks.get("unseen_suites"),
              "precision": key.get("precision", "fp32"), "weights": key.get("weights"), **info}

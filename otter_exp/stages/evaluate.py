@@ -13,6 +13,7 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
+from otter_exp.evaluation.results import EXECUTION_KEYS
 from otter_exp.factories import make_env_factory
 from otter_exp.runconfig import is_oracle
 from otter_exp.runtime.appfiles import read_csv, read_json
@@ -30,10 +31,6 @@ from otter_exp.runtime.rundir import atomic_write_text
 from otter_exp.runtime.status import PipelineError, Products
 
 log = logging.getLogger(__name__)
-
-
-# eval.* execution overrides -> OtterPolicy.set_execution's arguments
-EXECUTION_KEYS = {"exec_horizon": "exec_horizon", "ensemble": "ensemble", "ensemble_k": "k"}
 
 
 def execution_overrides(eval_cfg) -> dict:
