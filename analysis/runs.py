@@ -136,18 +136,15 @@ SCALING_KEYS = (*ROW_KEYS, "encoder.")
 
 def check_comparable(runs: pd.DataFrame, allowed: tuple[str, ...] = ROW_KEYS) -> None:
     """Refuse a table over runs whose configs differ outside the row-defining keys."""
+    from otter_exp.runtime.rundir import VOLATILE_KEYS
+
     ignore = (
         "run_dir",
         "state",
         "error",
         "label",
         "eval_dir",
-        "out_root",
-        "out_dir",
-        "stage",
-        "device",
-        "data_root",
-        "precision",
+        *VOLATILE_KEYS,  # stage, device, paths, precision, workers: not what a run computes
         "eval.",
         # keys removed in issue 14 (never read): runs from before and after it stay comparable
         "extra",

@@ -84,6 +84,19 @@ def test_mixed_configs_refused(compose, tmp_path):
         tables.main([str(tmp_path)])
 
 
+def test_runs_apart_only_in_settings_outside_their_identity_share_a_table(compose, tmp_path):
+    """workers (and the other volatile keys) change the speed, not the run: a run made before the key
+    existed (no workers in its config) and one with workers=2 are seeds of one row."""
+    old = fake_run(compose, tmp_path, ["variant=otter", "seed=0"], {"train": [1], "unseen": [0]})
+    fake_run(compose, tmp_path, ["variant=otter", "seed=1", "workers=2", "precision=bf16"],
+             {"train": [0], "unseen": [1]})
+    cfg = (old / "config.yaml").read_text()
+    (old / "config.yaml").write_text("".join(line for line in cfg.splitlines(True)
+                                             if not line.startswith("workers:")))
+    md = (tables.main([str(tmp_path)]) / "table.md").read_text()
+    assert "| OTTER |" in md and "50.0%" in md
+
+
 def test_scaling_curve(compose, tmp_path):
     for enc, g, p in (("emb_tiny", 0.1, 0.2), ("emb_small", 0.4, 0.5), ("emb_base", 1.6, 0.9)):
         outcomes = [1] * int(10 * p) + [0] * (10 - int(10 * p))
