@@ -47,6 +47,7 @@ log = logging.getLogger(__name__)
 
 ENVS_DIR = Path(__file__).resolve().parents[1] / "envs"
 MAX_ATTEMPTS = 5  # per kept episode; more failures than this means the expert or the task is broken
+POOL_RESTARTS = 3  # new process pools after a collection worker died (a renderer segfault) before failing
 
 
 # ----------------------------------------------------------------------------------------------
@@ -251,13 +252,9 @@ def iter_episodes(fields: Mapping[str, Any], report: CollectReport, *, env_facto
     is identical to a single-process one.
     """
     jobs = [(item["suite"], i) for item in fields["mixture"] for i in range(item["episodes"])]
-    pool, cache = None, None
+    cache = None
     if workers > 1:
-        import multiprocessing as mp
-
-        pool = mp.get_context(mp_start).Pool(workers, initializer=_worker_init,
-                                              initargs=(dict(fields), env_factory, max_attempts))
-        results = pool.imap(_worker_job, jobs, chunksize=1)
+        results = _pooled(jobs, workers, mp_start, (dict(fields), env_factory, max_attempts))
     else:
         cache = _EnvCache(fields, env_factory)
         results = (demo_episode(cache.get(s), fields, s, i, max_attempts) for s, i in jobs)
@@ -272,11 +269,44 @@ def iter_episodes(fields: Mapping[str, Any], report: CollectReport, *, env_facto
                 bar.set_postfix(suite=suite, retries=report.retries, refresh=False)
             yield res.episode
     finally:
-        if pool is not None:
-            pool.terminate()
-            pool.join()
+        if hasattr(results, "close"):
+            results.close()  # a pooled generator shuts its pool down
         if cache is not None:
             cache.close()
+
+
+def _pooled(jobs: list[tuple[str, int]], workers: int, mp_start: str, initargs: tuple,
+            restarts: int = POOL_RESTARTS) -> Iterator[EpisodeResult]:
+    """The jobs' results in order, rolled out by a pool of ``workers`` processes.
+
+    Why not ``multiprocessing.Pool``: a worker killed by a signal (Mesa's software renderer
+    segfaults now and then, docs/findings.md) loses its task there and ``imap`` waits for it forever
+    (measured). ``ProcessPoolExecutor`` reports the dead worker instead; the unfinished jobs then run
+    again in a new pool, which gives the same episodes (each job's seeds are fixed by (suite, i)),
+    up to ``restarts`` times before the collection fails naming the cause."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    done = 0
+    for attempt in range(restarts + 1):
+        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context(mp_start), initializer=_worker_init,
+                                   initargs=initargs)
+        try:
+            futures = [pool.submit(_worker_job, job) for job in jobs[done:]]
+            for f in futures:
+                yield f.result()
+                done += 1
+            return
+        except BrokenProcessPool as e:
+            if attempt == restarts:
+                raise RuntimeError(f"collection workers died {restarts + 1} times (the last at episode "
+                                   f"{done} of {len(jobs)}: {e}); nothing was kept, rerun the command "
+                                   "to collect again, or collect in one process with workers=1") from e
+            log.warning("a collection worker died at episode %d of %d (%s): a new pool rolls out the "
+                        "remaining %d episodes again", done, len(jobs), e, len(jobs) - done)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def collect(data_cfg: Any, *, image_size: int, cameras: list[str], max_steps: int, out: str | Path,

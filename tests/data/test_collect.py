@@ -283,6 +283,50 @@ def test_workers_give_the_same_dataset(tmp_path):
     assert not (tmp_path / "bad").exists() and not list(tmp_path.glob(".staging-*"))
 
 
+def _dies_once(marker):
+    """An env factory whose first call, in whichever worker makes it, kills that worker with SIGSEGV
+    (as Mesa's renderer does now and then); every later call builds the fake env."""
+    import faulthandler
+    import os
+    import signal
+
+    def factory(suite, **kw):
+        if not marker.exists():
+            marker.touch()
+            faulthandler.disable()  # pytest's handler would print the dying worker's stacks
+            os.kill(os.getpid(), signal.SIGSEGV)
+        return FakeEnv(suite, **kw)
+
+    return factory
+
+
+def test_a_worker_killed_by_a_signal_costs_a_new_pool_not_the_collection(tmp_path, caplog):
+    """multiprocessing.Pool waited forever for a dead worker's task; the collection now rolls the
+    unfinished episodes out again in a new pool and gets the same dataset."""
+    cfg = _cfg(episodes=6)
+    one = C.collect(cfg, out=tmp_path / "one", env_factory=fake_factory(), progress=False, **KW)
+    marker = tmp_path / "died"
+    two = C.collect(cfg, out=tmp_path / "two", env_factory=_dies_once(marker), progress=False, workers=2,
+                    mp_start="fork", **KW)
+    assert marker.exists() and "a collection worker died" in caplog.text
+    assert two.manifest["content_hash"] == one.manifest["content_hash"]
+    always = tmp_path / "always"
+
+    def always_dies(suite, **kw):
+        import faulthandler
+        import os
+        import signal
+
+        always.touch()
+        faulthandler.disable()
+        os.kill(os.getpid(), signal.SIGSEGV)
+
+    with pytest.raises(RuntimeError, match="collection workers died"):
+        C.collect(cfg, out=tmp_path / "bad", env_factory=always_dies, progress=False, workers=2,
+                  mp_start="fork", **KW)
+    assert not (tmp_path / "bad").exists() and not list(tmp_path.glob(".staging-*"))
+
+
 def test_distractors_enter_the_key_only_when_set_and_reach_the_env(tmp_path):
     k = C.dataset_key(_cfg(), **KW)
     fields = C.key_fields(_cfg(), **KW)
