@@ -6,7 +6,11 @@
 # Tables: python -m analysis.tables runs/sweeps/single_primitive
 defaults:
   - override /scale: cpu_table  # the tables' budget: 1500 steps (conf/scale/cpu_table.yaml)
-  - override /data: pnp_table  # and 200 demos (conf/data/pnp_table.yaml)
+# and the 200 pick-and-place demos they were measured at (the main job's default is 400 since
+# 2026-12-20); DART, post-success frames and cameras stay the data option's own.
+data:
+  mixture:
+    - {suite: pnp_train, episodes: 200}
 
 out_root: runs/sweeps/single_primitive
 hydra:
