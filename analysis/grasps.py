@@ -32,13 +32,22 @@ class GraspsError(RuntimeError):
     """A run this diagnostic cannot replay: it names what is missing."""
 
 
-def eval_episodes(run_dir: Path) -> pd.DataFrame:
-    """The run's evaluated episodes (the newest evaluation folder), or a GraspsError."""
-    return pd.read_csv(newest_eval(run_dir) / "episodes.csv")
+def eval_episodes(run_dir: Path, select: str | None = None) -> pd.DataFrame:
+    """The run's evaluated episodes (``newest_eval``), or a GraspsError."""
+    return pd.read_csv(newest_eval(run_dir, select) / "episodes.csv")
 
 
-def newest_eval(run_dir: Path) -> Path:
-    """The folder of the run's newest evaluation (holding episodes.csv), or a GraspsError."""
+def newest_eval(run_dir: Path, select: str | None = None) -> Path:
+    """The folder of the run's newest evaluation (holding episodes.csv), or with ``select`` the one
+    ``evaluation.results.find_eval`` picks (an eval name such as ``cpu``, a label such as
+    ``cpu+exec_horizon=4``, or a folder name); a GraspsError if there is none."""
+    if select is not None:
+        from otter_exp.evaluation.results import find_eval
+
+        found = find_eval(run_dir, select)
+        if found is None:
+            raise GraspsError(f"{run_dir} has no finished evaluation {select!r}")
+        return found
     files = sorted((run_dir / "eval").glob("*/episodes.csv"), key=lambda p: p.stat().st_mtime)
     files = files or [p for p in [run_dir / "eval" / "episodes.csv"] if p.exists()]
     if not files:
@@ -189,6 +198,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="metres: farther than this from everything is 'nothing'")
     ap.add_argument("--reason", default=None,
                     help="replay only episodes that ended so, e.g. 'lifted and dropped'")
+    ap.add_argument("--eval", default=None, dest="evaluation",
+                    help="which evaluation to replay: an eval name (cpu), a label (cpu+exec_horizon=4) "
+                         "or a folder name; default: the newest")
     ap.add_argument("--to-end", action="store_true",
                     help="replay on to each episode's end: carry, release place and height, slips")
     a = ap.parse_args(argv)
@@ -197,7 +209,7 @@ def main(argv: list[str] | None = None) -> None:
     from otter_exp.evaluation.load import load_policy
 
     run_dir = Path(a.run)
-    eps = eval_episodes(run_dir)
+    eps = eval_episodes(run_dir, a.evaluation)
     if a.split != "all":
         eps = eps[eps.split == a.split]
     if a.failed_only:
@@ -209,7 +221,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"no episodes of split {a.split!r} to replay in {run_dir}")
     torch.set_num_threads(1)
     policy, cfg, _ = load_policy(run_dir, device="cpu")
-    policy.set_execution(**execution_of(newest_eval(run_dir)))
+    policy.set_execution(**execution_of(newest_eval(run_dir, a.evaluation)))
     rows = [replay_first_grasp(policy, cfg, r, a.near, a.to_end) for r in eps.itertuples()]
     df = pd.DataFrame(rows)
     out = run_dir / "grasps"

@@ -344,3 +344,7 @@ def test_execution_overrides_evaluate_the_same_weights_under_their_own_key(tiny_
     assert find_eval(run) == newest
     assert find_eval(run, "tiny+exec_horizon=1+ensemble=none") == newest
     assert find_eval(run, "tiny") != newest and find_eval(run, "tiny") is not None
+    assert grasps.newest_eval(run, "tiny") == find_eval(run, "tiny")
+    assert grasps.execution_of(grasps.newest_eval(run, "tiny")) == {}
+    with pytest.raises(grasps.GraspsError, match="no finished evaluation 'paper'"):
+        grasps.newest_eval(run, "paper")
