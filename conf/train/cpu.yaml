@@ -1,6 +1,6 @@
 # CPU-sized budget for the default run (2 cores). With the narrow default policy a step at batch 64 takes
 # ~0.13 s on the machine's two threads (`workers`, runtime/cores.py), so 3000 steps take ~7 min (402 s
-# measured); collection of the 400 demos (120 s), the emb cache (88 s) and evaluation (~70 s) share the
+# measured); collection of the 400 demos (120 s), the emb cache (88 s) and evaluation (80 s) share the
 # rest of the 15 minutes. 3000 steps over 400 demos are the 10 epochs of the earlier 1500 over 200:
 # 58.8% / 60.7% train / unseen against 52.5% / 53.6% at seed 0 (results/policy_budget).
 # Two deviations from the paper's recipe (Table 5), both measured here (docs/architecture.md):
