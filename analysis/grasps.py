@@ -38,21 +38,16 @@ def eval_episodes(run_dir: Path, select: str | None = None) -> pd.DataFrame:
 
 
 def newest_eval(run_dir: Path, select: str | None = None) -> Path:
-    """The folder of the run's newest evaluation (holding episodes.csv), or with ``select`` the one
-    ``evaluation.results.find_eval`` picks (an eval name such as ``cpu``, a label such as
-    ``cpu+exec_horizon=4``, or a folder name); a GraspsError if there is none."""
-    if select is not None:
-        from otter_exp.evaluation.results import find_eval
+    """The folder of the evaluation to replay, as ``evaluation.results.find_eval`` picks it (the
+    tables' rule): the run's latest finished one, or ``select`` (an eval name such as ``cpu``, a label
+    such as ``cpu+exec_horizon=4``, or a folder name); a GraspsError naming the stage if none."""
+    from otter_exp.evaluation.results import find_eval
 
-        found = find_eval(run_dir, select)
-        if found is None:
-            raise GraspsError(f"{run_dir} has no finished evaluation {select!r}")
-        return found
-    files = sorted((run_dir / "eval").glob("*/episodes.csv"), key=lambda p: p.stat().st_mtime)
-    files = files or [p for p in [run_dir / "eval" / "episodes.csv"] if p.exists()]
-    if not files:
-        raise GraspsError(f"{run_dir} has no eval/*/episodes.csv: run its evaluation (stage=eval) first")
-    return files[-1].parent
+    found = find_eval(run_dir, select)
+    if found is None:
+        which = f"finished evaluation {select!r}" if select else "finished evaluation (eval/*/episodes.csv)"
+        raise GraspsError(f"{run_dir} has no {which}: run its evaluation (stage=eval) first")
+    return found
 
 
 def execution_of(eval_dir: Path) -> dict:
@@ -209,7 +204,8 @@ def main(argv: list[str] | None = None) -> None:
     from otter_exp.evaluation.load import load_policy
 
     run_dir = Path(a.run)
-    eps = eval_episodes(run_dir, a.evaluation)
+    ev = newest_eval(run_dir, a.evaluation)
+    eps = pd.read_csv(ev / "episodes.csv")
     if a.split != "all":
         eps = eps[eps.split == a.split]
     if a.failed_only:
@@ -221,7 +217,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"no episodes of split {a.split!r} to replay in {run_dir}")
     torch.set_num_threads(1)
     policy, cfg, _ = load_policy(run_dir, device="cpu")
-    policy.set_execution(**execution_of(newest_eval(run_dir, a.evaluation)))
+    policy.set_execution(**execution_of(ev))  # the replay executes chunks as that evaluation did
     rows = [replay_first_grasp(policy, cfg, r, a.near, a.to_end) for r in eps.itertuples()]
     df = pd.DataFrame(rows)
     out = run_dir / "grasps"
