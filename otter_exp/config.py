@@ -185,6 +185,9 @@ class DataConfig:
     # DART noise (metres): scale of the per-episode perturbation of the executed expert actions
     # (data.expert_rollout.DartNoise); the labels stay the expert's corrections. 0: clean demos.
     dart_noise: float = 0.0
+    # [lo, hi] gripper heights (m) over which the DART offset fades out (gone below lo); None: the
+    # expert's band, 5-9 cm (DartNoise.FADE_LO/HI), which keeps the final descent unperturbed.
+    dart_fade: Optional[list[float]] = None
 
 
 @dataclass

@@ -34,7 +34,7 @@ from otter_exp.data.dataset import (
     DatasetWriter,
     DemoDataset,
 )
-from otter_exp.data.expert_rollout import episode_seed, rollout_expert
+from otter_exp.data.expert_rollout import DartNoise, check_fade, episode_seed, rollout_expert
 from otter_exp.data.mixtures import SuiteCount, as_records, check_mixture, mixture_tasks
 from otter_exp.envs import catalog
 from otter_exp.envs.catalog import DEFAULT_SPLIT
@@ -122,6 +122,10 @@ def key_fields(data_cfg: Any, image_size: int, cameras: list[str], max_steps: in
         raise ValueError(f"data.dart_noise must be >= 0 (metres), got {noise}")
     fields["post_success_steps"] = int(post)
     fields["dart_noise"] = noise
+    fade = cfg_get(data_cfg, "dart_fade", None)
+    # Only when set and not the expert's own band, so that the keys of existing datasets stay the same.
+    if fade is not None and check_fade(fade) != (DartNoise.FADE_LO, DartNoise.FADE_HI):
+        fields["dart_fade"] = list(check_fade(fade))
     distractors = cfg_get(data_cfg, "distractors", None)
     if distractors is not None:  # only when set, so that the keys of existing datasets stay the same
         lo, hi = (int(d) for d in distractors)
@@ -194,7 +198,8 @@ def demo_episode(env, fields: Mapping[str, Any], suite: str, i: int, max_attempt
     for attempt in range(max_attempts):
         out = rollout_expert(env, i % len(env.suite), episode_seed(fields["seed"], suite, i, attempt),
                              post_success_steps=int(fields.get("post_success_steps", 0)),
-                             dart_noise=float(fields.get("dart_noise", 0.0)))
+                             dart_noise=float(fields.get("dart_noise", 0.0)),
+                             dart_fade=fields.get("dart_fade"))
         if out.success:
             out.episode["attempts"] = attempt + 1
             return EpisodeResult(out.episode, failures)

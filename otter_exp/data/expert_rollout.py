@@ -45,11 +45,14 @@ class DartNoise:
     # perturbed descent knocks the object over or away and the expert then fails the episode (measured:
     # with a constant scale of 0.02 m, an episode of a sphere task failed all 5 attempts); the
     # off-centre approaches and carries that DART is for happen higher up.
+    # ``fade=(lo, hi)`` moves that band (``data.dart_fade``), e.g. to perturb the last centimetres of
+    # the descent as well; the attempts the expert then fails are retried by the collector.
     FADE_LO, FADE_HI = 0.05, 0.09
 
-    def __init__(self, scale: float, seed: int):
+    def __init__(self, scale: float, seed: int, fade: tuple[float, float] | None = None):
         if not scale >= 0.0:
             raise ValueError(f"DART noise scale must be >= 0 (metres), got {scale}")
+        self.fade_lo, self.fade_hi = check_fade(fade) if fade is not None else (self.FADE_LO, self.FADE_HI)
         self.rng = np.random.default_rng([int(seed), 7919])
         self.sigma = float(scale) * float(self.rng.uniform(0.0, 1.0)) if scale > 0 else 0.0
         self.offset = np.zeros(3)
@@ -63,13 +66,24 @@ class DartNoise:
         innov = self.rng.normal(0.0, self.sigma, 3) * np.array([1.0, 1.0, self.Z_SHARE])
         self.offset = self.RHO * self.offset + np.sqrt(1 - self.RHO**2) * innov
         moved = np.asarray(target, dtype=np.float64).copy()
-        fade = np.clip((ee[2] - self.FADE_LO) / (self.FADE_HI - self.FADE_LO), 0.0, 1.0)
+        fade = np.clip((ee[2] - self.fade_lo) / (self.fade_hi - self.fade_lo), 0.0, 1.0)
         moved[:3] += fade * self.offset
         return geometry.delta_action(ee, moved).astype(np.float32)
 
 
+def check_fade(fade) -> tuple[float, float]:
+    """``data.dart_fade`` as (lo, hi) metres of gripper height, 0 <= lo < hi."""
+    try:
+        lo, hi = (float(v) for v in fade)
+    except (TypeError, ValueError):
+        raise ValueError(f"data.dart_fade must be [lo, hi] gripper heights in metres, got {fade!r}") from None
+    if not 0.0 <= lo < hi:  # also refuses NaN
+        raise ValueError(f"data.dart_fade must be [lo, hi] with 0 <= lo < hi (metres), got {[lo, hi]}")
+    return lo, hi
+
+
 def rollout_expert(env, task_index: int, seed: int, *, post_success_steps: int = 0,
-                   dart_noise: float = 0.0) -> Attempt:
+                   dart_noise: float = 0.0, dart_fade: tuple[float, float] | None = None) -> Attempt:
     """Run the privileged expert for one episode of ``env`` (a TabletopTaskEnv) until it ends.
 
     Step t stores the observation before action t, the action and its absolute target; the final
@@ -77,10 +91,11 @@ def rollout_expert(env, task_index: int, seed: int, *, post_success_steps: int =
     keeps acting (holding the release, retreating) for ``post_success_steps`` more recorded steps:
     without them no frame after the gripper opens is ever supervised. ``success_step`` is the index
     of the step whose action completed the task. ``dart_noise`` perturbs the executed actions
-    (``DartNoise``); the recorded actions and targets stay the expert's labels.
+    (``DartNoise``, faded out over the gripper heights ``dart_fade``); the recorded actions and
+    targets stay the expert's labels.
     """
     obs = env.reset(task_index, seed)
-    noise = DartNoise(dart_noise, seed)
+    noise = DartNoise(dart_noise, seed, dart_fade)
     cams = list(env.cameras)
     pixels: dict[str, list[np.ndarray]] = {c: [] for c in cams}
     proprio, actions, targets = [], [], []

@@ -416,6 +416,24 @@ def test_dart_noise_scale_is_drawn_per_episode_and_checked():
         X.DartNoise(-1.0, 0)
 
 
+def test_dart_fade_band_is_configurable_and_checked():
+    ee = np.array([0, 0, 0.03, 1, 0, 0, 0, 1, 0, 1.0])  # 3 cm: below the default band
+    tgt = ee.copy()
+    seed = next(s for s in range(100) if X.DartNoise(0.05, s).sigma > 0.02)
+    plain = geometry.delta_action(ee, tgt)
+    assert np.allclose(X.DartNoise(0.05, seed).perturb(ee, tgt), plain, atol=1e-6)  # faded out
+    low = X.DartNoise(0.05, seed, fade=(0.0, 0.02))
+    assert np.abs(low.perturb(ee, tgt)[:3] - plain[:3]).max() > 1e-4  # perturbed at 3 cm
+    base = C.key_fields(_cfg(dart_noise=0.02), **KW)
+    assert "dart_fade" not in base  # unset: the keys of existing datasets stay the same
+    assert C.key_fields(_cfg(dart_noise=0.02, dart_fade=[0.05, 0.09]), **KW)["key"] == base["key"]
+    moved = C.key_fields(_cfg(dart_noise=0.02, dart_fade=[0.0, 0.04]), **KW)
+    assert moved["dart_fade"] == [0.0, 0.04] and moved["key"] != base["key"]
+    for bad in ([0.05, 0.05], [-0.01, 0.02], [0.1], "low"):
+        with pytest.raises(ValueError, match="data.dart_fade"):
+            C.key_fields(_cfg(dart_noise=0.02, dart_fade=bad), **KW)
+
+
 def test_real_expert_releases_and_retreats_after_success():
     from otter_exp.envs.episode import TabletopTaskEnv
 
