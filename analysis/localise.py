@@ -6,6 +6,9 @@ features, to regress the target object's and the target container's table xy. Tr
 the first ``--train-episodes`` demos, tested on the frames of the remaining demos (new layouts), and
 reported in cm next to guess-the-mean (the train mean). If the probe cannot beat guess-the-mean, no
 policy trained on these features can place the object: the failure is perception, not control.
+The same probe's error on its own training frames (``*_train_cm``) is reported beside it: a readout
+that fits the training layouts but not new ones is bound by how many layouts the demos show, one that
+fits neither by what the features hold.
 
 Labels come from the dataset's privileged state (``envs.state``): the primary camera regresses table xy;
 the wrist camera, which moves with the gripper, regresses xy relative to the gripper.
@@ -182,24 +185,38 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
         opt.step()
         sched.step()
     probe.eval()
-    preds = []
-    with torch.no_grad():
-        for chunk in test_rows.split(512):
-            ti = frame_text[chunk]
-            preds.append(probe(_features(cache, chunk, camera), cache.text[ti], cache.text_mask[ti]))
-    pred = torch.cat(preds) * std + mean  # (M, 4) metres
-    truth, keep = y[test_rows], m[test_rows].bool()
+    seconds = round(time.perf_counter() - t0, 1)
+
+    def errors(rows: torch.Tensor) -> dict:
+        """Mean / median error (cm) on ``rows`` per target, over the frames where it is to be found."""
+        preds = []
+        with torch.no_grad():
+            for chunk in rows.split(512):
+                ti = frame_text[chunk]
+                preds.append(probe(_features(cache, chunk, camera), cache.text[ti], cache.text_mask[ti]))
+        pred = torch.cat(preds) * std + mean  # (M, 4) metres
+        truth, keep = y[rows], m[rows].bool()
+        res = {}
+        for i, name in enumerate(TARGETS):
+            xy = slice(2 * i, 2 * i + 2)
+            k = keep[:, 2 * i]  # (M,) frames where this target is still to be found
+            err = (pred[k, xy] - truth[k, xy]).norm(dim=-1) * 100  # (M',) cm
+            base = (mean[xy][None] - truth[k, xy]).norm(dim=-1) * 100
+            res[name] = (int(k.sum()), float(err.mean()), float(err.median()), float(base.mean()))
+        return res
+
     out = {"fusion": fusion, "camera": camera, "train_frames": len(train_rows), "test_frames": len(test_rows),
-           "steps": steps, "seconds": round(time.perf_counter() - t0, 1)}
-    for i, name in enumerate(TARGETS):
-        xy = slice(2 * i, 2 * i + 2)
-        k = keep[:, 2 * i]  # (M,) frames where this target is still to be found
-        err = (pred[k, xy] - truth[k, xy]).norm(dim=-1) * 100  # (M',) cm
-        base = (mean[xy][None] - truth[k, xy]).norm(dim=-1) * 100
-        out[f"{name}_frames"] = int(k.sum())
-        out[f"{name}_cm"] = round(float(err.mean()), 2)
-        out[f"{name}_median_cm"] = round(float(err.median()), 2)
-        out[f"{name}_mean_guess_cm"] = round(float(base.mean()), 2)
+           "steps": steps, "seconds": seconds}
+    # The same probe on (every 8th of) its own training frames: a readout that fits the training layouts
+    # but not new ones is limited by the number of layouts; one that fits neither, by the features.
+    fit = errors(train_rows[::8])
+    for name, (n, err, med, guess) in errors(test_rows).items():
+        out[f"{name}_frames"] = n
+        out[f"{name}_cm"] = round(err, 2)
+        out[f"{name}_median_cm"] = round(med, 2)
+        out[f"{name}_mean_guess_cm"] = round(guess, 2)
+        out[f"{name}_train_cm"] = round(fit[name][1], 2)
+        out[f"{name}_train_median_cm"] = round(fit[name][2], 2)
     return out
 
 
@@ -260,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     stem = "localise" if not a.overrides else "localise-" + "-".join(o.replace("=", "_") for o in a.overrides)
     df.to_csv(out / f"{stem}.csv", index=False)  # each override set keeps its own file
     (out / f"{stem}.json").write_text(json.dumps(df.to_dict(orient="records"), indent=1))
-    cols = ["fusion", "camera", "overrides"] + [f"{t}{s}" for t in TARGETS for s in ("_cm", "_mean_guess_cm")]
+    cols = ["fusion", "camera", "overrides"] + [f"{t}{s}" for t in TARGETS
+                                                for s in ("_cm", "_train_cm", "_mean_guess_cm")]
     print(df[cols + ["seconds"]].to_string(index=False))
     r = df.iloc[0]
     print(f"(new layouts: {int(r['object_frames'])} approach frames for the object, "

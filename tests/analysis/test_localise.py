@@ -70,6 +70,8 @@ def test_probe_reads_positions_the_features_encode(tmp_path, compose):
     for target in localise.TARGETS:
         assert otter[f"{target}_mean_guess_cm"] > 10
         assert otter[f"{target}_cm"] < 0.4 * otter[f"{target}_mean_guess_cm"], otter
+        # the fit on its own training layouts is reported too, and is no worse than on new ones here
+        assert otter[f"{target}_train_cm"] < 0.4 * otter[f"{target}_mean_guess_cm"], otter
     assert otter["test_frames"] == otter["object_frames"] == otter["container_frames"] == 10 * 4
 
 
