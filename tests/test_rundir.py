@@ -98,3 +98,15 @@ def test_a_run_made_before_a_key_existed_is_the_same_run(compose, tmp_path):
     assert prepare_run_dir(cfg) == run
     with pytest.raises(RunDirError, match="policy.pos_scale"):
         prepare_run_dir(compose([f"out_dir={tmp_path / 'run'}", "policy.pos_scale=2.0"]))
+
+
+def test_settings_added_later_keep_earlier_run_names_while_unset():
+    """The committed results are found by their run names: adding a setting must not rename them."""
+    from otter_exp.config import compose as compose_root
+    from otter_exp.runtime.rundir import run_name
+
+    assert run_name(compose_root([])).endswith("-44db42ffa2")  # the main job's default (results/)
+    dfp = compose_root(["+experiment=single_primitive", "variant=dfp", "seed=1"])
+    assert run_name(dfp).endswith("-e3f9f6693d")  # a committed table row
+    moved = compose_root(["data.dart_fade=[0.0,0.05]"])
+    assert run_name(moved) != run_name(compose_root([]))  # set: a run of its own

@@ -36,6 +36,11 @@ class RunDirError(RuntimeError):
 EVAL_TASK_KEYS = ("name", "train_suites", "unseen_suites", "distractors", "control_hz")
 
 
+# (group, key) of settings added after runs existed, left out of the identity while unset (None), so
+# that adding them did not rename every earlier run: the runs made before are the runs with them unset.
+UNSET_OPTIONAL_KEYS = (("data", "dart_fade"), ("pretrain_data", "dart_fade"))
+
+
 def identity(cfg: DictConfig) -> dict:
     """The part of the config that defines a run (everything but VOLATILE_KEYS and the evaluation's
     settings: ``eval`` and the EVAL_TASK_KEYS of ``tasks``)."""
@@ -44,6 +49,9 @@ def identity(cfg: DictConfig) -> dict:
 
 def _strip(d: dict) -> dict:
     d = {k: v for k, v in d.items() if k not in VOLATILE_KEYS and k != "eval"}
+    for group, key in UNSET_OPTIONAL_KEYS:
+        if isinstance(d.get(group), dict) and d[group].get(key, 0) is None:
+            d[group] = {k: v for k, v in d[group].items() if k != key}
     if isinstance(d.get("tasks"), dict):
         d["tasks"] = {k: v for k, v in d["tasks"].items() if k not in EVAL_TASK_KEYS}
     return d
