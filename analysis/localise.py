@@ -246,6 +246,13 @@ def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overri
     return df
 
 
+def write_table(df: pd.DataFrame, out: Path, stem: str) -> None:
+    """``out/<stem>.csv`` and ``.json`` (the folder is made)."""
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / f"{stem}.csv", index=False)
+    (out / f"{stem}.json").write_text(json.dumps(df.to_dict(orient="records"), indent=1))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m analysis.localise", description=__doc__.split("\n")[0])
     p.add_argument("run", help="a run directory (runs/<name>)")
@@ -272,11 +279,8 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"localise: {e}") from None
     finally:
         torch.set_num_threads(previous)
-    out = Path(a.out) if a.out else Path(a.run) / "localise"
-    out.mkdir(parents=True, exist_ok=True)
     stem = "localise" if not a.overrides else "localise-" + "-".join(o.replace("=", "_") for o in a.overrides)
-    df.to_csv(out / f"{stem}.csv", index=False)  # each override set keeps its own file
-    (out / f"{stem}.json").write_text(json.dumps(df.to_dict(orient="records"), indent=1))
+    write_table(df, Path(a.out) if a.out else Path(a.run) / "localise", stem)  # one file per override set
     cols = ["fusion", "camera", "overrides"] + [f"{t}{s}" for t in TARGETS
                                                 for s in ("_cm", "_train_cm", "_mean_guess_cm")]
     print(df[cols + ["seconds"]].to_string(index=False))

@@ -19,7 +19,6 @@ writes <run>/localise/trained-<layouts run name>.csv and .json and prints the ta
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import pandas as pd
@@ -34,6 +33,7 @@ from analysis.localise import (
     open_run,
     phase_masks,
     split_frames,
+    write_table,
 )
 
 
@@ -118,16 +118,18 @@ def main(argv: list[str] | None = None) -> int:
             raise LocaliseError(f"--layouts {a.layouts} cached encoder {data.cfg.encoder.name!r} features; "
                                 f"the policy reads {cfg.encoder.name!r}")
         n = a.train_episodes or sum(int(m.episodes) for m in cfg.data.mixture)
+        total = len(data.dataset.episodes)
+        if n >= total:
+            raise LocaliseError(f"fitting on {n} episodes leaves no new layouts in the {total}-episode "
+                                "dataset read: pass --layouts <a run with more demos of the same data "
+                                "seed>, or a smaller --train-episodes")
         df = pd.DataFrame([readout(policy, data, c, train_episodes=n, lam=a.ridge) for c in policy.cameras])
     except LocaliseError as e:
         raise SystemExit(f"trained_readout: {e}") from None
     finally:
         torch.set_num_threads(previous)
     out = Path(a.out) if a.out else Path(a.run) / "localise"
-    out.mkdir(parents=True, exist_ok=True)
-    stem = f"trained-{Path(a.layouts or a.run).name}"
-    df.to_csv(out / f"{stem}.csv", index=False)
-    (out / f"{stem}.json").write_text(json.dumps(df.to_dict(orient="records"), indent=1))
+    write_table(df, out, f"trained-{Path(a.layouts or a.run).name}")
     print(df.to_string(index=False))
     return 0
 
