@@ -123,9 +123,10 @@ def key_fields(data_cfg: Any, image_size: int, cameras: list[str], max_steps: in
     fields["post_success_steps"] = int(post)
     fields["dart_noise"] = noise
     fade = cfg_get(data_cfg, "dart_fade", None)
+    fade = check_fade(fade) if fade is not None else None
     # Only when set and not the expert's own band, so that the keys of existing datasets stay the same.
-    if fade is not None and check_fade(fade) != (DartNoise.FADE_LO, DartNoise.FADE_HI):
-        fields["dart_fade"] = list(check_fade(fade))
+    if fade is not None and fade != (DartNoise.FADE_LO, DartNoise.FADE_HI):
+        fields["dart_fade"] = list(fade)
     distractors = cfg_get(data_cfg, "distractors", None)
     if distractors is not None:  # only when set, so that the keys of existing datasets stay the same
         lo, hi = (int(d) for d in distractors)
