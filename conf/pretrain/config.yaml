@@ -35,6 +35,11 @@ train:
   mass_weight: 1.0
   token_weight: 1.0
   background_weight: 0.25
+  # Position below patch size (issue 17 item 3): each patch's linear read of the offset to the centroid of
+  # the object / container covering it, and Eq. 4's softmax-weighted patch centre of the instruction's
+  # shape word, EOT and container word against the named entity's centroid (docs/encoder.md).
+  offset_weight: 0.0
+  centre_weight: 0.0
 
 eval_root: data_cache/pretrain/eval  # held-out point / probe renders (fixed seeds 1, 2)
 run_dir: data_cache/pretrain/runs/${size.name}

@@ -27,6 +27,9 @@ HIT_COVERAGE = 0.125  # a patch is "on" an entity if it covers >= 1/8 of it (or 
 POKE_EXTRA = ("pick up the {t}", "grasp the {t}", "lift the {t}")  # instructions with no place
 SHAPE_TEXTS = tuple(f"the {s}" for s in catalog.SHAPES)  # the shape term's classes
 SHAPE_MIN_COVER = 0.25  # a patch enters the shape term when objects cover at least this much of it
+OFFSET_MIN_COVER = 1 / 16  # a patch enters the offset term when an object or container covers >= 4 of its 64 px
+OFFSET_CLAMP = 3.0  # offsets (patch units) beyond this are clipped: close views show objects many patches wide
+CENTRE_ROLES = ("obj_shape", "eot", "cont_kind")  # tokens that name one entity, whose centre Eq. 4 should find
 
 
 def scene_entities(rec: dict) -> list[tuple[int, str, str]]:
@@ -56,6 +59,40 @@ def coverage(seg: np.ndarray, codes: list[int], grid: int) -> np.ndarray:
     onehot = seg[..., None] == np.asarray(codes, dtype=seg.dtype)[None, None]  # (H, W, E)
     cov = onehot.reshape(grid, h // grid, grid, w // grid, len(codes)).mean(axis=(1, 3))  # (g, g, E)
     return cov.reshape(grid * grid, len(codes)).astype(np.float32)
+
+
+def centroids(seg: np.ndarray, codes: list[int], grid: int) -> np.ndarray:
+    """seg (H, W) -> (len(codes), 2) pixel centroid (x, y) of each code in patch units (a patch's
+    centre lies at col + 0.5, row + 0.5); NaN for a code with no pixel."""
+    p = seg.shape[1] / grid
+    out = np.full((len(codes), 2), np.nan, dtype=np.float32)
+    for k, code in enumerate(codes):
+        ys, xs = np.nonzero(seg == code)
+        if len(xs):
+            out[k] = ((xs.mean() + 0.5) / p, (ys.mean() + 0.5) / p)
+    return out
+
+
+def patch_offsets(cov: np.ndarray, cents: np.ndarray, grid: int) -> tuple[np.ndarray, np.ndarray]:
+    """cov (N, E) coverage and cents (E, 2) centroids (patch units) of the position-bearing entities ->
+    (N, 2) offset from each patch's centre to the centroid of the entity covering most of it (x, y,
+    clipped to +-OFFSET_CLAMP) and (N,) float weight (1 where that entity covers >= OFFSET_MIN_COVER).
+
+    Why: Eq. 4 pools f_v + PE with a softmax over patches; if each patch's feature also carries where
+    its object's centre lies relative to the patch, the pooled token carries the centre below patch size
+    whatever the softmax's spread over the patches an object straddles (the PE gives the patch)."""
+    n = grid * grid
+    off, w = np.zeros((n, 2), dtype=np.float32), np.zeros(n, dtype=np.float32)
+    if cov.shape[1] == 0:
+        return off, w
+    rows, cols = np.divmod(np.arange(n), grid)
+    centre = np.stack([cols + 0.5, rows + 0.5], axis=1)  # (N, 2) x, y
+    best = cov.argmax(axis=1)  # (N,)
+    keep = cov[np.arange(n), best] >= OFFSET_MIN_COVER
+    keep &= ~np.isnan(cents[best, 0])
+    off[keep] = np.clip(cents[best[keep]] - centre[keep], -OFFSET_CLAMP, OFFSET_CLAMP)
+    w[keep] = 1.0
+    return off, w
 
 
 def on_patches(cov: np.ndarray) -> np.ndarray:
@@ -125,7 +162,10 @@ class DenseTargets:
     ent_image / ent_text (M,) long and ent_on (M, N) bool: each entity in view and its patches;
     instructions: B strings (an image with no visible object gets TABLE); tok_image / tok_pos (T,)
     long and tok_on (T, N) bool: the patches a token of an instruction should select;
-    shape_cover (B, N, S) float: fraction of each patch covered by objects of each SHAPE_TEXTS shape."""
+    shape_cover (B, N, S) float: fraction of each patch covered by objects of each SHAPE_TEXTS shape;
+    offset (B, N, 2) / offset_w (B, N): each patch's offset to the centroid of the object or container
+    covering most of it (patch units, ``patch_offsets``); tok_centre (T, 2): the centroid of the one
+    entity a token names (CENTRE_ROLES; NaN for the colour words, which name every object of a colour)."""
 
     texts: list[str]
     cover: torch.Tensor
@@ -137,6 +177,9 @@ class DenseTargets:
     tok_pos: torch.Tensor
     tok_on: torch.Tensor
     shape_cover: torch.Tensor
+    offset: torch.Tensor | None = None
+    offset_w: torch.Tensor | None = None
+    tok_centre: torch.Tensor | None = None
 
 
 def build_targets(
@@ -163,10 +206,15 @@ def build_targets(
     covers, ent_image, ent_text, ent_on = [], [], [], []
     shape_cover = np.zeros((len(recs), n, len(SHAPE_TEXTS)), dtype=np.float32)  # (B, N, S)
     shapes = list(catalog.SHAPES)
-    instructions, tok_image, tok_pos, tok_on = [], [], [], []
+    instructions, tok_image, tok_pos, tok_on, tok_centre = [], [], [], [], []
+    offset = np.zeros((len(recs), n, 2), dtype=np.float32)  # (B, N, 2)
+    offset_w = np.zeros((len(recs), n), dtype=np.float32)  # (B, N)
     for b, (seg, rec) in enumerate(zip(segs, recs)):
         ents = scene_entities(rec)
         cov = coverage(seg, [-1] + [code for code, _, _ in ents], grid)  # (N, 1 + E)
+        cents = centroids(seg, [code for code, _, _ in ents], grid)  # (E, 2)
+        placed = [k for k, (_, _, kind) in enumerate(ents) if kind in ("object", "container")]
+        offset[b], offset_w[b] = patch_offsets(cov[:, [1 + k for k in placed]], cents[placed], grid)
         row = {0: cov[:, 0]}
         for k, (_, text, _) in enumerate(ents):
             c = index.setdefault(text, len(texts))
@@ -191,6 +239,7 @@ def build_targets(
         instructions.append(text)
         pos = token_roles(words(text), rec, roles)
         code_cov = {code: cov[:, 1 + k] for k, (code, _, _) in enumerate(ents)}
+        code_cent = {code: cents[k] for k, (code, _, _) in enumerate(ents)}
         o = rec["objects"][roles["object"]]
         same_color = [i for i in code_cov if i < CONTAINER_SEG and rec["objects"][i]["color"] == o["color"]]
         obj_on = on_patches(code_cov[roles["object"]])
@@ -210,11 +259,16 @@ def build_targets(
             targets["cont_kind"] = on_patches(code_cov[CONTAINER_SEG + roles["container"]])
         if GRIPPER_SEG in code_cov:
             targets["gripper"] = on_patches(code_cov[GRIPPER_SEG])
+        named = dict(zip(CENTRE_ROLES, (roles["object"], roles["object"], CONTAINER_SEG + roles["container"])))
+        if roles["container"] < 0:
+            del named["cont_kind"]
         for role, on in targets.items():
             if pos.get(role, -1) >= 0:
                 tok_image.append(b)
                 tok_pos.append(pos[role])
                 tok_on.append(on)
+                nan = np.full(2, np.nan, dtype=np.float32)
+                tok_centre.append(code_cent[named[role]] if role in named else nan)
     cover = np.zeros((len(recs), n, len(texts)), dtype=np.float32)  # (B, N, C)
     for b, row in enumerate(covers):
         for c, v in row.items():
@@ -234,4 +288,7 @@ def build_targets(
         tok_pos=torch.tensor(tok_pos, dtype=torch.long),
         tok_on=stack(tok_on),
         shape_cover=torch.from_numpy(shape_cover),
+        offset=torch.from_numpy(offset),
+        offset_w=torch.from_numpy(offset_w),
+        tok_centre=torch.from_numpy(np.stack(tok_centre)) if tok_centre else torch.zeros(0, 2),
     )

@@ -87,3 +87,42 @@ def patch_mass_loss(
     logits = logit_scale.exp() * torch.einsum("md,mnd->mn", queries, patches)  # (M, N)
     pos = logits.masked_fill(~on, torch.finfo(logits.dtype).min)
     return (torch.logsumexp(logits, 1) - torch.logsumexp(pos, 1)).mean()
+
+
+def patch_offset_loss(patches: torch.Tensor, head: torch.nn.Linear, offset: torch.Tensor,
+                      weight: torch.Tensor) -> torch.Tensor:
+    """Smooth-L1 of a linear read of each patch feature against the offset (patch units) from the
+    patch's centre to the centroid of the object or container covering it.
+
+    patches (B, N, D) L2-normalised (as Eq. 4 pools them), offset (B, N, 2), weight (B, N). Linear
+    on purpose: Eq. 4 pools patches linearly, so a linearly stored offset survives the pooling and,
+    added to the PE's patch position, gives the entity's centre below patch size. Scalar loss."""
+    if offset.shape != (*patches.shape[:2], 2) or weight.shape != patches.shape[:2]:
+        raise ValueError(f"offset {tuple(offset.shape)} / weight {tuple(weight.shape)} do not match "
+                         f"patches {tuple(patches.shape)}")
+    if not weight.sum() > 0:
+        return patches.sum() * 0
+    err = torch.nn.functional.smooth_l1_loss(head(patches), offset, beta=0.25, reduction="none").sum(-1)
+    return (err * weight).sum() / weight.sum()
+
+
+def attention_centre_loss(queries: torch.Tensor, patches: torch.Tensor, centre: torch.Tensor,
+                          logit_scale: torch.Tensor, grid: int) -> torch.Tensor:
+    """Smooth-L1 (patch units) between Eq. 4's softmax-weighted mean of the patch centres and the
+    centroid of the entity a query names.
+
+    queries (M, D), patches (M, N, D) L2-normalised, centre (M, 2) x, y in patch units (NaN rows are
+    skipped). The mass term only asks for mass on the entity's patches; this asks that the mass be
+    spread over the patches an entity straddles so that its first moment is the entity's centre, the
+    position Eq. 4 + PE hands the policy. Scalar loss."""
+    keep = ~torch.isnan(centre[:, 0])
+    if not keep.any():
+        return patches.sum() * 0
+    n = patches.shape[1]
+    if n != grid * grid:
+        raise ValueError(f"{n} patches do not form the {grid} x {grid} grid")
+    rows, cols = torch.div(torch.arange(n), grid, rounding_mode="floor"), torch.arange(n) % grid
+    xy = torch.stack([cols, rows], 1).to(patches.dtype) + 0.5  # (N, 2)
+    q, p = queries[keep], patches[keep]
+    attn = (logit_scale.exp() * torch.einsum("md,mnd->mn", q, p)).softmax(-1)  # (M', N)
+    return torch.nn.functional.smooth_l1_loss(attn @ xy, centre[keep], beta=0.25, reduction="none").sum(-1).mean()

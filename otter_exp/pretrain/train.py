@@ -27,7 +27,13 @@ from otter_exp.models.encoders import text_features
 from otter_exp.pretrain.captions import LEVEL_P
 from otter_exp.pretrain.data import BatchSampler, Corpus
 from otter_exp.pretrain.dense_targets import SHAPE_MIN_COVER, SHAPE_TEXTS
-from otter_exp.pretrain.loss import multi_positive_loss, patch_entity_loss, patch_mass_loss
+from otter_exp.pretrain.loss import (
+    attention_centre_loss,
+    multi_positive_loss,
+    patch_entity_loss,
+    patch_mass_loss,
+    patch_offset_loss,
+)
 from otter_exp.pretrain.readout import READOUTS, image_and_patches, preprocess
 from otter_exp.training.optim import lr_factor, param_groups
 
@@ -53,6 +59,8 @@ class TrainSettings:
     mass_weight: float = 1.0  # Eq. 4 mass of each entity text on its patches
     token_weight: float = 1.0  # Eq. 4 mass of instruction tokens (object, container, EOT) on theirs
     shape_weight: float = 1.0  # object patches against six shape classes
+    offset_weight: float = 0.0  # each patch's linear read of the offset to its entity's centroid
+    centre_weight: float = 0.0  # Eq. 4's softmax-weighted patch centre against the named entity's centroid
     shape_classes: str = "text"  # "text": the texts "the cube", ...; "prototype": learned vectors
     background_weight: float = 0.25  # weight of table-only patches in the cross-entropy
     threads: int = 2
@@ -80,20 +88,22 @@ def lr_at(step: int, s: TrainSettings, minutes: float = 0.0) -> float:
     return s.lr * lr_factor(step, s.warmup_steps, s.steps, s.min_lr_ratio, progress(step, minutes, s))
 
 
-NO_DECAY = ("embedding",)  # CLIP's token and position embeddings: exempt from weight decay
+NO_DECAY = ("embedding",)
+DENSE_TERMS = ("ce", "mass", "tok", "shape", "offset", "centre")  # the dense losses, in the log's column order  # CLIP's token and position embeddings: exempt from weight decay
 
 
 class DenseScales(torch.nn.Module):
     """The dense objective's own parameters, not shipped: learnable temperatures (log 1/tau, CLIP's
     parametrisation), one for the patch -> entity cross-entropy, one for Eq. 4's softmax mass (the
     policy learns its own Eq. 4 temperature), and six shape prototypes (S, D) for
-    ``shape_classes="prototype"``."""
+    ``shape_classes="prototype"``, and the linear offset read of the offset term (D -> 2)."""
 
     def __init__(self, dim: int, init: float = 1 / 0.07):
         super().__init__()
         self.ce = torch.nn.Parameter(torch.tensor(math.log(init)))
         self.mass = torch.nn.Parameter(torch.tensor(math.log(init)))
         self.shape_proto = torch.nn.Parameter(torch.randn(len(SHAPE_TEXTS), dim) / math.sqrt(dim))
+        self.offset = torch.nn.Linear(dim, 2)  # made last: the draws above stay those of earlier runs
 
 
 def shape_loss(model, patches, batch: dict, scales: DenseScales, s: TrainSettings) -> torch.Tensor:
@@ -133,8 +143,11 @@ def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales,
         f_l, _ = text_features(model, tokens, tokens.shape[1])  # (B, L, D)
         q = f_l[d.tok_image, d.tok_pos]  # (T, D)
         out["tok"] = patch_mass_loss(q, patches[d.tok_image], d.tok_on, scales.mass)
+        out["centre"] = (attention_centre_loss(q, patches[d.tok_image], d.tok_centre, scales.mass,
+                                               model.visual.grid_size[0]) if s.centre_weight else zero)
     else:
-        out["tok"] = zero
+        out["tok"] = out["centre"] = zero
+    out["offset"] = patch_offset_loss(patches, scales.offset, d.offset, d.offset_w) if s.offset_weight else zero
     out["shape"] = shape_loss(model, patches, batch, scales, s) if s.shape_weight else zero
     return out
 
@@ -215,7 +228,7 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
         writer = csv.writer(fh)
         writer.writerow(
             ["step", "loss", "i2t_acc", "logit_scale", "lr", "images_per_s", "minutes", "epoch"]
-            + ["dense_ce", "dense_mass", "dense_tok", "dense_shape", "ce_scale", "mass_scale"]
+            + [f"dense_{k}" for k in DENSE_TERMS] + ["ce_scale", "mass_scale"]
         )
     step, stopped = 0, "steps"
     ema, dense_ema = None, {}
@@ -236,6 +249,7 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
             dl = dense_losses(model, patches, batch, scales, s)
             loss = loss + s.dense_weight * dl["ce"] + s.mass_weight * dl["mass"] + s.token_weight * dl["tok"]
             loss = loss + s.shape_weight * dl["shape"]
+            loss = loss + s.offset_weight * dl["offset"] + s.centre_weight * dl["centre"]
             for k, v in dl.items():
                 dense_ema[k] = v.item() if k not in dense_ema else 0.95 * dense_ema[k] + 0.05 * v.item()
         opt.zero_grad(set_to_none=True)
@@ -263,7 +277,7 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
                     round(minutes, 2),
                     sampler.epoch,
                 ]
-                + [round(dl[k].item(), 4) if s.dense else "" for k in ("ce", "mass", "tok", "shape")]
+                + [round(dl[k].item(), 4) if s.dense else "" for k in DENSE_TERMS]
                 + [
                     round(scales.ce.exp().item(), 2) if s.dense else "",
                     round(scales.mass.exp().item(), 2) if s.dense else "",

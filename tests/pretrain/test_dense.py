@@ -9,7 +9,12 @@ from otter_exp.models.embedded import WordTokenizer
 from otter_exp.pretrain.corpus import CONTAINER_SEG, GRIPPER_SEG
 from otter_exp.pretrain.data import Corpus
 from otter_exp.pretrain.dense_targets import SHAPE_TEXTS, TABLE, build_targets, coverage, token_roles
-from otter_exp.pretrain.loss import patch_entity_loss, patch_mass_loss
+from otter_exp.pretrain.loss import (
+    attention_centre_loss,
+    patch_entity_loss,
+    patch_mass_loss,
+    patch_offset_loss,
+)
 
 
 def _rec():
@@ -139,3 +144,54 @@ def test_dense_losses_refuse_bad_input():
         patch_mass_loss(ent[:3], patches, torch.zeros(3, 16, dtype=torch.bool), s)
     with pytest.raises(ValueError, match="queries"):
         patch_mass_loss(ent[:2], patches, torch.ones(3, 16, dtype=torch.bool), s)
+
+
+def test_position_targets_give_offsets_and_token_centres_in_patch_units():
+    seg = _seg()
+    seg[8:12, 0:8] = 0  # the cube now also covers the top half of patch 4: centroid y = 6 px
+    d = build_targets(seg[None], [_rec()], 4, np.random.default_rng(0), focus=[0])
+    assert d.offset.shape == (1, 16, 2) and d.offset_w.shape == (1, 16)
+    # cube pixels: x 0-7, y 0-11 -> centroid (4, 6) px = (0.5, 0.75) patches; patch 0's centre (0.5, 0.5)
+    assert torch.allclose(d.offset[0, 0], torch.tensor([0.0, 0.25])) and d.offset_w[0, 0] == 1
+    assert torch.allclose(d.offset[0, 4], torch.tensor([0.0, -0.75]))  # patch 4's centre (0.5, 1.5)
+    assert torch.allclose(d.offset[0, 12], torch.tensor([0.5, 0.0]))  # the bowl: centroid (1, 3.5)
+    assert d.offset_w[0, 1] == 0 and d.offset_w[0, 15] == 0  # table-only patches carry no offset
+    words = d.instructions[0].split()
+    roles = token_roles(words, _rec(), {"object": 0, "container": 0})
+    by_pos = {int(p): c for p, c in zip(d.tok_pos, d.tok_centre)}
+    assert torch.allclose(by_pos[roles["obj_shape"]], torch.tensor([0.5, 0.75]))
+    assert torch.allclose(by_pos[roles["cont_kind"]], torch.tensor([1.0, 3.5]))
+    assert torch.isnan(by_pos[roles["obj_color"]]).all()  # the colour word names both red objects
+
+
+def test_offset_and_centre_losses_are_exact_at_their_optimum_and_fall():
+    patches, ent, _ = _toy(b=2, n=16)
+    offset = torch.zeros(2, 16, 2)
+    offset[:, 3] = torch.tensor([0.25, -0.5])
+    w = torch.zeros(2, 16)
+    w[:, 3] = 1
+    head = torch.nn.Linear(8, 2)
+    p = F.normalize(patches, dim=-1).requires_grad_(True)
+    opt = torch.optim.Adam([p, *head.parameters()], lr=0.05)
+    losses = []
+    for _ in range(60):
+        loss = patch_offset_loss(p, head, offset, w)
+        losses.append(loss.item())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert losses[-1] < 0.1 * losses[0]
+    assert patch_offset_loss(p, head, offset, torch.zeros(2, 16)).item() == 0  # nothing to read
+    # Eq. 4's centre: a query matching patch 5 (x 1.5, y 1.5 on a 4 x 4 grid) alone, at a high scale
+    q = F.normalize(torch.randn(1, 8), dim=-1)
+    one = torch.full((1, 16, 8), 0.0)
+    one[0, 5] = q[0]
+    centre = torch.tensor([[1.5, 1.5]])
+    assert attention_centre_loss(q, one, centre, torch.tensor(np.log(100.0)), 4).item() < 1e-3
+    assert attention_centre_loss(q, one, torch.tensor([[np.nan, np.nan]]), torch.tensor(0.0), 4).item() == 0
+    uniform = attention_centre_loss(q, one, centre + 1, torch.tensor(0.0), 4)  # spread: centre (2, 2)
+    assert uniform.item() > 0
+    with pytest.raises(ValueError, match="grid"):
+        attention_centre_loss(q, one, centre, torch.tensor(0.0), 3)
+    with pytest.raises(ValueError, match="do not match"):
+        patch_offset_loss(p, head, offset[:, :3], w)
