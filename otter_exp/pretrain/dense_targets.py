@@ -27,9 +27,9 @@ HIT_COVERAGE = 0.125  # a patch is "on" an entity if it covers >= 1/8 of it (or 
 POKE_EXTRA = ("pick up the {t}", "grasp the {t}", "lift the {t}")  # instructions with no place
 SHAPE_TEXTS = tuple(f"the {s}" for s in catalog.SHAPES)  # the shape term's classes
 SHAPE_MIN_COVER = 0.25  # a patch enters the shape term when objects cover at least this much of it
-OFFSET_MIN_COVER = 1 / 16  # a patch enters the offset term when an object or container covers >= 4 of its 64 px
-OFFSET_CLAMP = 3.0  # offsets (patch units) beyond this are clipped: close views show objects many patches wide
-CENTRE_ROLES = ("obj_shape", "eot", "cont_kind")  # tokens that name one entity, whose centre Eq. 4 should find
+OFFSET_MIN_COVER = 1 / 16  # a patch enters the offset term when an object or container covers >= 4 px of 64
+OFFSET_CLAMP = 3.0  # offsets (patch units) are clipped here: close views show objects many patches wide
+CENTRE_ROLES = ("obj_shape", "eot", "cont_kind")  # tokens naming one entity, whose centre Eq. 4 should find
 
 
 def scene_entities(rec: dict) -> list[tuple[int, str, str]]:
@@ -259,7 +259,8 @@ def build_targets(
             targets["cont_kind"] = on_patches(code_cov[CONTAINER_SEG + roles["container"]])
         if GRIPPER_SEG in code_cov:
             targets["gripper"] = on_patches(code_cov[GRIPPER_SEG])
-        named = dict(zip(CENTRE_ROLES, (roles["object"], roles["object"], CONTAINER_SEG + roles["container"])))
+        entity = (roles["object"], roles["object"], CONTAINER_SEG + roles["container"])
+        named = dict(zip(CENTRE_ROLES, entity))
         if roles["container"] < 0:
             del named["cont_kind"]
         for role, on in targets.items():

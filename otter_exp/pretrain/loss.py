@@ -125,4 +125,5 @@ def attention_centre_loss(queries: torch.Tensor, patches: torch.Tensor, centre: 
     xy = torch.stack([cols, rows], 1).to(patches.dtype) + 0.5  # (N, 2)
     q, p = queries[keep], patches[keep]
     attn = (logit_scale.exp() * torch.einsum("md,mnd->mn", q, p)).softmax(-1)  # (M', N)
-    return torch.nn.functional.smooth_l1_loss(attn @ xy, centre[keep], beta=0.25, reduction="none").sum(-1).mean()
+    err = torch.nn.functional.smooth_l1_loss(attn @ xy, centre[keep], beta=0.25, reduction="none")  # (M', 2)
+    return err.sum(-1).mean()

@@ -88,8 +88,8 @@ def lr_at(step: int, s: TrainSettings, minutes: float = 0.0) -> float:
     return s.lr * lr_factor(step, s.warmup_steps, s.steps, s.min_lr_ratio, progress(step, minutes, s))
 
 
-NO_DECAY = ("embedding",)
-DENSE_TERMS = ("ce", "mass", "tok", "shape", "offset", "centre")  # the dense losses, in the log's column order  # CLIP's token and position embeddings: exempt from weight decay
+NO_DECAY = ("embedding",)  # CLIP's token and position embeddings: exempt from weight decay
+DENSE_TERMS = ("ce", "mass", "tok", "shape", "offset", "centre")  # the dense losses, the log's column order
 
 
 class DenseScales(torch.nn.Module):
@@ -147,7 +147,8 @@ def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales,
                                                model.visual.grid_size[0]) if s.centre_weight else zero)
     else:
         out["tok"] = out["centre"] = zero
-    out["offset"] = patch_offset_loss(patches, scales.offset, d.offset, d.offset_w) if s.offset_weight else zero
+    offset = patch_offset_loss(patches, scales.offset, d.offset, d.offset_w) if s.offset_weight else zero
+    out["offset"] = offset
     out["shape"] = shape_loss(model, patches, batch, scales, s) if s.shape_weight else zero
     return out
 
