@@ -102,7 +102,10 @@ def patch_offset_loss(patches: torch.Tensor, head: torch.nn.Linear, offset: torc
                          f"patches {tuple(patches.shape)}")
     if not weight.sum() > 0:
         return patches.sum() * 0
-    err = torch.nn.functional.smooth_l1_loss(head(patches), offset, beta=0.25, reduction="none").sum(-1)
+    # Unit-norm features scaled to unit-variance components: the read's weights start at the scale of
+    # the targets (a few patches) instead of having to grow ~10x at a fine-tune's learning rate.
+    read = head(patches * patches.shape[-1] ** 0.5)  # (B, N, 2)
+    err = torch.nn.functional.smooth_l1_loss(read, offset, beta=0.25, reduction="none").sum(-1)
     return (err * weight).sum() / weight.sum()
 
 
