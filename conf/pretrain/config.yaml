@@ -38,8 +38,8 @@ train:
   # Position below patch size (issue 17 item 3): each patch's linear read of the offset to the centroid of
   # the object / container covering it, and Eq. 4's softmax-weighted patch centre of the instruction's
   # shape word, EOT and container word against the named entity's centroid (docs/encoder.md).
-  offset_weight: 0.0
-  centre_weight: 0.0
+  offset_weight: ${oc.select:size.offset_weight,0.0}
+  centre_weight: ${oc.select:size.centre_weight,0.0}
 
 eval_root: data_cache/pretrain/eval  # held-out point / probe renders (fixed seeds 1, 2)
 run_dir: data_cache/pretrain/runs/${size.name}

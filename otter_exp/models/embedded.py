@@ -28,7 +28,9 @@ MODEL_CONFIG_DIR = ASSETS / "model_configs"
 WEIGHTS_DIR = ASSETS / "weights"
 MANIFEST = ASSETS / "weights.json"  # {model: {file, sha256, bytes, ...provenance}}
 VOCAB = ASSETS / "vocab.json"
-MODEL_NAMES = ("otter-emb-tiny", "otter-emb-small", "otter-emb-base", "otter-emb-small-128")
+MODEL_NAMES = (
+    "otter-emb-tiny", "otter-emb-small", "otter-emb-base", "otter-emb-small-128", "otter-emb-small-pos",
+)
 
 _WORD = re.compile(r"[a-z]+")
 

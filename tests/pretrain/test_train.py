@@ -39,9 +39,11 @@ def test_schedule_warms_up_then_decays():
     assert lr_at(50, s) < lr_at(20, s)
 
 
-@pytest.mark.parametrize("shape_classes", ["text", "prototype"])
-def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes):
+@pytest.mark.parametrize("shape_classes,position", [("text", 0.0), ("prototype", 1.0)])
+def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes, position):
     s = TrainSettings(
+        offset_weight=position,
+        centre_weight=position,
         model="otter-emb-tiny",
         steps=3,
         batch_size=24,
@@ -52,10 +54,13 @@ def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_cl
         shape_classes=shape_classes,
     )
     _, summary = train(Corpus(train_corpus), s, log_path=tmp_path / "log.csv")
-    assert set(summary["final_dense_ema"]) == {"ce", "mass", "tok", "shape"}
-    assert all(v > 0 for v in summary["final_dense_ema"].values())
+    ema = summary["final_dense_ema"]
+    assert set(ema) == {"ce", "mass", "tok", "shape", "offset", "centre"}
+    assert all(ema[k] > 0 for k in ("ce", "mass", "tok", "shape"))
+    # the position terms are computed only when weighted (0 in the log otherwise)
+    assert (ema["offset"] > 0 and ema["centre"] > 0) if position else ema["offset"] == ema["centre"] == 0
     header = (tmp_path / "log.csv").read_text().splitlines()[0]
-    assert "dense_ce" in header and "mass_scale" in header
+    assert "dense_ce" in header and "dense_offset" in header and "mass_scale" in header
 
 
 def test_unknown_dense_settings_are_refused(train_corpus):
