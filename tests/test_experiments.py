@@ -174,9 +174,9 @@ def test_a_sweep_that_keeps_crashing_or_fails_otherwise_is_not_rerun_forever(tmp
 
 
 def test_cpu_tables_keep_the_budget_they_were_measured_at():
-    """The CPU-scale tables pin 1500 steps (and 200 pick-and-place demos with DART 0.02) while the main
-    job's default is 3000 x 400 with DART 0.04: the committed tables' commands reproduce them; the
-    command line still wins."""
+    """The single-primitive CPU tables pin 1500 steps (and 200 pick-and-place demos with DART 0.02) and
+    the multi-primitive table 3000 steps, while the main job's default is 3000 x 400 with DART 0.04: the
+    committed tables' commands reproduce them; the command line still wins."""
     main = compose_config([])
     assert (main.train.steps, main.data.mixture[0].episodes, main.data.dart_noise) == (3000, 400, 0.04)
     for name in ("single_primitive", "encoder_scaling"):
@@ -186,5 +186,6 @@ def test_cpu_tables_keep_the_budget_they_were_measured_at():
         for key in ("post_success_steps", "cameras"):  # only the demo count and DART scale differ
             assert t.data[key] == main.data[key], (name, key)
     multi = compose_config(["+experiment=multi_primitive", "variant=otter"])
-    assert multi.train.steps == 1500 and multi.data.name == "all"
+    assert multi.train.steps == 3000 and multi.data.name == "all" and multi.data.dart_noise == 0.0
+    assert compose_config(["+experiment=multi_primitive", "train.steps=1500"]).train.steps == 1500
     assert compose_config(["+experiment=single_primitive", "scale=cpu"]).train.steps == 3000

@@ -14,3 +14,8 @@ hydra:
     params:
       variant: otter,dfp,otter_l_narrow,otter_pre,otter_l_pre_narrow
       seed: 0,1,2
+# 3000 steps since 2026-12-21 (results/multi_primitive_3000): the four primitives share one policy's budget,
+# and at the tables' 1500 steps pick-and-place fell from 52% (single primitive) to 27% and pour was barely
+# learned; at 3000, OTTER seed 0 rose from 22.8% / 24.1% to 45.6% / 29.6% (train / unseen).
+train:
+  steps: 3000
