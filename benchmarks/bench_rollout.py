@@ -11,6 +11,9 @@ within ``--steps``), timed from the end of its reset to its last step, on n envs
   the evaluator builds it (``envpool.make_env_pool``): its threads step the envs at once.
 - ``serial``: one SerialEnv (the envs step in turn, in this thread).
 - ``parallel``: TorchRL's ``ParallelEnv`` (one worker process per env, spawned).
+- ``pool_unlocked``: the pool with ``envs.scene.GL_LOCK`` swapped for a no-op while it runs, i.e. the
+  threads rendering at once as before 2026-12-21: what the lock that keeps Mesa's software renderer
+  from segfaulting costs.
 
 The evaluator's former env groups (2 SerialEnvs stepped by their own threads while the policy acted
 for the other) measured 92% of raw against the pool's 107% with emb_tiny (docs/performance.md) and
@@ -29,6 +32,7 @@ weights. Peak RSS of the process is printed at the end.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
 import numpy as np
@@ -37,7 +41,7 @@ import torch
 from benchmarks.common import load, machine, peak_rss_mb, table
 from otter_exp.config import compose
 from otter_exp.envpool import make_env_pool
-from otter_exp.envs import make_batched_env
+from otter_exp.envs import make_batched_env, scene
 from otter_exp.envs.episode import TabletopTaskEnv
 from otter_exp.evaluation.rollout import EpisodeSpec, run_wave
 from otter_exp.factories import make_policy
@@ -86,12 +90,22 @@ class Wave:
     def __init__(self, cfg, suite: str, n: int, kind: str, policy):
         self.suite, self.n, self.cams, self.policy = suite, n, sorted(cfg.data.cameras), policy
         kw = dict(image_size=int(cfg.encoder.image_size), cameras=tuple(self.cams), max_steps=10**6)
-        if kind == "pool":
+        self.unlocked = kind == "pool_unlocked"
+        if kind in ("pool", "pool_unlocked"):
             self.env = make_env_pool(suite, n, **kw)
         else:
             self.env = make_batched_env(suite, n, parallel=kind == "parallel", **kw)
 
     def run(self, steps: int) -> float:
+        lock = scene.GL_LOCK
+        if self.unlocked:
+            scene.GL_LOCK = contextlib.nullcontext()
+        try:
+            return self._run(steps)
+        finally:
+            scene.GL_LOCK = lock
+
+    def _run(self, steps: int) -> float:
         with torch.inference_mode():
             rows, _ = run_wave(self.env, self.policy, _specs(self.suite, self.n), cameras=self.cams,
                                max_steps=steps)
@@ -103,7 +117,7 @@ class Wave:
         self.env.close()
 
 
-VARIANTS = ("pool", "serial", "parallel")
+VARIANTS = ("pool", "serial", "parallel", "pool_unlocked")
 
 
 def compare(cfg, suite: str, n: int, steps: int, rounds: int, names: list[str]) -> list[dict]:

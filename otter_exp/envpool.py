@@ -10,7 +10,9 @@ average 7-10; docs/performance.md).
 The pool's threads take whichever env is next, but an EGL context can be current in one thread
 only, and MuJoCo's renderer leaves its context current after a render: the same env rendered by
 another thread next fails with EGL_BAD_ACCESS. ``PooledEnv`` therefore releases the thread's current
-context after every reset and step, so that any thread may render any env.
+context after every reset and step, so that any thread may render any env. The renders themselves
+take turns (``envs.scene.GL_LOCK``): Mesa's software renderer segfaulted now and then when several
+pool threads rendered at once; the physics steps still run in parallel.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from functools import partial
 
 from torchrl.envs import ThreadingAsyncEnvPool
 
+from otter_exp.envs import scene
 from otter_exp.envs.torchrl_env import TabletopEnv
 
 
@@ -30,9 +33,10 @@ def release_gl_context() -> None:
         return
     from mujoco import egl
 
-    if egl.EGL_DISPLAY is not None and egl.EGL.eglGetCurrentContext():
-        egl.EGL.eglMakeCurrent(egl.EGL_DISPLAY, egl.EGL.EGL_NO_SURFACE, egl.EGL.EGL_NO_SURFACE,
-                               egl.EGL.EGL_NO_CONTEXT)
+    with scene.GL_LOCK:  # a GL call like any render (envs/scene.py)
+        if egl.EGL_DISPLAY is not None and egl.EGL.eglGetCurrentContext():
+            egl.EGL.eglMakeCurrent(egl.EGL_DISPLAY, egl.EGL.EGL_NO_SURFACE, egl.EGL.EGL_NO_SURFACE,
+                                   egl.EGL.EGL_NO_CONTEXT)
 
 
 class PartialSteps:

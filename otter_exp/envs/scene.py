@@ -25,7 +25,10 @@ Public API::
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import threading
 from dataclasses import dataclass
 
 import mujoco
@@ -35,6 +38,14 @@ from otter_exp.envs import catalog
 from otter_exp.envs import scene_model as sm
 from otter_exp.envs.catalog import ContainerSpec, DrawerSpec, ObjectSpec
 from otter_exp.geometry import matrix_to_quat, quat_to_matrix
+
+# Every GL call of this process (renderer creation, rendering, releasing a context) holds this lock.
+# Why: Mesa's software renderer (swrast, what MUJOCO_GL=egl gives without a GPU) segfaulted now and then
+# when the evaluator's env-pool threads rendered at once (in sweeps, and once in the test suite); the
+# physics steps stay parallel. Reentrant: a render may create its renderer. It cost the evaluator's pool
+# ~15% of its rate here (benchmarks/bench_rollout.py, variant pool_unlocked); OTTER_GL_LOCK=0 turns it off
+# for a hardware GL driver that renders from several threads safely.
+GL_LOCK = threading.RLock() if os.environ.get("OTTER_GL_LOCK", "1") != "0" else contextlib.nullcontext()
 
 
 @dataclass(frozen=True)
@@ -344,12 +355,18 @@ class TabletopScene:
     def _renderer(self, h: int, w: int) -> mujoco.Renderer:
         key = (h, w)
         if key not in self._renderers:
-            self._renderers[key] = mujoco.Renderer(self.model, h, w)
+            with GL_LOCK:
+                self._renderers[key] = mujoco.Renderer(self.model, h, w)
         return self._renderers[key]
 
     def render(self, camera="primary", size: int | tuple[int, int] | None = None, segmentation: bool = False):
         """uint8 (H, W, 3) image from a named camera or a CameraPose; with segmentation also an
-        int32 (H, W) map of placed-object indices (-1 for anything else)."""
+        int32 (H, W) map of placed-object indices (-1 for anything else). One thread renders at a time
+        (GL_LOCK)."""
+        with GL_LOCK:
+            return self._render(camera, size, segmentation)
+
+    def _render(self, camera, size, segmentation):
         size = self.image_size if size is None else size
         h, w = (size, size) if isinstance(size, int) else size
         r = self._renderer(h, w)
@@ -381,9 +398,10 @@ class TabletopScene:
         return rgb, seg
 
     def close(self) -> None:
-        for r in self._renderers.values():
-            r.close()
-        self._renderers.clear()
+        with GL_LOCK:
+            for r in self._renderers.values():
+                r.close()
+            self._renderers.clear()
 
 
 def gripper_rotation(yaw: float = 0.0, tilt: float = 0.0) -> np.ndarray:

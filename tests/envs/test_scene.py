@@ -58,3 +58,50 @@ def test_objects_rest_stably(scene):
     balls = scene.ball_positions()
     assert len(balls) == 5
     assert np.all(np.linalg.norm(balls[:, :2] - [-0.1, -0.15], axis=-1) < 0.028)
+
+
+def test_renders_from_several_threads_take_turns(monkeypatch):
+    """Mesa's software renderer segfaulted when the env pool's threads rendered at once: every render of
+    the process holds envs.scene.GL_LOCK, so at most one GL render runs at any moment."""
+    import threading
+    import time
+
+    import mujoco
+
+    from otter_exp.envpool import release_gl_context
+
+    scenes = [TabletopScene(image_size=32) for _ in range(3)]
+    for s in scenes:
+        s.render("primary")  # renderers made before the wrapper
+        release_gl_context()  # an EGL context is current in one thread only (envpool.py)
+    inside, most, guard = [0], [0], threading.Lock()
+    real = mujoco.Renderer.render
+
+    def counting(self, *a, **k):
+        with guard:
+            inside[0] += 1
+            most[0] = max(most[0], inside[0])
+        try:
+            time.sleep(0.002)  # widen the window an unlocked caller would overlap in
+            return real(self, *a, **k)
+        finally:
+            with guard:
+                inside[0] -= 1
+
+    monkeypatch.setattr(mujoco.Renderer, "render", counting)
+    images = []
+
+    def work(s):
+        images.extend(s.render(cam) for cam in ("primary", "wrist") * 4)
+        release_gl_context()
+
+    threads = [threading.Thread(target=work, args=(s,)) for s in scenes]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for s in scenes:
+        s.close()
+        release_gl_context()
+    assert len(images) == 24 and all(im.shape == (32, 32, 3) for im in images)
+    assert most[0] == 1
