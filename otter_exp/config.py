@@ -215,6 +215,10 @@ class TrainConfig:
     weight_decay: float = 0.01
     grad_clip: float = 1.0
     cache_views: int = 2  # K augmented views per frame in the feature cache
+    # What the frozen encoder computes the feature cache in: fp32, bf16 (autocast), or auto (bf16 where
+    # the device has it in hardware: CUDA, AVX512-BF16 / AMX CPUs; else fp32). None: fp32, the runs
+    # made before the setting existed (rundir.UNSET_OPTIONAL_KEYS).
+    cache_precision: Optional[str] = None
     augment: bool = True
     crop_ratio: list[float] = field(default_factory=lambda: [0.9, 1.1])
     crop_scale: list[float] = field(default_factory=lambda: [0.8, 1.0])  # area fraction (not in the paper)

@@ -120,9 +120,13 @@ def make_cache(cfg: DictConfig, encoder, dataset, *, device: torch.device | str 
         raise ValueError("a trainable encoder has no feature cache: its batches carry pixels")
     aug = augment_params(cfg)
     views = int(cfg.train.cache_views) if aug is not None else 1
+    from otter_exp.runtime.device import resolve_precision
+
+    precision = resolve_precision(cfg.train.get("cache_precision"), torch.device(device),
+                                  "train.cache_precision")
     return build_cache(encoder, dataset, root=cfg.data_root, encoder_name=cfg.encoder.name,
                        readout=encoder.readout, views=views, augment=aug, device=device, progress=progress,
-                       log=log)
+                       log=log, precision=precision)
 
 
 def make_batches(cfg: DictConfig, train_cfg: DictConfig, ds, cache, encoder, world_size: int = 1):

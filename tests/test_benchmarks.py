@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from benchmarks import (
+    bench_collect,
     bench_env,
     bench_inference,
     bench_integrity,
@@ -89,3 +90,8 @@ def test_bench_env_script():
 @pytest.mark.slow
 def test_bench_memory_script():
     assert bench_memory.main(["--sizes", "2"])
+
+
+def test_bench_collect_compares_the_same_attempts():
+    out = bench_collect.main(["--episodes", "2", "--image-size", "16"])
+    assert out["ratio"] > 0 and out["steps"] > 0 and 0 <= out["kept"] <= 2

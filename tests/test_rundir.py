@@ -105,7 +105,9 @@ def test_settings_added_later_keep_earlier_run_names_while_unset():
     from otter_exp.config import compose as compose_root
     from otter_exp.runtime.rundir import run_name
 
-    assert run_name(compose_root([])).endswith("-5a15896777")  # the main job's default (results/)
+    # The main job's default until its feature cache went bf16 (results/main_job_400x3000) ...
+    assert run_name(compose_root(["train.cache_precision=null"])).endswith("-5a15896777")
+    assert run_name(compose_root([])).endswith("-9ba2e1bb87")  # ... and since (train.cache_precision=auto)
     dfp = compose_root(["+experiment=single_primitive", "variant=dfp", "seed=1"])
     assert run_name(dfp).endswith("-e3f9f6693d")  # a committed table row
     moved = compose_root(["data.dart_fade=[0.0,0.05]"])

@@ -25,6 +25,7 @@ from tests.conftest import compose_config as compose
      "tasks.unseen_suites: unknown suite 'pnp_unsen' \\(did you mean 'pnp_unseen'"),
     ("data.mixture=[{suite: pnp_trian, episodes: 2}]", "data.mixture\\[0\\]: unknown suite 'pnp_trian'"),
     ("data.cameras=[primary,wirst]", "data.cameras: unknown camera 'wirst' \\(did you mean 'wrist'"),
+    ("train.cache_precision=fp16", "train.cache_precision=.fp16.: use fp32, bf16 or auto"),
 ])
 def test_bad_settings_fail_before_any_stage(override, message, tmp_path):
     cfg = compose([*TINY, override, f"out_dir={tmp_path / 'run'}", f"data_root={tmp_path / 'data'}"])

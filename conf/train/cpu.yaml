@@ -18,6 +18,10 @@ lr: 1.0e-3
 warmup_steps: 100
 augment: false
 cache_views: 1
+# The frozen encoder encodes the feature cache in bf16 where the device has it in hardware (this
+# machine's AVX512-BF16: the cache stage ~1.7-2x faster; features within ~0.7% of float32's, and the
+# live float32 features at evaluation differ from them by no more), else in float32.
+cache_precision: auto
 log_every: 50
 ckpt_every: 500
 pretrain_episodes: 200  # OTTER-Pre: 200 demos of the 1000-demo pretraining mixture at CPU scale

@@ -41,6 +41,7 @@ from tqdm.auto import tqdm
 from otter_exp.data import store
 from otter_exp.data.augment import Augment, AugmentParams
 from otter_exp.runtime.appfiles import AppFileError, read_json
+from otter_exp.runtime.device import autocast
 from otter_exp.runtime.diskspace import DiskFullError, disk_full, ensure_free, is_disk_full, preallocate
 from otter_exp.runtime.integrity import IntegrityError, check_digests, file_digest, stable_hash
 from otter_exp.runtime.locks import product_lock
@@ -64,13 +65,18 @@ class DamagedCacheError(CacheError, IntegrityError):
     """A cache file's bytes differ from the digest recorded when the build finished."""
 
 
-def key_fields(encoder, dataset, *, views: int, augment: AugmentParams | None, readout: str) -> dict:
-    """Everything that determines the cached numbers."""
+def key_fields(encoder, dataset, *, views: int, augment: AugmentParams | None, readout: str,
+               precision: str = "fp32") -> dict:
+    """Everything that determines the cached numbers. ``precision``: what the encoder computes in
+    (bf16 features differ from float32 ones by ~0.7%); in the key only when not float32, so the keys
+    of the caches built before it existed stay the same."""
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"cache precision {precision!r}: use fp32 or bf16")
     if views < 1:
         raise ValueError(f"train.cache_views={views} must be >= 1")
     if augment is None and views > 1:
         raise ValueError(f"train.cache_views={views} without augmentation would store identical views; use 1")
-    return {
+    fields = {
         "format_version": KEY_VERSION,
         "weights_id": str(encoder.weights_id),
         "readout": readout,
@@ -80,6 +86,9 @@ def key_fields(encoder, dataset, *, views: int, augment: AugmentParams | None, r
         "augment": augment.to_dict() if augment is not None else None,
         "views": int(views),
     }
+    if precision != "fp32":
+        fields["precision"] = precision
+    return fields
 
 
 def cache_dir(root: str | Path, encoder_name: str, fields: dict[str, Any]) -> Path:
@@ -229,12 +238,15 @@ def build_cache(
     device: torch.device | str = "cpu",
     progress: bool = True,
     log=print,
+    precision: str = "fp32",
 ) -> FeatureCache:
     """Return the cache for (encoder, dataset, augmentation, views), encoding only what is missing.
+    ``precision="bf16"`` encodes under bf16 autocast (~1.7-2x the images per second on a CPU with
+    AVX512-BF16, features within ~0.7% of float32's; ``train.cache_precision``).
 
     A complete cache is opened without a lock (a read-only ``data_root`` works); a build holds the
     cache's lock, so a second process building the same cache waits, then reuses it."""
-    fields = key_fields(encoder, dataset, views=views, augment=augment, readout=readout)
+    fields = key_fields(encoder, dataset, views=views, augment=augment, readout=readout, precision=precision)
     path = cache_dir(root, encoder_name, fields)
     if not (path / META).is_file():
         with product_lock(path, log=log):
@@ -323,7 +335,8 @@ def _build(encoder, dataset, path: Path, fields: dict[str, Any], *, views: int,
                 pix = dataset.td["pixels", cam][start:stop].clone()  # (b, H, W, 3) uint8
                 for k in range(views):
                     imgs = aug(pix, gen) if aug is not None else pix
-                    feats = encoder.encode_image(encoder.preprocess(imgs.to(device)))
+                    with autocast(torch.device(device), fields.get("precision", "fp32")):
+                        feats = encoder.encode_image(encoder.preprocess(imgs.to(device)))
                     p = feats["patches"].float().cpu().half()  # (b, P, D)
                     c = feats["cls"].float().cpu().half()  # (b, D)
                     if td is None:

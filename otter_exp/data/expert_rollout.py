@@ -83,7 +83,8 @@ def check_fade(fade) -> tuple[float, float]:
 
 
 def rollout_expert(env, task_index: int, seed: int, *, post_success_steps: int = 0,
-                   dart_noise: float = 0.0, dart_fade: tuple[float, float] | None = None) -> Attempt:
+                   dart_noise: float = 0.0, dart_fade: tuple[float, float] | None = None,
+                   defer_render: bool = True) -> Attempt:
     """Run the privileged expert for one episode of ``env`` (a TabletopTaskEnv) until it ends.
 
     Step t stores the observation before action t, the action and its absolute target; the final
@@ -92,19 +93,69 @@ def rollout_expert(env, task_index: int, seed: int, *, post_success_steps: int =
     without them no frame after the gripper opens is ever supervised. ``success_step`` is the index
     of the step whose action completed the task. ``dart_noise`` perturbs the executed actions
     (``DartNoise``, faded out over the gripper heights ``dart_fade``); the recorded actions and
-    targets stay the expert's labels.
+    targets stay the expert's labels. ``defer_render=False`` renders every frame as the attempt runs
+    (the same pixels; benchmarks/bench_collect.py compares the two).
     """
-    obs = env.reset(task_index, seed)
-    noise = DartNoise(dart_noise, seed, dart_fade)
+    # Render only what is kept: the attempt runs without rendering, keeping the few arrays a render
+    # reads per frame (env.frame_snapshot); a successful one is then drawn from them, pixel for pixel
+    # what rendering during the run gives. A failed attempt (retried with a new layout, ~15% of the
+    # attempts at DART 4 cm, most of them run to the time limit) then costs its physics only.
+    defer = defer_render and bool(getattr(env, "render_images", False)) and hasattr(env, "render_snapshot")
+    if defer:
+        env.render_images = False
+    try:
+        out = _run(env, task_index, seed, post_success_steps, DartNoise(dart_noise, seed, dart_fade), defer)
+    finally:
+        if defer:
+            env.render_images = True
+    if isinstance(out, Attempt):
+        return out
+    frames, proprio, actions, targets, states, res, first, success_step = out
+    res = first if first is not None else res
+    success = bool(res is not None and res.success)
+    if success:
+        reason = ""
+    elif res is None:
+        reason = "no steps"
+    elif res.reason:
+        reason = res.reason
+    elif res.terminated:
+        reason = f"task failed (score {res.score:g})"
+    else:
+        reason = "time limit"
     cams = list(env.cameras)
-    pixels: dict[str, list[np.ndarray]] = {c: [] for c in cams}
+    if defer and success:
+        frames = [env.render_snapshot(f) for f in frames]
+    pixels = {c: np.stack([f[c] for f in frames]) for c in cams} if not defer or success else {}
+    ep = {
+        "pixels": pixels,  # camera -> (T, H, W, 3) uint8 ({} for a failed attempt rendered lazily)
+        "proprio": np.stack(proprio).astype(np.float32),  # (T, 10)
+        "action": np.stack(actions).astype(np.float32),  # (T, 10)
+        "target": np.stack(targets).astype(np.float32),  # (T, 10)
+        "task": env.task.name,
+        "suite": env.suite.name,
+        "instruction": env.instruction,
+        "score": float(res.score) if res is not None else 0.0,
+        "success": success,
+        "success_step": int(success_step),
+        "seed": int(seed),
+    }
+    if states:
+        ep["state"] = np.stack(states).astype(np.float32)  # (T, S)
+    return Attempt(ep, success, reason)
+
+
+def _run(env, task_index: int, seed: int, post_success_steps: int, noise: DartNoise, defer: bool):
+    """The episode loop of ``rollout_expert``: the recorded lists and how it ended, or an Attempt when
+    the physics failed after success."""
+    obs = env.reset(task_index, seed)
+    frames = []  # per step: camera -> image, or the snapshot to render it from when deferred
     proprio, actions, targets = [], [], []
     states = []  # the privileged task state per step (envs.state), when the env observes one
     res, first, success_step = None, None, -1
     for t in range(env.max_steps + post_success_steps):
+        frames.append(env.frame_snapshot() if defer else obs["pixels"])  # the frame before action t
         action, target = env.expert_action()
-        for c in cams:
-            pixels[c].append(obs["pixels"][c])
         proprio.append(obs["proprio"])
         if "state" in obs:
             states.append(obs["state"])
@@ -123,31 +174,4 @@ def rollout_expert(env, task_index: int, seed: int, *, post_success_steps: int =
             return Attempt({"task": env.task.name}, False, f"after success: {env.reason}")
         if first is not None and t - success_step >= post_success_steps:
             break
-    res = first if first is not None else res
-    success = bool(res is not None and res.success)
-    if success:
-        reason = ""
-    elif res is None:
-        reason = "no steps"
-    elif res.reason:
-        reason = res.reason
-    elif res.terminated:
-        reason = f"task failed (score {res.score:g})"
-    else:
-        reason = "time limit"
-    ep = {
-        "pixels": {c: np.stack(v) for c, v in pixels.items()},  # (T, H, W, 3) uint8
-        "proprio": np.stack(proprio).astype(np.float32),  # (T, 10)
-        "action": np.stack(actions).astype(np.float32),  # (T, 10)
-        "target": np.stack(targets).astype(np.float32),  # (T, 10)
-        "task": env.task.name,
-        "suite": env.suite.name,
-        "instruction": env.instruction,
-        "score": float(res.score) if res is not None else 0.0,
-        "success": success,
-        "success_step": int(success_step),
-        "seed": int(seed),
-    }
-    if states:
-        ep["state"] = np.stack(states).astype(np.float32)  # (T, S)
-    return Attempt(ep, success, reason)
+    return frames, proprio, actions, targets, states, res, first, success_step

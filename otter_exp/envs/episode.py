@@ -185,6 +185,14 @@ class TabletopTaskEnv:
         return {"pixels": pixels, "proprio": proprio, "state": state, "instruction": self.instruction,
                 "task": self.task.name}
 
+    def frame_snapshot(self) -> dict[str, np.ndarray]:
+        """What ``observe`` would render now, kept for ``render_snapshot`` (the scene's DRAW_FIELDS)."""
+        return self.scene.snapshot()
+
+    def render_snapshot(self, snapshot: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """camera -> uint8 (H, W, 3): the frames ``observe`` would have rendered at ``frame_snapshot``."""
+        return {c: self.scene.render(c, snapshot=snapshot) for c in self.cameras}
+
     def expert_action(self) -> tuple[np.ndarray, np.ndarray]:
         """(action (10,), absolute target (10,)) float32 of the privileged expert for this step."""
         if self.expert is None:

@@ -60,6 +60,13 @@ class CameraPose:
 
 CAMERAS = ("primary", "wrist")
 
+# What a render reads from MjData in this world (bodies, geoms, sites, cameras, lights; no tendons,
+# flexes or skins, contacts not drawn): a frame restored from copies of these arrays renders the same
+# pixels as the live data did (tests/envs/test_scene.py), so a collector can render an attempt only
+# once it knows the attempt is kept (data/expert_rollout.py).
+DRAW_FIELDS = ("qpos", "xpos", "xquat", "xmat", "xipos", "ximat", "geom_xpos", "geom_xmat", "site_xpos",
+               "site_xmat", "cam_xpos", "cam_xmat", "light_xpos", "light_xdir", "mocap_pos", "mocap_quat")
+
 
 def yaw_quat(yaw: float) -> np.ndarray:
     return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
@@ -74,6 +81,7 @@ class TabletopScene:
         self.data = mujoco.MjData(self.model)
         m = self.model
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self._scratch: mujoco.MjData | None = None  # where render(snapshot=) restores a frame
         self._vopt = mujoco.MjvOption()
         self._vopt.geomgroup[sm.HIDDEN_GROUP] = 0
         self._bid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
@@ -352,6 +360,20 @@ class TabletopScene:
         return False
 
     # ------------------------------------------------------------------ rendering
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Copies of the arrays a render of the current state reads (DRAW_FIELDS), ~20 us: what
+        ``render(..., snapshot=)`` draws later, as long as the scene is not placed anew in between."""
+        return {k: getattr(self.data, k).copy() for k in DRAW_FIELDS}
+
+    def _draw_data(self, snapshot: dict[str, np.ndarray] | None):
+        if snapshot is None:
+            return self.data
+        if self._scratch is None:
+            self._scratch = mujoco.MjData(self.model)
+        for k, v in snapshot.items():
+            getattr(self._scratch, k)[...] = v
+        return self._scratch
+
     def _renderer(self, h: int, w: int) -> mujoco.Renderer:
         key = (h, w)
         if key not in self._renderers:
@@ -359,14 +381,15 @@ class TabletopScene:
                 self._renderers[key] = mujoco.Renderer(self.model, h, w)
         return self._renderers[key]
 
-    def render(self, camera="primary", size: int | tuple[int, int] | None = None, segmentation: bool = False):
+    def render(self, camera="primary", size: int | tuple[int, int] | None = None, segmentation: bool = False,
+               snapshot: dict[str, np.ndarray] | None = None):
         """uint8 (H, W, 3) image from a named camera or a CameraPose; with segmentation also an
-        int32 (H, W) map of placed-object indices (-1 for anything else). One thread renders at a time
-        (GL_LOCK)."""
+        int32 (H, W) map of placed-object indices (-1 for anything else). ``snapshot``: draw the state
+        ``snapshot()`` copied instead of the current one. One thread renders at a time (GL_LOCK)."""
         with GL_LOCK:
-            return self._render(camera, size, segmentation)
+            return self._render(camera, size, segmentation, self._draw_data(snapshot))
 
-    def _render(self, camera, size, segmentation):
+    def _render(self, camera, size, segmentation, data):
         size = self.image_size if size is None else size
         h, w = (size, size) if isinstance(size, int) else size
         r = self._renderer(h, w)
@@ -381,13 +404,13 @@ class TabletopScene:
             cam = self._cam_wrist
         else:
             raise KeyError(f"unknown camera {camera!r}; known cameras: {', '.join(CAMERAS)} or a CameraPose")
-        r.update_scene(self.data, camera=cam, scene_option=self._vopt)
+        r.update_scene(data, camera=cam, scene_option=self._vopt)
         rgb = r.render().copy()
         if not segmentation:
             return rgb
         r.enable_segmentation_rendering()
         try:
-            r.update_scene(self.data, camera=cam, scene_option=self._vopt)
+            r.update_scene(data, camera=cam, scene_option=self._vopt)
             ids = r.render()
         finally:
             r.disable_segmentation_rendering()

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import functools
+from pathlib import Path
 
 import torch
 
@@ -26,3 +28,33 @@ def autocast(device: torch.device, precision: str):
     if precision == "bf16":
         return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
     raise ValueError(f"precision={precision!r}: use fp32 or bf16")
+
+
+@functools.cache
+def _cpu_flags() -> frozenset[str]:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:  # not Linux: no flags, so no native bf16 is assumed
+        return frozenset()
+    line = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
+    return frozenset(line.partition(":")[2].split())
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bf16 matrix products in hardware: CUDA with bf16 support, or a CPU
+    with AVX512-BF16 or AMX-BF16. Elsewhere torch emulates bf16, slower than float32."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    return device.type == "cpu" and bool({"avx512_bf16", "amx_bf16"} & _cpu_flags())
+
+
+def resolve_precision(precision: str | None, device: torch.device, setting: str = "precision") -> str:
+    """"fp32" or "bf16" for a setting of fp32, bf16, auto (bf16 where ``native_bf16``) or None (fp32)."""
+    if precision is None or precision == "fp32":
+        return "fp32"
+    if precision == "bf16":
+        return "bf16"
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    raise ValueError(f"{setting}={precision!r}: use fp32, bf16 or auto")

@@ -38,7 +38,7 @@ EVAL_TASK_KEYS = ("name", "train_suites", "unseen_suites", "distractors", "contr
 
 # (group, key) of settings added after runs existed, left out of the identity while unset (None), so
 # that adding them did not rename every earlier run: the runs made before are the runs with them unset.
-UNSET_OPTIONAL_KEYS = (("data", "dart_fade"), ("pretrain_data", "dart_fade"))
+UNSET_OPTIONAL_KEYS = (("data", "dart_fade"), ("pretrain_data", "dart_fade"), ("train", "cache_precision"))
 
 
 def identity(cfg: DictConfig) -> dict:

@@ -129,3 +129,32 @@ def test_cache_pickles_by_path(ds, tmp_path):
     c = _build(FakeEncoder(), ds, tmp_path / "c")
     clone = pickle.loads(pickle.dumps(c))
     assert clone.path == c.path and torch.equal(clone.cls["wrist"], c.cls["wrist"])
+
+
+def test_bf16_cache_is_its_own_cache_close_to_float32(ds, tmp_path):
+    """train.cache_precision=bf16 encodes under bf16 autocast: another key (the float32 key keeps its
+    old fields), features within bf16 rounding of float32's, and an unknown precision refused."""
+    enc = FakeEncoder()
+    kw = dict(root=tmp_path / "c", encoder_name="fake", readout="value", views=1, augment=None,
+              progress=False, log=lambda *_: None)
+    fp32 = build_cache(enc, ds, **kw)
+    bf16 = build_cache(enc, ds, precision="bf16", **kw)
+    assert fp32.path != bf16.path
+    assert "precision" not in fp32.meta["key"] and bf16.meta["key"]["precision"] == "bf16"
+    a, b = fp32.patches["primary"].float(), bf16.patches["primary"].float()
+    assert not torch.equal(a, b)  # computed in bf16, not float32
+    assert (a - b).abs().max() < 2e-2
+    with pytest.raises(ValueError, match="cache precision 'fp16'"):
+        build_cache(enc, ds, precision="fp16", **kw)
+
+
+def test_auto_precision_follows_the_hardware(monkeypatch):
+    from otter_exp.runtime import device as dev
+
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(dev, "_cpu_flags", lambda: frozenset({"avx2", "avx512f"}))
+    assert dev.resolve_precision("auto", cpu) == "fp32" and dev.resolve_precision(None, cpu) == "fp32"
+    monkeypatch.setattr(dev, "_cpu_flags", lambda: frozenset({"avx512f", "avx512_bf16"}))
+    assert dev.resolve_precision("auto", cpu) == "bf16" and dev.resolve_precision("fp32", cpu) == "fp32"
+    with pytest.raises(ValueError, match="train.cache_precision='half'"):
+        dev.resolve_precision("half", cpu, "train.cache_precision")

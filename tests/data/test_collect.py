@@ -447,3 +447,33 @@ def test_real_expert_releases_and_retreats_after_success():
     assert att.success and len(ep["proprio"]) == s + 11
     assert (ep["target"][s:, 9] < 0.5).all()  # the release is held in every recorded frame after it
     assert ep["proprio"][-1, 2] > ep["proprio"][s, 2] + 0.03  # and the gripper moves up, away
+
+
+def test_deferred_rendering_records_the_live_pixels_and_skips_failed_attempts(monkeypatch):
+    """An attempt runs without rendering and a kept one is drawn afterwards from per-frame snapshots:
+    the episode must equal the one rendered live, frame for frame, and a failed attempt renders nothing."""
+    from otter_exp.envs.episode import TabletopTaskEnv
+    from otter_exp.envs.scene import TabletopScene
+
+    env = TabletopTaskEnv("pnp_train", seed=0, image_size=24, max_steps=120)
+    renders = []
+    real_render = TabletopScene.render
+    monkeypatch.setattr(TabletopScene, "render",
+                        lambda self, *a, **k: renders.append(1) or real_render(self, *a, **k))
+    try:
+        seed = X.episode_seed(0, "pnp_train", 1, 0)
+        lazy = X.rollout_expert(env, 1, seed, post_success_steps=3, dart_noise=0.02)
+        live = X.rollout_expert(env, 1, seed, post_success_steps=3, dart_noise=0.02, defer_render=False)
+        assert env.render_images  # restored after the deferred attempt
+        env.max_steps = 3  # too short to succeed: a failed attempt
+        renders.clear()
+        failed = X.rollout_expert(env, 1, seed, post_success_steps=3, dart_noise=0.02)
+    finally:
+        env.close()
+    assert lazy.success and live.success
+    for cam in ("primary", "wrist"):
+        assert lazy.episode["pixels"][cam].shape == (len(lazy.episode["proprio"]), 24, 24, 3)
+        np.testing.assert_array_equal(lazy.episode["pixels"][cam], live.episode["pixels"][cam])
+    for key in ("proprio", "action", "target", "state"):
+        np.testing.assert_array_equal(lazy.episode[key], live.episode[key])
+    assert not failed.success and failed.reason == "time limit" and renders == []

@@ -105,3 +105,24 @@ def test_renders_from_several_threads_take_turns(monkeypatch):
         release_gl_context()
     assert len(images) == 24 and all(im.shape == (32, 32, 3) for im in images)
     assert most[0] == 1
+
+
+def test_a_snapshot_renders_the_pixels_of_its_moment(scene):
+    """Deferred rendering (the collector's, data/expert_rollout.py) draws a frame from copies of the
+    arrays a render reads; it must give the live render's pixels, also after the scene moved on."""
+    scene.place(OBJS, containers=[ContainerSpec("bowl", "gray", (-0.1, -0.15))])
+    scene.set_gripper_target((0.05, -0.05, 0.12), np.diag([1.0, -1.0, -1.0]), 1.0)
+    snaps, live = [], []
+    for _ in range(4):
+        assert scene.step(25) == ""
+        snaps.append(scene.snapshot())
+        live.append({c: scene.render(c) for c in ("primary", "wrist")})
+    assert not np.array_equal(live[0]["wrist"], live[-1]["wrist"])  # the gripper moved in between
+    for snap, frames in zip(snaps, live):
+        for cam, img in frames.items():
+            np.testing.assert_array_equal(scene.render(cam, snapshot=snap), img)
+    rgb, seg = scene.render("primary", segmentation=True, snapshot=snaps[0])
+    np.testing.assert_array_equal(rgb, live[0]["primary"])
+    assert set(np.unique(seg)) == {-1, 0, 1, 2}
+    # Drawing a snapshot leaves the live state alone.
+    np.testing.assert_array_equal(scene.render("wrist"), live[-1]["wrist"])
