@@ -7,6 +7,7 @@ Cached: the trainer's BatchSource reads one of K augmented fp16 views per frame 
 ``data.cache.build_cache``. Re-encoding (what the public OTTER training does): the BatchSource reads
 pixels, augments them, and the frozen encoder encodes B x T x cameras images at every step. A sample
 is one T-step window. The dataset is synthetic (random frames): throughput does not depend on content.
+The cache is built twice, in float32 and in bf16 (``train.cache_precision``), and both rates printed.
 With ``--profile`` the cached path's step is also split into its phases (batch assembly, forward,
 backward, clip + optimizer) and the torch profiler's top operators are printed.
 """
@@ -124,19 +125,23 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"machine: {machine()}; {load()}")
     with tempfile.TemporaryDirectory() as tmp:
         ds = make_dataset(Path(tmp), cams, int(cfg.encoder.image_size), args.episodes, args.length)
-        t0 = time.perf_counter()
-        cache = build_cache(
-            enc,
-            ds,
-            root=tmp,
-            encoder_name=cfg.encoder.name,
-            readout=enc.readout,
-            views=int(cfg.train.cache_views),
-            augment=aug,
-            progress=False,
-            log=lambda *_: None,
-        )
-        cache_s = time.perf_counter() - t0
+        cache_s, caches = {}, {}
+        for precision in ("fp32", "bf16"):  # the cache stage's two precisions (train.cache_precision)
+            t0 = time.perf_counter()
+            caches[precision] = build_cache(
+                enc,
+                ds,
+                root=tmp,
+                encoder_name=cfg.encoder.name,
+                readout=enc.readout,
+                views=int(cfg.train.cache_views),
+                augment=aug,
+                progress=False,
+                log=lambda *_: None,
+                precision=precision,
+            )
+            cache_s[precision] = time.perf_counter() - t0
+        cache = caches["fp32"]
         with torch.no_grad():
             text = enc.encode_text(sorted(set(ds.instructions)))
         common = dict(context=int(cfg.policy.context), horizon=int(cfg.policy.horizon), cameras=cams)
@@ -172,14 +177,19 @@ def main(argv: list[str] | None = None) -> dict:
         r["samples/s"] = f"{r['samples/s']:.2f}"
     print(table(rows, ["path", "batch", "samples/s"]))
     images = len(ds) * len(cams) * int(cfg.train.cache_views)
-    print(
-        f"cache build: {images} images in {cache_s:.1f} s ({images / cache_s:.1f} img/s), "
-        f"{cache.nbytes / 2**20:.1f} MiB for {len(ds)} frames x {len(cams)} cameras "
-        f"x {cfg.train.cache_views} views"
-    )
+    for precision, sec in cache_s.items():
+        print(
+            f"cache build, {precision}: {images} images in {sec:.1f} s ({images / sec:.1f} img/s), "
+            f"{caches[precision].nbytes / 2**20:.1f} MiB for {len(ds)} frames x {len(cams)} cameras "
+            f"x {cfg.train.cache_views} views"
+        )
+    a, b = (caches[p].patches[cams[0]].float() for p in ("fp32", "bf16"))
+    rel = ((a - b).norm(dim=-1) / a.norm(dim=-1).clamp_min(1e-12)).mean().item()
+    print(f"bf16 cache: {cache_s['fp32'] / cache_s['bf16']:.2f}x the fp32 build's rate, patch features "
+          f"{rel:.2%} from fp32's (mean relative L2; random weights)")
     print(f"speedup of the cache: {cached / slow:.0f}x (best cached batch against re-encoding)")
     print(f"peak RSS {peak_rss_mb():.0f} MB; {load()}")
-    return {"speedup": cached / slow, "rows": rows}
+    return {"speedup": cached / slow, "rows": rows, "cache_bf16_x": cache_s["fp32"] / cache_s["bf16"]}
 
 
 if __name__ == "__main__":
