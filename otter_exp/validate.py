@@ -46,8 +46,10 @@ def check_counts(cfg: Any) -> None:
     eh = cfg.eval.get("exec_horizon")
     if eh is not None and not 1 <= int(eh) <= int(cfg.policy.horizon):
         raise ConfigError(f"eval.exec_horizon={eh} must lie in [1, policy.horizon={cfg.policy.horizon}]")
+    from otter_exp.runtime.device import PRECISION_SETTINGS
+
     cp = cfg.train.get("cache_precision")
-    if cp is not None and cp not in ("fp32", "bf16", "auto"):
+    if cp is not None and cp not in PRECISION_SETTINGS:
         raise ConfigError(f"train.cache_precision={cp!r}: use fp32, bf16 or auto (bf16 where the device has "
                           "it in hardware)")
     if int(cfg.get("workers", 0)) < 0:

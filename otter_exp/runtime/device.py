@@ -49,6 +49,9 @@ def native_bf16(device: torch.device) -> bool:
     return device.type == "cpu" and bool({"avx512_bf16", "amx_bf16"} & _cpu_flags())
 
 
+PRECISION_SETTINGS = ("fp32", "bf16", "auto")  # what resolve_precision takes (and None)
+
+
 def resolve_precision(precision: str | None, device: torch.device, setting: str = "precision") -> str:
     """"fp32" or "bf16" for a setting of fp32, bf16, auto (bf16 where ``native_bf16``) or None (fp32)."""
     if precision is None or precision == "fp32":
