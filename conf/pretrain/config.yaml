@@ -40,6 +40,9 @@ train:
   # shape word, EOT and container word against the named entity's centroid (docs/encoder.md).
   offset_weight: ${oc.select:size.offset_weight,0.0}
   centre_weight: ${oc.select:size.centre_weight,0.0}
+  # Shape classes of the shape term: text ("the cube", ...), prototype (learned vectors) or linear (a
+  # linear head on each object's pooled patch feature, plus the text term; train.object_shape_loss)
+  shape_classes: ${oc.select:size.shape_classes,text}
 
 eval_root: data_cache/pretrain/eval  # held-out point / probe renders (fixed seeds 1, 2)
 run_dir: data_cache/pretrain/runs/${size.name}

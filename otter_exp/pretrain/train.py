@@ -61,7 +61,9 @@ class TrainSettings:
     shape_weight: float = 1.0  # object patches against six shape classes
     offset_weight: float = 0.0  # each patch's linear read of the offset to its entity's centroid
     centre_weight: float = 0.0  # Eq. 4's softmax-weighted patch centre against the named entity's centroid
-    shape_classes: str = "text"  # "text": the texts "the cube", ...; "prototype": learned vectors
+    # "text": the texts "the cube", ...; "prototype": learned vectors; "linear": a linear head on each
+    # object's pooled patch feature (image side, unnormalised logits) plus the text term
+    shape_classes: str = "text"
     background_weight: float = 0.25  # weight of table-only patches in the cross-entropy
     threads: int = 2
     seed: int = 0
@@ -96,14 +98,16 @@ class DenseScales(torch.nn.Module):
     """The dense objective's own parameters, not shipped: learnable temperatures (log 1/tau, CLIP's
     parametrisation), one for the patch -> entity cross-entropy, one for Eq. 4's softmax mass (the
     policy learns its own Eq. 4 temperature), and six shape prototypes (S, D) for
-    ``shape_classes="prototype"``, and the linear offset read of the offset term (D -> 2)."""
+    ``shape_classes="prototype"``, the linear offset read of the offset term (D -> 2) and the linear
+    shape read of ``shape_classes="linear"`` (D -> S)."""
 
     def __init__(self, dim: int, init: float = 1 / 0.07):
         super().__init__()
         self.ce = torch.nn.Parameter(torch.tensor(math.log(init)))
         self.mass = torch.nn.Parameter(torch.tensor(math.log(init)))
         self.shape_proto = torch.nn.Parameter(torch.randn(len(SHAPE_TEXTS), dim) / math.sqrt(dim))
-        self.offset = torch.nn.Linear(dim, 2)  # made last: the draws above stay those of earlier runs
+        self.offset = torch.nn.Linear(dim, 2)  # made after the above: their draws stay those of earlier runs
+        self.shape_head = torch.nn.Linear(dim, len(SHAPE_TEXTS))  # made last, for the same reason
 
 
 def shape_loss(model, patches, batch: dict, scales: DenseScales, s: TrainSettings) -> torch.Tensor:
@@ -120,11 +124,33 @@ def shape_loss(model, patches, batch: dict, scales: DenseScales, s: TrainSetting
     texts = model.encode_text(batch["shape_tokens"], normalize=True)  # (S, D)
     if s.shape_classes == "text":
         return patch_entity_loss(patches, texts, d.shape_cover, scales.ce, weight=keep.float())
+    if s.shape_classes == "linear":
+        text = patch_entity_loss(patches, texts, d.shape_cover, scales.ce, weight=keep.float())
+        return text + object_shape_loss(patches, d.shape_cover, scales.shape_head)
     proto = torch.nn.functional.normalize(scales.shape_proto, dim=-1)  # (S, D)
     vision = patch_entity_loss(patches, proto, d.shape_cover, scales.ce, weight=keep.float())
     logits = scales.ce.exp() * texts @ proto.T  # (S, S)
     text = torch.nn.functional.cross_entropy(logits, torch.arange(len(texts)))
     return vision + text
+
+
+def object_shape_loss(patches: torch.Tensor, shape_cover: torch.Tensor, head: torch.nn.Linear,
+                      min_patches: float = 0.5) -> torch.Tensor:
+    """Cross-entropy of a linear read of each object's pooled patch feature against its shape.
+
+    Why: a linear probe on the shipped small's object features names the shape 0.29 of the time
+    (chance 0.19; 0.37 for objects of 400+ px) and its text-classed shape term sat at chance: the
+    contrastive and dense terms never made the image tower see shape. This asks for it directly,
+    with free (unnormalised) logits that do not wait for the text tower's shape words to separate.
+    patches (B, N, D); shape_cover (B, N, S) the fraction of each patch covered by objects of each
+    shape; an (image, shape) pair counts when its objects cover >= ``min_patches`` patches. Scalar."""
+    mass = shape_cover.sum(1)  # (B, S)
+    keep = mass >= min_patches
+    if not keep.any():
+        return patches.sum() * 0
+    pooled = torch.einsum("bns,bnd->bsd", shape_cover, patches) / mass.clamp_min(1e-6)[..., None]  # (B, S, D)
+    labels = torch.arange(shape_cover.shape[-1]).expand_as(mass)[keep]  # (M,)
+    return torch.nn.functional.cross_entropy(head(pooled[keep]), labels)
 
 
 def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales, s: TrainSettings) -> dict:
@@ -201,8 +227,8 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
     if s.readout not in READOUTS:
         raise ValueError(f"readout {s.readout!r} is not one of {', '.join(READOUTS)}")
     model.train()
-    if s.shape_classes not in ("text", "prototype"):
-        raise ValueError(f"shape_classes {s.shape_classes!r} is not one of text, prototype")
+    if s.shape_classes not in ("text", "prototype", "linear"):
+        raise ValueError(f"shape_classes {s.shape_classes!r} is not one of text, prototype, linear")
     scales = DenseScales(model.visual.output_dim)
     groups = param_groups(model, s.weight_decay, NO_DECAY)
     if s.dense:

@@ -39,7 +39,7 @@ def test_schedule_warms_up_then_decays():
     assert lr_at(50, s) < lr_at(20, s)
 
 
-@pytest.mark.parametrize("shape_classes,position", [("text", 0.0), ("prototype", 1.0)])
+@pytest.mark.parametrize("shape_classes,position", [("text", 0.0), ("prototype", 1.0), ("linear", 0.0)])
 def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes, position):
     s = TrainSettings(
         offset_weight=position,
@@ -61,6 +61,35 @@ def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_cl
     assert (ema["offset"] > 0 and ema["centre"] > 0) if position else ema["offset"] == ema["centre"] == 0
     header = (tmp_path / "log.csv").read_text().splitlines()[0]
     assert "dense_ce" in header and "dense_offset" in header and "mass_scale" in header
+
+
+def test_object_shape_loss_reads_each_objects_pooled_patches():
+    from otter_exp.pretrain.train import object_shape_loss
+
+    torch.manual_seed(0)
+    b, n, d, shapes = 4, 9, 8, 3
+    cover = torch.zeros(b, n, shapes)
+    cover[0, :2, 0] = 1.0  # image 0: a shape-0 object over two patches, a shape-2 one over one
+    cover[0, 5, 2] = 1.0
+    cover[1, 3, 1] = 0.4  # too little of image 1 (0.4 patch) to count
+    patches = torch.randn(b, n, d)
+    head = torch.nn.Linear(d, shapes)
+    got = object_shape_loss(patches, cover, head)
+    pooled = torch.stack([patches[0, :2].mean(0), patches[0, 5]])  # the two counted objects
+    want = torch.nn.functional.cross_entropy(head(pooled), torch.tensor([0, 2]))
+    assert torch.allclose(got, want)
+    # features that hold the shape let the head drive the loss down; none at all gives an exact zero
+    patches = torch.zeros(b, n, d)
+    patches[0, :2, 0] = 1.0
+    patches[0, 5, 2] = 1.0
+    opt = torch.optim.SGD(head.parameters(), lr=1.0)
+    for _ in range(200):
+        loss = object_shape_loss(patches, cover, head)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.05
+    assert object_shape_loss(patches, torch.zeros_like(cover), head).item() == 0.0
 
 
 def test_unknown_dense_settings_are_refused(train_corpus):
