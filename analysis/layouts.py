@@ -62,7 +62,9 @@ def eval_layouts(eval_dir: Path, cfg) -> pd.DataFrame:
     cached = eval_dir / LAYOUTS
     if cached.exists():
         old = pd.read_csv(cached)
-        if len(old) == len(eps) and (old.seed.values == eps.seed.values).all():
+        same = len(old) == len(eps) and all((old[k].values == eps[k].values).all()
+                                            for k in ("suite", "task_index", "seed"))
+        if same:  # the facts depend on the episode's suite, task and seed alone
             return old
     envs: dict = {}
     rows = []
