@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import nn
 
 from otter_exp.config import cfg_get
 from otter_exp.runtime.integrity import file_digest
@@ -30,7 +31,9 @@ MANIFEST = ASSETS / "weights.json"  # {model: {file, sha256, bytes, ...provenanc
 VOCAB = ASSETS / "vocab.json"
 MODEL_NAMES = (
     "otter-emb-tiny", "otter-emb-small", "otter-emb-base", "otter-emb-small-128", "otter-emb-small-pos",
+    "otter-emb-small-conv",
 )
+STEMS = MODEL_CONFIG_DIR / "stems.json"  # {model: {"channels": [...]}}: a conv stem instead of conv1
 
 _WORD = re.compile(r"[a-z]+")
 
@@ -99,6 +102,54 @@ def register_model_configs() -> None:
         open_clip.add_model_config(MODEL_CONFIG_DIR)
 
 
+class ConvStem(nn.Sequential):
+    """Stride-2 3x3 convolutions down to the patch grid, then a 1x1 to the tower's width; it takes the
+    place of the linear patch embedding (``visual.conv1``), input (B, 3, H, W) -> (B, width, H/p, W/p).
+
+    Why: in the robot's primary camera an object spans about one 8-px patch, so a linear patch
+    embedding sees the same object shifted by a few pixels as a different input and the tower learns
+    its shape slowly (a linear probe names it 0.29 of the time; a small CNN on the pixels 0.55-0.64).
+    Convolutions see the shape wherever it falls in the patch (early convolutions in ViTs: Xiao et
+    al. 2021)."""
+
+    def __init__(self, width: int, patch: int, channels: list[int] | tuple[int, ...]):
+        if 2 ** len(channels) != patch:
+            raise ValueError(f"a stem of {len(channels)} stride-2 convolutions gives patch "
+                             f"{2 ** len(channels)}, not the model's {patch}")
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c in channels:
+            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GELU()]
+            c_in = c
+        layers.append(nn.Conv2d(c_in, width, 1))
+        super().__init__(*layers)
+        self.patch = patch
+
+    def macs(self, image_size: int) -> int:
+        """Multiply-accumulates of one image through the stem."""
+        total, side = 0, image_size
+        for m in self:
+            if isinstance(m, nn.Conv2d):
+                side = (side + 2 * m.padding[0] - m.kernel_size[0]) // m.stride[0] + 1
+                total += side * side * m.out_channels * m.in_channels * m.kernel_size[0] * m.kernel_size[1]
+        return total
+
+
+def stem_spec(model: str) -> dict | None:
+    """The conv stem of ``model`` from ``stems.json``, or None (a linear patch embedding)."""
+    specs = json.loads(STEMS.read_text()) if STEMS.exists() else {}
+    return specs.get(model)
+
+
+def add_stem(clip, model: str):
+    """Replace ``clip.visual.conv1`` by ``model``'s conv stem (in place, fresh weights) if it has one."""
+    spec = stem_spec(model)
+    if spec is not None:
+        width, _, patch, _ = clip.visual.conv1.weight.shape
+        clip.visual.conv1 = ConvStem(int(width), int(patch), spec["channels"])
+    return clip
+
+
 def regenerate_command(model: str) -> str:
     size = model.removeprefix("otter-emb-")
     return f"python -m otter_exp.pretrain_encoder size={size}"
@@ -147,17 +198,23 @@ def create_embedded(model: str, pretrained: str = "shipped"):
                 f"weights file {pretrained} not found; {regenerate_command(model)} writes one"
             )
         path = str(pretrained)
-    clip = open_clip.create_model(model, pretrained=path)
+    if stem_spec(model) is None:
+        clip = open_clip.create_model(model, pretrained=path)
+    else:  # the stem's tensors exist only after it is in place
+        clip = add_stem(open_clip.create_model(model, pretrained=None), model)
+        if path is not None:
+            open_clip.load_checkpoint(clip, path)
     clip.eval()
     return clip
 
 
 def create_resized(model: str, source: str):
     """``model`` initialised from another embedded model's shipped weights (``source``, same widths),
-    its grid of position embeddings interpolated to ``model``'s grid (open_clip's resize_pos_embed).
+    its grid of position embeddings interpolated to ``model``'s grid (open_clip's resize_pos_embed);
+    where only one of the two has a conv stem, the patch embedding alone starts fresh.
 
-    Why: a larger-image encoder fine-tuned from the shipped 96-px one keeps what that one learned
-    instead of starting from scratch on a 2-core budget."""
+    Why: a larger-image encoder (or one with a new stem) fine-tuned from the shipped 96-px one keeps
+    what that one learned instead of starting from scratch on a 2-core budget."""
     import open_clip
     from safetensors.torch import load_file
 
@@ -168,6 +225,9 @@ def create_resized(model: str, source: str):
     state = {k: v.float() for k, v in load_file(str(shipped_weights(source))).items()}  # fp16 on disk
     open_clip.model.resize_pos_embed(state, clip)  # (1 + g*g, W) -> (1 + G*G, W), in place
     own = clip.state_dict()
+    if (stem_spec(model) is None) != (stem_spec(source) is None):  # the patch embeddings differ
+        state = {k: v for k, v in state.items() if not k.startswith("visual.conv1.")}
+        state.update({k: v for k, v in own.items() if k.startswith("visual.conv1.")})
     bad = [k for k, v in state.items() if k not in own or own[k].shape != v.shape]
     if bad or len(state) != len(own):
         raise ValueError(f"{source} cannot initialise {model}: mismatched tensors {bad[:5]}")

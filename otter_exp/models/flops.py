@@ -22,11 +22,13 @@ from torch import nn
 from otter_exp.config import cfg_get
 
 
-def vit_macs(image_size: int, patch: int, width: int, layers: int, mlp_width: int, out_dim: int) -> int:
-    """Multiply-accumulates of a CLS-token ViT forward (one image)."""
+def vit_macs(image_size: int, patch: int, width: int, layers: int, mlp_width: int, out_dim: int,
+             stem_macs: int | None = None) -> int:
+    """Multiply-accumulates of a CLS-token ViT forward (one image); ``stem_macs`` replaces the linear
+    patch embedding's count for a conv stem."""
     n_patch = (image_size // patch) ** 2
     n = n_patch + 1  # with CLS
-    embed = n_patch * width * 3 * patch * patch
+    embed = n_patch * width * 3 * patch * patch if stem_macs is None else stem_macs
     per_block = (
         n * width * 3 * width  # q, k, v
         + 2 * n * n * width  # q.k^T and attention x v, over all heads
@@ -38,11 +40,17 @@ def vit_macs(image_size: int, patch: int, width: int, layers: int, mlp_width: in
 
 def vision_tower_flops(visual: nn.Module) -> int:
     """FLOPs of an open_clip VisionTransformer instance at its own image size."""
-    width, _, patch, _ = visual.conv1.weight.shape
     blocks = visual.transformer.resblocks
     mlp_width = blocks[0].mlp.c_fc.out_features
     image = int(visual.image_size[0])
-    return 2 * vit_macs(image, int(patch), int(width), len(blocks), int(mlp_width), int(visual.proj.shape[1]))
+    stem = visual.conv1
+    if isinstance(stem, nn.Conv2d):
+        width, _, patch, _ = stem.weight.shape
+        stem_macs = None
+    else:  # models.embedded.ConvStem
+        width, patch, stem_macs = stem[-1].out_channels, stem.patch, stem.macs(image)
+    return 2 * vit_macs(image, int(patch), int(width), len(blocks), int(mlp_width), int(visual.proj.shape[1]),
+                        stem_macs)
 
 
 def _from_open_clip_config(model: str) -> int:
@@ -58,7 +66,11 @@ def _from_open_clip_config(model: str) -> int:
     image = image if isinstance(image, int) else image[0]
     width = v["width"]
     mlp = int(width * v.get("mlp_ratio", 4.0))
-    return 2 * vit_macs(image, v["patch_size"], width, v["layers"], mlp, cfg["embed_dim"])
+    from otter_exp.models.embedded import ConvStem, stem_spec
+
+    spec = stem_spec(model)
+    stem = None if spec is None else ConvStem(width, v["patch_size"], spec["channels"]).macs(image)
+    return 2 * vit_macs(image, v["patch_size"], width, v["layers"], mlp, cfg["embed_dim"], stem)
 
 
 
@@ -91,7 +103,7 @@ def measured_flops(visual: nn.Module, batch: int = 1) -> int:
     from torch.utils.flop_counter import FlopCounterMode
 
     size = int(visual.image_size[0])
-    x = torch.randn(batch, 3, size, size, device=visual.conv1.weight.device, requires_grad=True)
+    x = torch.randn(batch, 3, size, size, device=next(visual.parameters()).device, requires_grad=True)
     counter = FlopCounterMode(display=False)
     with torch.enable_grad(), sdpa_kernel(SDPBackend.MATH), counter:
         visual(x)  # x requiring grad keeps nn.MultiheadAttention off its uncounted fast path

@@ -1,0 +1,10 @@
+# otter-emb-small with a convolutional stem (docs/encoder.md "A convolutional stem"): the same transformer,
+# its patch embedding replaced by stride-2 3x3 convolutions so that sub-patch objects keep their shape.
+defaults: [{/schema/encoder@_here_: base}, _self_]
+name: emb_small_conv
+kind: embedded
+model: otter-emb-small-conv
+pretrained: shipped  # the safetensors shipped in otter_exp/assets, checksum-verified
+readout: attn
+image_size: 96
+feature_dim: 96
