@@ -36,6 +36,20 @@ def test_embedded_and_scratch_counts_need_no_weights():
     assert 0 < emb < 1 and 0 < scratch < 2
 
 
+
+def test_a_conv_stem_is_counted_from_its_convolutions():
+    from otter_exp.models.embedded import create_embedded
+
+    conv = create_embedded("otter-emb-small-conv", "none").visual
+    linear = create_embedded("otter-emb-small", "none").visual
+    assert measured_flops(conv) == vision_tower_flops(conv)
+    cfg = {"kind": "embedded", "image_size": 96}
+    assert image_gflops({**cfg, "model": "otter-emb-small-conv"}) == vision_tower_flops(conv) / 1e9
+    # the same transformer: only the patch embedding's count differs
+    stem = conv.conv1.macs(96) * 2
+    embed = 2 * 144 * 96 * 3 * 8 * 8
+    assert vision_tower_flops(conv) - stem == vision_tower_flops(linear) - embed
+
 @pytest.mark.parametrize("scale", [[], ["scale=paper"]], ids=["default_scale", "paper"])
 def test_summary_prints_the_paper_count(compose, scale):
     """Table 4's counts with ViT-L/14 whatever the scale: scale changes budgets and context only."""

@@ -136,6 +136,32 @@ def test_a_model_of_other_widths_cannot_initialise_another():
         embedded.create_resized("otter-emb-small-128", "otter-emb-huge")
 
 
+def test_a_conv_stem_model_starts_from_the_linear_patch_ones_weights_and_round_trips(tmp_path):
+    from otter_exp.pretrain.weights import save_fp16
+
+    conv = embedded.create_resized("otter-emb-small-conv", "otter-emb-small")
+    small = embedded.create_embedded("otter-emb-small", "shipped")
+    assert isinstance(conv.visual.conv1, embedded.ConvStem)
+    # Everything but the patch embedding is carried over unchanged; the stem starts fresh.
+    s, c = small.state_dict(), conv.state_dict()
+    assert all(torch.equal(s[k].float(), c[k]) for k in s if not k.startswith("visual.conv1."))
+    assert not any(k.startswith("visual.conv1.") and k in s for k in c if k != "visual.conv1.weight")
+    x = torch.rand(2, 3, 96, 96)
+    tokens = conv.visual.conv1(x)  # (B, width, grid, grid), as the linear embedding gives
+    assert tokens.shape == small.visual.conv1(x).shape == (2, 96, 12, 12)
+    # Saved as fp16 and loaded back through the shipped-weights path: the same tower.
+    path = save_fp16(conv, tmp_path / "conv.safetensors")
+    back = embedded.create_embedded("otter-emb-small-conv", str(path)).float()
+    with torch.no_grad():
+        a, b = conv.eval().encode_image(x), back.encode_image(x)
+    assert torch.allclose(a, b, atol=2e-2) and not torch.allclose(a, small.float().encode_image(x), atol=2e-2)
+
+
+def test_a_conv_stem_must_reach_the_patch_size():
+    with pytest.raises(ValueError, match="patch 4, not the model's 8"):
+        embedded.ConvStem(96, 8, [16, 32])
+
+
 def test_held_out_sets_are_rendered_per_image_size(tmp_path):
     import json as _json
 
