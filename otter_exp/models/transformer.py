@@ -55,6 +55,13 @@ def _onednn_linear_available() -> bool:
     return torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_reorder_linear_weight")
 
 
+def _onednn_bf16_linear_available() -> bool:
+    """oneDNN packs bf16 weights only on CPUs with AVX512 (bw, vl, dq) or AVX-NE-CONVERT; on an AVX2-only
+    CPU (e.g. AMD Zen 3) its reorder raises, so bf16 linears fall back to ``F.linear`` there."""
+    probe = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)
+    return _onednn_linear_available() and probe is not None and bool(probe())
+
+
 class PackedLinears:
     """oneDNN-packed copies of linear weights for grad-free CPU inference (float32, or bfloat16 after
     ``OtterPolicy.set_inference_dtype``: ~1.4x faster again on a CPU with AVX512-BF16).
@@ -65,6 +72,7 @@ class PackedLinears:
     Copies and pickles start empty (packs are a cache, not state)."""
 
     enabled = _onednn_linear_available()
+    bf16_enabled = _onednn_bf16_linear_available()
 
     def __init__(self):
         self._packs: dict[tuple, tuple] = {}
@@ -92,7 +100,7 @@ class PackedLinears:
             and not torch.is_grad_enabled()
             and x.device.type == "cpu"
             and x.dtype == weight.dtype
-            and weight.dtype in (torch.float32, torch.bfloat16)
+            and (weight.dtype == torch.float32 or (weight.dtype == torch.bfloat16 and self.bf16_enabled))
         )
         if not usable:
             return F.linear(x, w, b)

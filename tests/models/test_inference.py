@@ -287,6 +287,26 @@ def test_packed_linears_follow_the_weights():
     assert copy.deepcopy(packs)._packs == {}
 
 
+@pytest.mark.parametrize("packed", [False, True])
+def test_bf16_linears_are_packed_only_where_onednn_can_and_give_the_plain_product(packed, monkeypatch):
+    """On an AVX2-only CPU oneDNN's bf16 reorder raises: there the bf16 path must be plain F.linear."""
+    import torch.nn.functional as F
+
+    from otter_exp.models.transformer import PackedLinears
+
+    if packed and not PackedLinears.bf16_enabled:
+        pytest.skip("this CPU has no oneDNN bf16 linear (AVX512 bw/vl/dq or AVX-NE-CONVERT)")
+    monkeypatch.setattr(PackedLinears, "bf16_enabled", packed)
+    torch.manual_seed(0)
+    lin = torch.nn.Linear(24, 36).to(torch.bfloat16)
+    x = torch.randn(2, 5, 24, dtype=torch.bfloat16)
+    packs = PackedLinears()
+    with torch.no_grad():
+        out = packs.linear(x, lin.weight, lin.bias)
+    assert out.dtype == torch.bfloat16 and bool(packs._packs) == packed
+    torch.testing.assert_close(out.float(), F.linear(x, lin.weight, lin.bias).float(), atol=2e-2, rtol=2e-2)
+
+
 def test_transformer_in_inference_equals_its_autograd_forward():
     torch.manual_seed(0)
     tr = CausalTransformer(48, 3, 4, 64, 6).eval()
@@ -395,7 +415,9 @@ def test_state_text_from_the_first_observation_and_a_partial_reset_of_stale_rows
             o = o | {"instruction": INSTR}
         a, state = policy.step(o, state)
         got.append(a)
-    torch.testing.assert_close(torch.stack(got), ref, atol=1e-6, rtol=1e-6)
+    # float32 rounding only: only the reset row differs, from its new text on, whose encoding takes
+    # another batch shape than in `rollout` (2e-6 apart on an AVX2-only CPU, within 1e-6 on an AVX512 one)
+    torch.testing.assert_close(torch.stack(got), ref, atol=1e-5, rtol=1e-4)
     with pytest.raises(ValueError, match="environments"):
         policy.step(episode_obs(1, batch=2)[0], state)
 
