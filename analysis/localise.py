@@ -13,8 +13,16 @@ fits neither by what the features hold.
 Labels come from the dataset's privileged state (``envs.state``): the primary camera regresses table xy;
 the wrist camera, which moves with the gripper, regresses xy relative to the gripper.
 
-    python -m analysis.localise runs/<run> [--fusions otter,dfp] [--cameras primary,wrist] [--steps 800]
-                                [--set policy.pos_scale=0.25 ...]
+Beside the learned probes, ``centre`` is a readout with nothing learned in the perception path: each
+text token's Eq. 4 attention centre (the softmax-weighted mean of the patch positions, at the policy's
+initial 1/tau), mapped to table xy by a cubic ridge fit on the same training layouts. If the learned
+probe does no better than it, the pooled token already holds all the position Eq. 4's selection
+knows, and a better readout cannot help: the selection (the encoder) is the limit. ``--by-layout``
+splits every error by whether the layout holds a distractor of the target's colour (rebuilt from each
+demo's suite, task and seed, as ``analysis.layouts`` does), where only shape can tell the two apart.
+
+    python -m analysis.localise runs/<run> [--fusions otter,dfp,centre] [--cameras primary,wrist]
+                                [--steps 800] [--by-layout] [--set policy.pos_scale=0.25 ...]
 
 writes <run>/localise/localise.csv and .json and prints the table.
 """
@@ -34,6 +42,7 @@ from torch import nn
 
 TARGETS = ("object", "container")  # the two xy pairs the head regresses, in this order
 STATE_XY = {"object": slice(0, 2), "container": slice(8, 10)}  # columns of envs.state's vector
+FUSIONS = ("otter", "dfp", "xattn", "centre")  # trained probes, then the parameter-free attention centre
 
 
 class LocaliseError(RuntimeError):
@@ -153,8 +162,10 @@ def _features(cache, rows: torch.Tensor, camera: str) -> torch.Tensor:
 
 
 def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 180, steps: int = 800,
-              batch_size: int = 128, lr: float = 1e-3, seed: int = 0) -> dict:
-    """Train one probe and return its test errors (cm) next to guess-the-mean."""
+              batch_size: int = 128, lr: float = 1e-3, seed: int = 0,
+              same_colour: torch.Tensor | None = None) -> dict:
+    """Train one probe and return its test errors (cm) next to guess-the-mean (split by ``same_colour``
+    (N,) bool frames when given)."""
     ds, cache = data.dataset, data.cache
     if camera not in cache.patches:
         raise LocaliseError(f"camera {camera!r} is not in the cache (it has {sorted(cache.patches)})")
@@ -187,37 +198,131 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
     probe.eval()
     seconds = round(time.perf_counter() - t0, 1)
 
-    def errors(rows: torch.Tensor) -> dict:
-        """Mean / median error (cm) on ``rows`` per target, over the frames where it is to be found."""
+    def predict(rows: torch.Tensor) -> torch.Tensor:
         preds = []
         with torch.no_grad():
             for chunk in rows.split(512):
                 ti = frame_text[chunk]
                 preds.append(probe(_features(cache, chunk, camera), cache.text[ti], cache.text_mask[ti]))
-        pred = torch.cat(preds) * std + mean  # (M, 4) metres
-        truth, keep = y[rows], m[rows].bool()
-        res = {}
-        for i, name in enumerate(TARGETS):
-            xy = slice(2 * i, 2 * i + 2)
-            k = keep[:, 2 * i]  # (M,) frames where this target is still to be found
-            err = (pred[k, xy] - truth[k, xy]).norm(dim=-1) * 100  # (M',) cm
-            base = (mean[xy][None] - truth[k, xy]).norm(dim=-1) * 100
-            res[name] = (int(k.sum()), float(err.mean()), float(err.median()), float(base.mean()))
-        return res
+        return torch.cat(preds) * std + mean  # (M, 4) metres
 
     out = {"fusion": fusion, "camera": camera, "train_frames": len(train_rows), "test_frames": len(test_rows),
            "steps": steps, "seconds": seconds}
-    # The same probe on (every 8th of) its own training frames: a readout that fits the training layouts
-    # but not new ones is limited by the number of layouts; one that fits neither, by the features.
-    fit = errors(train_rows[::8])
-    for name, (n, err, med, guess) in errors(test_rows).items():
+    return out | _report(predict, y, m.bool(), mean, train_rows, test_rows, same_colour)
+
+
+def _errors(pred: torch.Tensor, truth: torch.Tensor, keep: torch.Tensor, mean: torch.Tensor) -> dict:
+    """Per target: (frames, mean error cm, median cm, guess-the-mean cm) over the frames where it is to
+    be found. pred / truth (M, 4) metres, keep (M, 4) bool, mean (4,) the training mean."""
+    res = {}
+    for i, name in enumerate(TARGETS):
+        xy = slice(2 * i, 2 * i + 2)
+        k = keep[:, 2 * i]  # (M,) frames where this target is still to be found
+        err = (pred[k, xy] - truth[k, xy]).norm(dim=-1) * 100  # (M',) cm
+        base = (mean[xy][None] - truth[k, xy]).norm(dim=-1) * 100
+        nan = float("nan")
+        res[name] = (int(k.sum()), float(err.mean()) if len(err) else nan,
+                     float(err.median()) if len(err) else nan, float(base.mean()) if len(err) else nan)
+    return res
+
+
+def _report(predict, y, keep, mean, train_rows, test_rows, same_colour=None) -> dict:
+    """The columns of one readout: errors on new layouts, guess-the-mean, the fit on (every 8th of) its
+    own training frames and, given ``same_colour`` (N,) bool, the new-layout error split by it."""
+    out = {}
+    # A readout that fits the training layouts but not new ones is limited by the number of layouts;
+    # one that fits neither, by the features.
+    fit = _errors(predict(train_rows[::8]), y[train_rows[::8]], keep[train_rows[::8]], mean)
+    pred = predict(test_rows)  # (M, 4)
+    for name, (n, err, med, guess) in _errors(pred, y[test_rows], keep[test_rows], mean).items():
         out[f"{name}_frames"] = n
         out[f"{name}_cm"] = round(err, 2)
         out[f"{name}_median_cm"] = round(med, 2)
         out[f"{name}_mean_guess_cm"] = round(guess, 2)
         out[f"{name}_train_cm"] = round(fit[name][1], 2)
         out[f"{name}_train_median_cm"] = round(fit[name][2], 2)
+    if same_colour is not None:
+        for value, tag in ((True, "same_colour"), (False, "other")):
+            k = same_colour[test_rows] == value  # (M,)
+            part = _errors(pred[k], y[test_rows][k], keep[test_rows][k], mean)
+            for name, (n, err, med, _) in part.items():
+                out[f"{name}_frames_{tag}"] = n
+                out[f"{name}_cm_{tag}"] = round(err, 2)
+                out[f"{name}_median_cm_{tag}"] = round(med, 2)
     return out
+
+
+def centre_one(data: RunData, camera: str, *, train_episodes: int = 180, ridge: float = 1e-2,
+               same_colour: torch.Tensor | None = None, **_) -> dict:
+    """The ``centre`` readout: each text token's Eq. 4 attention centre at the policy's initial 1/tau
+    (nothing learned in the perception path), cubic features per token, one ridge fit to the targets."""
+    ds, cache = data.dataset, data.cache
+    if camera not in cache.patches:
+        raise LocaliseError(f"camera {camera!r} is not in the cache (it has {sorted(cache.patches)})")
+    t0 = time.perf_counter()
+    train_rows, test_rows = split_frames(ds, train_episodes)
+    y = labels(ds, camera)  # (N, 4)
+    keep = phase_masks(ds).repeat_interleave(2, dim=1)  # (N, 4)
+    mt = keep[train_rows].float()
+    mean = (y[train_rows] * mt).sum(0) / mt.sum(0).clamp_min(1)  # (4,)
+    frame_text = cache.text_index(ds.episodes["instruction"].astype(str).tolist())[ds.td["episode"]]  # (N,)
+    scale = 1.0 / float(data.cfg.policy.tau_init)
+
+    def features(rows: torch.Tensor) -> torch.Tensor:
+        out = []
+        for chunk in rows.split(1024):
+            fv = _features(cache, chunk, camera)  # (M, N, D)
+            ti = frame_text[chunk]
+            fl, mask = cache.text[ti].float(), cache.text_mask[ti]  # (M, K, D), (M, K)
+            grid = _grid(fv.shape[1])
+            attn = (scale * torch.einsum("mkd,mnd->mkn", fl, fv)).softmax(-1)  # (M, K, N)
+            ij = torch.stack(torch.meshgrid(torch.arange(grid[0]), torch.arange(grid[1]), indexing="ij"), -1)
+            c = attn @ (ij.reshape(-1, 2).float() / max(grid) - 0.5)  # (M, K, 2) in [-0.5, 0.5)
+            a, b = c[..., 0], c[..., 1]
+            poly = torch.stack([a, b, a * a, b * b, a * b, a**3, b**3, a * a * b, a * b * b], -1)  # (M, K, 9)
+            poly = poly * mask[..., None]  # padded tokens read as zero
+            out.append(torch.cat([poly.flatten(1), torch.ones(len(chunk), 1)], 1))  # (M, 9K + 1)
+        return torch.cat(out).double()
+
+    x = features(train_rows)
+    w = torch.linalg.solve(x.T @ x + ridge * torch.eye(x.shape[1], dtype=x.dtype),
+                           x.T @ (y[train_rows] - mean).double())  # (9K + 1, 4)
+
+    def predict(rows: torch.Tensor) -> torch.Tensor:
+        return (features(rows) @ w).float() + mean  # (M, 4) metres
+
+    out = {"fusion": "centre", "camera": camera, "train_frames": len(train_rows),
+           "test_frames": len(test_rows), "steps": 0}
+    out |= _report(predict, y, keep, mean, train_rows, test_rows, same_colour)
+    out["seconds"] = round(time.perf_counter() - t0, 1)
+    return out
+
+
+def same_colour_frames(data: RunData) -> torch.Tensor:
+    """(N,) bool: the frames of demos whose layout holds a distractor of the target's colour, rebuilt
+    from each demo's suite, task and seed (an env reset per demo, no policy; ``analysis.layouts``)."""
+    from analysis.layouts import LayoutsError, layout_facts
+    from otter_exp.envs.episode import TabletopTaskEnv
+    from otter_exp.factories import env_kwargs
+
+    eps = data.dataset.episodes
+    missing = [c for c in ("suite", "task_id", "seed", "instruction") if c not in eps.columns]
+    if missing:
+        raise LocaliseError(f"the dataset's episodes.csv lacks {missing}: recollect it (stage=collect) to "
+                            "split by layout")
+    envs, flags = {}, []
+    try:
+        for r in eps.itertuples():
+            if r.suite not in envs:
+                envs[r.suite] = TabletopTaskEnv(r.suite, **env_kwargs(data.cfg))
+            try:
+                flags.append(layout_facts(envs[r.suite], r.task_id, r.seed, r.instruction)["same_colour"])
+            except LayoutsError as e:
+                raise LocaliseError(f"demo {r.episode}: {e}") from None
+    finally:
+        for e in envs.values():
+            e.close()
+    return torch.tensor(flags, dtype=torch.bool)[data.dataset.td["episode"]]  # (N,)
 
 
 def _grid(n: int) -> tuple[int, int]:
@@ -227,9 +332,12 @@ def _grid(n: int) -> tuple[int, int]:
     return side, side
 
 
-def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overrides=(), **kw) -> pd.DataFrame:
-    """One probe per (fusion, camera). ``overrides`` (``policy.pos_scale=0.25`` ...) change the fresh
-    perception modules the probe builds (not the run), to measure a setting before training with it."""
+def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overrides=(), by_layout=False,
+             **kw) -> pd.DataFrame:
+    """One readout per (fusion, camera): a trained probe for otter, dfp and xattn, the parameter-free
+    attention centre for ``centre``. ``overrides`` (``policy.pos_scale=0.25`` ...) change the fresh
+    perception modules the probe builds (not the run), to measure a setting before training with it;
+    ``by_layout`` adds each error split by same-colour distractor."""
     data = open_run(run_dir)
     if overrides:
         try:
@@ -238,9 +346,11 @@ def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overri
             raise LocaliseError(f"--set {' '.join(overrides)}: {e}") from None
     cameras = list(cameras or sorted(data.cache.patches))
     for f in fusions:
-        if f not in ("otter", "dfp", "xattn"):
-            raise LocaliseError(f"fusion {f!r}: the probe supports otter, dfp and xattn")
-    rows = [probe_one(data, f, c, **kw) for f in fusions for c in cameras]
+        if f not in FUSIONS:
+            raise LocaliseError(f"fusion {f!r}: the probe supports {', '.join(FUSIONS)}")
+    kw["same_colour"] = same_colour_frames(data) if by_layout else None
+    rows = [centre_one(data, c, **kw) if f == "centre" else probe_one(data, f, c, **kw)
+            for f in fusions for c in cameras]
     df = pd.DataFrame(rows)
     df.insert(2, "overrides", " ".join(overrides))
     return df
@@ -256,7 +366,8 @@ def write_table(df: pd.DataFrame, out: Path, stem: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m analysis.localise", description=__doc__.split("\n")[0])
     p.add_argument("run", help="a run directory (runs/<name>)")
-    p.add_argument("--fusions", default="otter,dfp")
+    p.add_argument("--fusions", default="otter,dfp",
+                   help=f"comma-separated, of {', '.join(FUSIONS)} (centre: nothing learned but a ridge)")
     p.add_argument("--cameras", default=None, help="comma-separated (default: every cached camera)")
     p.add_argument("--train-episodes", type=int, default=180)
     p.add_argument("--steps", type=int, default=800)
@@ -266,6 +377,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a config override for the probe's fresh perception modules (repeatable), e.g. "
                         "policy.pos_scale=0.25")
+    p.add_argument("--by-layout", action="store_true",
+                   help="split each error by whether the layout holds a distractor of the target's colour")
     p.add_argument("--out", default=None, help="output folder (default: <run>/localise)")
     a = p.parse_args(argv)
     previous = torch.get_num_threads()  # restored: an in-process caller (tests, notebooks) keeps its own
@@ -273,8 +386,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         df = localise(a.run, fusions=[f for f in a.fusions.split(",") if f],
                       cameras=[c for c in a.cameras.split(",") if c] if a.cameras else None,
-                      overrides=a.overrides, train_episodes=a.train_episodes, steps=a.steps,
-                      batch_size=a.batch_size, seed=a.seed)
+                      overrides=a.overrides, by_layout=a.by_layout, train_episodes=a.train_episodes,
+                      steps=a.steps, batch_size=a.batch_size, seed=a.seed)
     except LocaliseError as e:
         raise SystemExit(f"localise: {e}") from None
     finally:
@@ -283,6 +396,8 @@ def main(argv: list[str] | None = None) -> int:
     write_table(df, Path(a.out) if a.out else Path(a.run) / "localise", stem)  # one file per override set
     cols = ["fusion", "camera", "overrides"] + [f"{t}{s}" for t in TARGETS
                                                 for s in ("_cm", "_train_cm", "_mean_guess_cm")]
+    if a.by_layout:
+        cols += [f"object_cm_{tag}" for tag in ("other", "same_colour")]
     print(df[cols + ["seconds"]].to_string(index=False))
     r = df.iloc[0]
     print(f"(new layouts: {int(r['object_frames'])} approach frames for the object, "

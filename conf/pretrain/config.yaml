@@ -34,6 +34,9 @@ train:
   dense_weight: 1.0
   mass_weight: 1.0
   token_weight: 1.0
+  # within the token term, the weight of the shape-word / EOT queries whose object has a same-colour
+  # object in view (only shape tells them apart; the policy's hardest layouts): 1 = all alike
+  twin_weight: ${oc.select:size.twin_weight,1.0}
   background_weight: 0.25
   # Position below patch size (issue 17 item 3): each patch's linear read of the offset to the centroid of
   # the object / container covering it, and Eq. 4's softmax-weighted patch centre of the instruction's

@@ -165,7 +165,9 @@ class DenseTargets:
     shape_cover (B, N, S) float: fraction of each patch covered by objects of each SHAPE_TEXTS shape;
     offset (B, N, 2) / offset_w (B, N): each patch's offset to the centroid of the object or container
     covering most of it (patch units, ``patch_offsets``); tok_centre (T, 2): the centroid of the one
-    entity a token names (CENTRE_ROLES; NaN for the colour words, which name every object of a colour)."""
+    entity a token names (CENTRE_ROLES; NaN for the colour words, which name every object of a colour);
+    tok_twin (T,) bool: the token names one object (shape word, EOT) and another object of its colour is
+    in view, so only shape can tell the two apart (the same-colour layouts the policy fails most)."""
 
     texts: list[str]
     cover: torch.Tensor
@@ -180,6 +182,7 @@ class DenseTargets:
     offset: torch.Tensor | None = None
     offset_w: torch.Tensor | None = None
     tok_centre: torch.Tensor | None = None
+    tok_twin: torch.Tensor | None = None
 
 
 def build_targets(
@@ -206,7 +209,7 @@ def build_targets(
     covers, ent_image, ent_text, ent_on = [], [], [], []
     shape_cover = np.zeros((len(recs), n, len(SHAPE_TEXTS)), dtype=np.float32)  # (B, N, S)
     shapes = list(catalog.SHAPES)
-    instructions, tok_image, tok_pos, tok_on, tok_centre = [], [], [], [], []
+    instructions, tok_image, tok_pos, tok_on, tok_centre, tok_twin = [], [], [], [], [], []
     offset = np.zeros((len(recs), n, 2), dtype=np.float32)  # (B, N, 2)
     offset_w = np.zeros((len(recs), n), dtype=np.float32)  # (B, N)
     for b, (seg, rec) in enumerate(zip(segs, recs)):
@@ -270,6 +273,7 @@ def build_targets(
                 tok_on.append(on)
                 nan = np.full(2, np.nan, dtype=np.float32)
                 tok_centre.append(code_cent[named[role]] if role in named else nan)
+                tok_twin.append(role in ("obj_shape", "eot") and len(same_color) > 1)
     cover = np.zeros((len(recs), n, len(texts)), dtype=np.float32)  # (B, N, C)
     for b, row in enumerate(covers):
         for c, v in row.items():
@@ -292,4 +296,5 @@ def build_targets(
         offset=torch.from_numpy(offset),
         offset_w=torch.from_numpy(offset_w),
         tok_centre=torch.from_numpy(np.stack(tok_centre)) if tok_centre else torch.zeros(0, 2),
+        tok_twin=torch.tensor(tok_twin, dtype=torch.bool),
     )

@@ -70,14 +70,15 @@ def patch_entity_loss(
 
 
 def patch_mass_loss(
-    queries: torch.Tensor, patches: torch.Tensor, on: torch.Tensor, logit_scale: torch.Tensor
+    queries: torch.Tensor, patches: torch.Tensor, on: torch.Tensor, logit_scale: torch.Tensor,
+    weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """-log of Eq. 4's softmax mass on the patches a text feature should select.
 
     queries (M, D) text features (a sentence embedding or one token of an instruction), patches
     (M, N, D) the patches of each query's image, both L2-normalised; on (M, N) bool the entity's
     patches. softmax_n(scale * q . p_n) is Eq. 4's selection; the loss is -log of its mass on
-    ``on``, averaged over queries. Scalar loss."""
+    ``on``, averaged over queries (weighted by ``weight`` (M,) when given). Scalar loss."""
     if patches.shape[:2] != on.shape or queries.shape[0] != on.shape[0]:
         raise ValueError(
             f"queries {tuple(queries.shape)}, patches {tuple(patches.shape)}, on {tuple(on.shape)}"
@@ -86,7 +87,12 @@ def patch_mass_loss(
         raise ValueError("every query needs at least one target patch")
     logits = logit_scale.exp() * torch.einsum("md,mnd->mn", queries, patches)  # (M, N)
     pos = logits.masked_fill(~on, torch.finfo(logits.dtype).min)
-    return (torch.logsumexp(logits, 1) - torch.logsumexp(pos, 1)).mean()
+    nll = torch.logsumexp(logits, 1) - torch.logsumexp(pos, 1)  # (M,)
+    if weight is None:
+        return nll.mean()
+    if weight.shape != nll.shape or (weight < 0).any() or not weight.sum() > 0:
+        raise ValueError(f"weight {tuple(weight.shape)} must be ({len(nll)},), >= 0, not all zero")
+    return (nll * weight).sum() / weight.sum()
 
 
 def patch_offset_loss(patches: torch.Tensor, head: torch.nn.Linear, offset: torch.Tensor,

@@ -58,6 +58,9 @@ class TrainSettings:
     dense_weight: float = 1.0  # patch -> entity cross-entropy
     mass_weight: float = 1.0  # Eq. 4 mass of each entity text on its patches
     token_weight: float = 1.0  # Eq. 4 mass of instruction tokens (object, container, EOT) on theirs
+    # weight, within that term, of the shape-word and EOT queries whose object has a same-colour
+    # object in view (DenseTargets.tok_twin): 1 weighs every query alike
+    twin_weight: float = 1.0
     shape_weight: float = 1.0  # object patches against six shape classes
     offset_weight: float = 0.0  # each patch's linear read of the offset to its entity's centroid
     centre_weight: float = 0.0  # Eq. 4's softmax-weighted patch centre against the named entity's centroid
@@ -168,7 +171,10 @@ def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales,
         tokens = batch["instruction_tokens"]  # (B, L)
         f_l, _ = text_features(model, tokens, tokens.shape[1])  # (B, L, D)
         q = f_l[d.tok_image, d.tok_pos]  # (T, D)
-        out["tok"] = patch_mass_loss(q, patches[d.tok_image], d.tok_on, scales.mass)
+        w = None
+        if s.twin_weight != 1.0 and d.tok_twin is not None:
+            w = torch.where(d.tok_twin, s.twin_weight, 1.0).to(patches.dtype)  # (T,)
+        out["tok"] = patch_mass_loss(q, patches[d.tok_image], d.tok_on, scales.mass, w)
         out["centre"] = (attention_centre_loss(q, patches[d.tok_image], d.tok_centre, scales.mass,
                                                model.visual.grid_size[0]) if s.centre_weight else zero)
     else:
@@ -229,6 +235,8 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
     model.train()
     if s.shape_classes not in ("text", "prototype", "linear"):
         raise ValueError(f"shape_classes {s.shape_classes!r} is not one of text, prototype, linear")
+    if not s.twin_weight > 0:
+        raise ValueError(f"train.twin_weight={s.twin_weight} must be > 0 (1 weighs every token query alike)")
     scales = DenseScales(model.visual.output_dim)
     groups = param_groups(model, s.weight_decay, NO_DECAY)
     if s.dense:

@@ -75,6 +75,30 @@ def test_probe_reads_positions_the_features_encode(tmp_path, compose):
     assert otter["test_frames"] == otter["object_frames"] == otter["container_frames"] == 10 * 4
 
 
+def test_centre_readout_reads_the_selection_without_learning(tmp_path, compose):
+    cfg = compose(["data=tiny", "train=tiny", "eval=tiny", "tasks=tiny", "encoder.pretrained=none"])
+    ds = _dataset(tmp_path)
+    state = ds.td["state"].numpy()
+    cache = SyntheticCache(torch.from_numpy(_cell(state[:, 0:2])), torch.from_numpy(_cell(state[:, 8:10])),
+                           torch.Generator().manual_seed(0))
+    data = localise.RunData(cfg, ds, cache, tmp_path)
+    # the first 30 demos' layouts "have a same-colour distractor": the split reports each part
+    same = torch.from_numpy(ds.td["episode"].numpy() < 30)
+    r = localise.centre_one(data, "primary", train_episodes=50, same_colour=same)
+    assert r["fusion"] == "centre" and r["steps"] == 0
+    for target in localise.TARGETS:
+        # each token's attention centre sits on its cell (5 cm): the ridge maps it to within a few cm
+        assert r[f"{target}_cm"] < 0.4 * r[f"{target}_mean_guess_cm"], r
+    # the test layouts are demos 50-59, none of them in the "same colour" part
+    assert r["object_frames_other"] == r["object_frames"] == 40 and r["object_frames_same_colour"] == 0
+    assert r["object_cm_other"] == r["object_cm"]
+    # with the text tokens shuffled away from what they name, the centre no longer finds the object
+    cache.text = torch.stack([cache.text[0, 1], cache.text[0, 1]])[None]  # both tokens name the container
+    blind = localise.centre_one(data, "primary", train_episodes=50)
+    assert blind["object_cm"] > 0.8 * blind["object_mean_guess_cm"], blind
+    assert "object_cm_other" not in blind
+
+
 def test_phase_masks_follow_the_grasp_and_the_success_step(tmp_path):
     rng = np.random.default_rng(1)
     with DatasetWriter(tmp_path / "ds", cameras=["primary"], image_size=8) as w:
@@ -118,5 +142,15 @@ def test_cli_on_a_real_run(tiny_run, capsys):
     assert localise.main([str(root / "run"), "--steps", "3", "--train-episodes", "1"]) == 0
     rows = json.loads((root / "run" / "localise" / "localise.json").read_text())
     assert {(r["fusion"], r["camera"]) for r in rows} >= {("otter", "primary"), ("dfp", "primary")}
+    # the parameter-free centre, split by layouts rebuilt from the demos' suite, task and seed
+    out = root / "run" / "localise-layout"
+    assert localise.main([str(root / "run"), "--fusions", "centre", "--train-episodes", "1", "--by-layout",
+                          "--out", str(out)]) == 0
+    rows = json.loads((out / "localise.json").read_text())
+    assert {r["fusion"] for r in rows} == {"centre"}
+    for r in rows:
+        assert r["object_frames_other"] + r["object_frames_same_colour"] == r["object_frames"]
+    with pytest.raises(SystemExit, match="fusion 'pixels'"):
+        localise.main([str(root / "run"), "--fusions", "pixels"])
     assert all(r["object_cm"] >= 0 and r["object_mean_guess_cm"] >= 0 for r in rows)
     assert "guess" in capsys.readouterr().out

@@ -60,6 +60,15 @@ def test_targets_name_every_entity_and_the_tokens_of_the_instruction():
     assert by_pos[roles["obj_shape"]].nonzero().flatten().tolist() == [0]  # "cube": the cube only
     assert by_pos[roles["eot"]].nonzero().flatten().tolist() == [0]
     assert by_pos[roles["cont_kind"]].nonzero().flatten().tolist() == [12, 13]
+    # the red sphere is a same-colour twin of the cube: the shape word and EOT queries are marked
+    # (only shape tells the two apart), the colour and container words are not
+    twin = {int(p): bool(t) for p, t in zip(d.tok_pos, d.tok_twin)}
+    assert twin[roles["obj_shape"]] and twin[roles["eot"]]
+    assert not twin[roles["obj_color"]] and not twin[roles["cont_kind"]]
+    alone = _rec()
+    alone["objects"][1]["color"] = "blue"
+    d = build_targets(_seg()[None], [alone], 4, np.random.default_rng(0), focus=[0])
+    assert len(d.tok_twin) == len(d.tok_pos) and not d.tok_twin.any()
 
 
 def test_token_roles_follow_the_tokenizer_positions():
@@ -129,6 +138,14 @@ def test_patch_mass_loss_is_minus_log_softmax_mass_and_falls():
         loss.backward()
         opt.step()
     assert losses[-1] < 0.5 * losses[0]
+    # per-query weights: a weighted mean of the per-query terms (weight 1 everywhere = unweighted)
+    per = -torch.log_softmax(torch.einsum("md,mnd->mn", q, p), -1)[:, 5]  # (3,)
+    w = torch.tensor([4.0, 1.0, 1.0])
+    assert torch.allclose(patch_mass_loss(q, p, on, scale, w), (per * w).sum() / 6, atol=1e-6)
+    assert torch.allclose(patch_mass_loss(q, p, on, scale, torch.ones(3)), ref, atol=1e-6)
+    for bad in (torch.ones(2), torch.tensor([1.0, -1.0, 1.0]), torch.zeros(3)):
+        with pytest.raises(ValueError, match="weight"):
+            patch_mass_loss(q, p, on, scale, bad)
 
 
 def test_dense_losses_refuse_bad_input():

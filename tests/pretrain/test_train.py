@@ -39,9 +39,11 @@ def test_schedule_warms_up_then_decays():
     assert lr_at(50, s) < lr_at(20, s)
 
 
-@pytest.mark.parametrize("shape_classes,position", [("text", 0.0), ("prototype", 1.0), ("linear", 0.0)])
-def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes, position):
+@pytest.mark.parametrize("shape_classes,position,twin", [("text", 0.0, 1.0), ("prototype", 1.0, 1.0),
+                                                      ("linear", 0.0, 4.0)])
+def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes, position, twin):
     s = TrainSettings(
+        twin_weight=twin,
         offset_weight=position,
         centre_weight=position,
         model="otter-emb-tiny",
@@ -100,6 +102,8 @@ def test_unknown_dense_settings_are_refused(train_corpus):
         )
     with pytest.raises(ValueError, match="readout"):
         train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, readout="cls"))
+    with pytest.raises(ValueError, match="twin_weight"):
+        train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, twin_weight=0))
 
 
 def test_init_fine_tunes_from_given_weights(train_corpus, tmp_path):
