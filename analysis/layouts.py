@@ -2,7 +2,8 @@
 
 ``episodes.csv`` records why each episode ended, not what the layout held. This rebuilds each
 evaluated episode's layout from its suite, task and seed (an env reset, no policy) and records: a
-distractor of the target's colour (then only shape tells them apart), one of its shape, the number of
+distractor of the target's colour (then only shape tells them apart), one of its shape, a container of
+its colour (a bowl or plate the colour word also names), the number of
 distractors and the nearest one's distance. Split by the first, it shows how much of a row's failure is
 selection by shape: on the default main job, 78% train success without a same-colour distractor
 against 30% with one (docs/diagnosis.md, 1c).
@@ -24,7 +25,7 @@ import numpy as np
 import pandas as pd
 from omegaconf import OmegaConf
 
-FACTS = ("same_colour", "same_shape", "n_distractors", "nearest_distractor_m")
+FACTS = ("same_colour", "same_shape", "same_colour_container", "n_distractors", "nearest_distractor_m")
 LAYOUTS = "layouts.csv"
 
 
@@ -48,6 +49,8 @@ def layout_facts(env, task_index: int, seed: int, instruction: str | None = None
     return {
         "same_colour": any(c == colour for c, _ in others),
         "same_shape": any(s == shape for _, s in others),
+        # a bowl or plate of the target's colour (the world's containers take object colours too)
+        "same_colour_container": any(c.color == colour for c in env.layout.containers),
         "n_distractors": len(others),
         "nearest_distractor_m": round(float(dist.min()), 4) if len(dist) else math.nan,
     }
@@ -62,8 +65,8 @@ def eval_layouts(eval_dir: Path, cfg) -> pd.DataFrame:
     cached = eval_dir / LAYOUTS
     if cached.exists():
         old = pd.read_csv(cached)
-        same = len(old) == len(eps) and all((old[k].values == eps[k].values).all()
-                                            for k in ("suite", "task_index", "seed"))
+        same = len(old) == len(eps) and set(FACTS) <= set(old.columns) and all(
+            (old[k].values == eps[k].values).all() for k in ("suite", "task_index", "seed"))
         if same:  # the facts depend on the episode's suite, task and seed alone
             return old
     envs: dict = {}

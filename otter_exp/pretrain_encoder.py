@@ -29,10 +29,10 @@ def main(cfg: DictConfig) -> None:
     if stale:  # the world renders differently now: the encoder must learn from what the robot sees
         print(f"{c.path} was rendered from another version of the world's scene; rendering it again")
     elif old is not None and old.get("corpus_version", 1) < CORPUS_VERSION:
-        stale = True  # the dense objective needs containers, drawer and gripper segmented
+        stale = True  # version 2 segments containers, drawer and gripper; 3 colours containers like objects
         print(
-            f"{c.path} is corpus version {old.get('corpus_version', 1)} (objects-only segmentation); "
-            "rendering it again"
+            f"{c.path} is corpus version {old.get('corpus_version', 1)} (current {CORPUS_VERSION}: "
+            "containers segmented and in the world's colours, object colours included); rendering it again"
         )
     if stale or not (Path(c.path) / "scenes.jsonl").exists():
         generate(c.path, c.n, "train", seed=c.seed, size=c.image_size, workers=c.workers)

@@ -33,7 +33,10 @@ from otter_exp.pretrain.scenes import PRETRAIN_HELD_OUT, SPLITS, draw_camera, dr
 # Segmentation codes beyond the object indices. Why: the dense objective (pretrain/dense.py) needs
 # to know which patches show a container, the drawer or the gripper, not only the objects.
 CONTAINER_SEG, DRAWER_SEG, GRIPPER_SEG = 10, 20, 30
-CORPUS_VERSION = 2  # 2: containers, drawer and gripper segmented; older corpora are rendered again
+# 2: containers, drawer and gripper segmented; 3: the training split's 0-2 containers take the world's
+# container hues, object colours included (scenes.CONTAINER_HUES). Older corpora are rendered again.
+CORPUS_VERSION = 3
+DENSE_MIN_VERSION = 2  # the first version whose segmentation the dense objective can read
 MIN_ENTITY_PX = 6  # a container / drawer with fewer visible pixels counts as not in view
 
 

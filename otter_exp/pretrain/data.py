@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from otter_exp.pretrain.captions import LEVEL_P, MIN_PX, positive_matrix, sample_caption
-from otter_exp.pretrain.corpus import CONTAINER_SEG, CORPUS_VERSION, DRAWER_SEG, GRIPPER_SEG, load_records
+from otter_exp.pretrain.corpus import CONTAINER_SEG, DENSE_MIN_VERSION, DRAWER_SEG, GRIPPER_SEG, load_records
 from otter_exp.pretrain.dense_targets import build_targets
 
 
@@ -51,7 +51,7 @@ class Corpus:
 
     def require_dense(self) -> None:
         """Refuse a corpus whose segmentation covers objects only (rendered before version 2)."""
-        if self.version < CORPUS_VERSION:
+        if self.version < DENSE_MIN_VERSION:
             raise ValueError(
                 f"{self.path} is corpus version {self.version}: its segmentation lacks containers, "
                 f"drawer and gripper; render it again with `python -m otter_exp.pretrain.corpus "

@@ -25,6 +25,13 @@ PRETRAIN_HELD_OUT: tuple[tuple[str, str], ...] = (
 SPLITS = ("train", "point", "probe")
 WORK_X, WORK_Y = (-0.2, 0.2), (-0.26, 0.26)  # object placement area on the table (m)
 CONDITIONS = ("none", "color", "shape")  # point split: what a distractor shares with the target
+# The world's bowls and plates take the object colours too (envs.tasks: target and distractor containers
+# in the container colours and the seen object colours), so the training split's containers do: an
+# encoder that never saw a red plate selects it for "the red cube" (0/26 train episodes succeeded with
+# a container of the target's colour on the table; docs/encoder.md, "Containers of object colours").
+CONTAINER_HUES = tuple(catalog.CONTAINER_COLORS) + tuple(catalog.COLORS)
+P_CONTAINERS = (0.4, 0.35, 0.25)  # train split: 0, 1 or 2 containers (the world shows two)
+P_OBJECT_HUE = 0.4  # a train container takes the colour of an object in view: the hard negative
 
 
 def robot_seen(color: str, shape: str, split: catalog.Split = catalog.DEFAULT_SPLIT) -> bool:
@@ -100,6 +107,26 @@ def _draw_objects(
     return [(c, s, sp.size()) for c, s in objs]
 
 
+def _train_containers(rng: np.random.Generator, sp: Sampler, objs: list, taken: list) -> list[dict]:
+    """0-2 bowls / plates in any of the world's container hues, often an object's own colour; each is
+    appended to ``taken`` (x, y, r) so the objects avoid it."""
+    out: list[dict] = []
+    for _ in range(int(rng.choice(len(P_CONTAINERS), p=P_CONTAINERS))):
+        kind = str(rng.choice(list(catalog.CONTAINERS)))
+        if rng.random() < P_OBJECT_HUE:
+            color = objs[int(rng.integers(len(objs)))][0]
+        else:
+            color = str(rng.choice(list(CONTAINER_HUES)))
+        if any(c["kind"] == kind and c["color"] == color for c in out):
+            continue  # two alike containers would share one caption
+        r = catalog.CONTAINERS[kind]["radius"]
+        xy = sp.positions([r], taken)
+        if xy:
+            out.append({"kind": kind, "color": color, "xy": xy[0]})
+            taken.append((*xy[0], r))
+    return out
+
+
 def draw_layout(rng: np.random.Generator, split: str, index: int) -> dict:
     """A scene plan: objects with xy/yaw, containers, drawer, gripper. Pure data, no rendering."""
     sp = Sampler(rng, split)
@@ -117,8 +144,10 @@ def draw_layout(rng: np.random.Generator, split: str, index: int) -> dict:
         objs = _draw_objects(sp, n)
     taken: list[tuple[float, float, float]] = []
     containers, drawer = [], None
+    if split == "train":
+        containers = _train_containers(rng, sp, objs, taken)
     if split != "probe":
-        if rng.random() < 0.45:
+        if split == "point" and rng.random() < 0.45:  # the pointing set keeps its version-2 draws
             kind = str(rng.choice(list(catalog.CONTAINERS)))
             ccolor = str(rng.choice(list(catalog.CONTAINER_COLORS)))
             r = catalog.CONTAINERS[kind]["radius"]
@@ -131,7 +160,10 @@ def draw_layout(rng: np.random.Generator, split: str, index: int) -> dict:
             drawer = {"xy": (-0.3, y), "opening": float(rng.uniform(0, 1))}
             taken.append((-0.3 - 0.09, y, 0.16))
     xys = sp.positions([_footprint(s, z) for _, s, z in objs], taken)
-    if xys is None:  # crowded: retry with fewer objects
+    if xys is None and split == "train":  # crowded: fewer objects first, keeping the containers
+        objs = objs[:2]
+        xys = sp.positions([_footprint(s, z) for _, s, z in objs], taken)
+    if xys is None:  # crowded: retry with fewer objects and nothing else
         objs, containers, drawer = objs[:2], [], None
         xys = sp.positions([_footprint(s, z) for _, s, z in objs], [])
     objects = [

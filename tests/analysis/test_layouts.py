@@ -37,16 +37,21 @@ def test_rebuilds_a_real_runs_layouts_and_caches_them(tiny_run):
     try:
         env.reset(task_index=int(row.task_index), episode_seed=int(row.seed))
         objs = [(o.color, o.shape) for o in env.layout.objects]
+        containers = [c.color for c in env.layout.containers]
     finally:
         env.close()
     assert bool(row.same_colour) == any(c == objs[0][0] for c, _ in objs[1:])
     assert bool(row.same_shape) == any(s == objs[0][1] for _, s in objs[1:])
     assert row.n_distractors == len(objs) - 1
+    assert bool(row.same_colour_container) == (objs[0][0] in containers)
     cached = next(run.glob("eval/*/layouts.csv"))
     assert pd.read_csv(cached).drop(columns=list(layouts.FACTS)).equals(eps)
     marked = pd.read_csv(cached).assign(n_distractors=99)  # a complete cache is read back, not rebuilt
     marked.to_csv(cached, index=False)
     assert (layouts.run_layouts(run).n_distractors == 99).all()
+    # a cache written before a fact existed is rebuilt
+    marked.drop(columns=["same_colour_container"]).to_csv(cached, index=False)
+    assert (layouts.run_layouts(run).n_distractors < 99).all()
     cached.unlink()
 
 

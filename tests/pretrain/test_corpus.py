@@ -62,3 +62,24 @@ def test_containers_drawer_and_gripper_are_segmented(train_corpus):
             assert c["px"] == int((s == CONTAINER_SEG + j).sum())
         assert r["gripper"]["px"] == int((s == GRIPPER_SEG).sum())
     assert any(c["px"] > 0 for r in recs for c in r["containers"])
+
+
+def test_training_containers_take_the_worlds_hues_object_colours_included():
+    """The world's bowls and plates come in object colours too; a corpus without them taught the encoder
+    to select a red plate for "the red cube". The pointing set keeps its version-2 containers."""
+    from otter_exp.envs import catalog
+    from otter_exp.pretrain.scenes import draw_layout
+
+    train = [draw_layout(np.random.default_rng(i), "train", i) for i in range(400)]
+    counts = np.bincount([len(t["containers"]) for t in train], minlength=3)
+    assert counts[1] > 50 and counts[2] > 30  # up to two containers, like the world's target + distractor
+    colours = [c["color"] for t in train for c in t["containers"]]
+    assert set(colours) - set(catalog.CONTAINER_COLORS)  # object colours among them
+    shares = [any(c["color"] in {o["color"] for o in t["objects"]} for c in t["containers"]) for t in train]
+    assert 0.2 < np.mean(shares) < 0.6  # the hard negative: a container of an object's colour in view
+    for t in train:  # no two containers alike (one caption would name both)
+        kinds = [(c["kind"], c["color"]) for c in t["containers"]]
+        assert len(kinds) == len(set(kinds))
+    point = [draw_layout(np.random.default_rng(i), "point", i) for i in range(200)]
+    assert all(c["color"] in catalog.CONTAINER_COLORS for t in point for c in t["containers"])
+    assert max(len(t["containers"]) for t in point) == 1
