@@ -18,8 +18,9 @@ text token's Eq. 4 attention centre (the softmax-weighted mean of the patch posi
 initial 1/tau), mapped to table xy by a cubic ridge fit on the same training layouts. If the learned
 probe does no better than it, the pooled token already holds all the position Eq. 4's selection
 knows, and a better readout cannot help: the selection (the encoder) is the limit. ``--by-layout``
-splits every error by whether the layout holds a distractor of the target's colour (rebuilt from each
-demo's suite, task and seed, as ``analysis.layouts`` does), where only shape can tell the two apart.
+splits every error by what else on the table has the target's colour (rebuilt from each demo's suite,
+task and seed, as ``analysis.layouts`` does): nothing (``none``), another object (``object``: only shape
+tells them apart) or a bowl or plate (``container``).
 
     python -m analysis.localise runs/<run> [--fusions otter,dfp,centre] [--cameras primary,wrist]
                                 [--steps 800] [--by-layout] [--set policy.pos_scale=0.25 ...]
@@ -43,6 +44,7 @@ from torch import nn
 TARGETS = ("object", "container")  # the two xy pairs the head regresses, in this order
 STATE_XY = {"object": slice(0, 2), "container": slice(8, 10)}  # columns of envs.state's vector
 FUSIONS = ("otter", "dfp", "xattn", "centre")  # trained probes, then the parameter-free attention centre
+LAYOUT_GROUPS = ("none", "object", "container")  # --by-layout: what else has the target's colour
 
 
 class LocaliseError(RuntimeError):
@@ -163,9 +165,9 @@ def _features(cache, rows: torch.Tensor, camera: str) -> torch.Tensor:
 
 def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 180, steps: int = 800,
               batch_size: int = 128, lr: float = 1e-3, seed: int = 0,
-              same_colour: torch.Tensor | None = None) -> dict:
-    """Train one probe and return its test errors (cm) next to guess-the-mean (split by ``same_colour``
-    (N,) bool frames when given)."""
+              groups: torch.Tensor | None = None) -> dict:
+    """Train one probe and return its test errors (cm) next to guess-the-mean (per ``groups`` (N,) long
+    of LAYOUT_GROUPS when given)."""
     ds, cache = data.dataset, data.cache
     if camera not in cache.patches:
         raise LocaliseError(f"camera {camera!r} is not in the cache (it has {sorted(cache.patches)})")
@@ -208,7 +210,7 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
 
     out = {"fusion": fusion, "camera": camera, "train_frames": len(train_rows), "test_frames": len(test_rows),
            "steps": steps, "seconds": seconds}
-    return out | _report(predict, y, m.bool(), mean, train_rows, test_rows, same_colour)
+    return out | _report(predict, y, m.bool(), mean, train_rows, test_rows, groups)
 
 
 def _errors(pred: torch.Tensor, truth: torch.Tensor, keep: torch.Tensor, mean: torch.Tensor) -> dict:
@@ -226,9 +228,9 @@ def _errors(pred: torch.Tensor, truth: torch.Tensor, keep: torch.Tensor, mean: t
     return res
 
 
-def _report(predict, y, keep, mean, train_rows, test_rows, same_colour=None) -> dict:
+def _report(predict, y, keep, mean, train_rows, test_rows, groups=None) -> dict:
     """The columns of one readout: errors on new layouts, guess-the-mean, the fit on (every 8th of) its
-    own training frames and, given ``same_colour`` (N,) bool, the new-layout error split by it."""
+    own training frames and, given ``groups`` (N,) long (LAYOUT_GROUPS), the new-layout error per group."""
     out = {}
     # A readout that fits the training layouts but not new ones is limited by the number of layouts;
     # one that fits neither, by the features.
@@ -241,9 +243,9 @@ def _report(predict, y, keep, mean, train_rows, test_rows, same_colour=None) -> 
         out[f"{name}_mean_guess_cm"] = round(guess, 2)
         out[f"{name}_train_cm"] = round(fit[name][1], 2)
         out[f"{name}_train_median_cm"] = round(fit[name][2], 2)
-    if same_colour is not None:
-        for value, tag in ((True, "same_colour"), (False, "other")):
-            k = same_colour[test_rows] == value  # (M,)
+    if groups is not None:
+        for value, tag in enumerate(LAYOUT_GROUPS):
+            k = groups[test_rows] == value  # (M,)
             part = _errors(pred[k], y[test_rows][k], keep[test_rows][k], mean)
             for name, (n, err, med, _) in part.items():
                 out[f"{name}_frames_{tag}"] = n
@@ -253,7 +255,7 @@ def _report(predict, y, keep, mean, train_rows, test_rows, same_colour=None) -> 
 
 
 def centre_one(data: RunData, camera: str, *, train_episodes: int = 180, ridge: float = 1e-2,
-               same_colour: torch.Tensor | None = None, **_) -> dict:
+               groups: torch.Tensor | None = None, **_) -> dict:
     """The ``centre`` readout: each text token's Eq. 4 attention centre at the policy's initial 1/tau
     (nothing learned in the perception path), cubic features per token, one ridge fit to the targets."""
     ds, cache = data.dataset, data.cache
@@ -293,14 +295,15 @@ def centre_one(data: RunData, camera: str, *, train_episodes: int = 180, ridge: 
 
     out = {"fusion": "centre", "camera": camera, "train_frames": len(train_rows),
            "test_frames": len(test_rows), "steps": 0}
-    out |= _report(predict, y, keep, mean, train_rows, test_rows, same_colour)
+    out |= _report(predict, y, keep, mean, train_rows, test_rows, groups)
     out["seconds"] = round(time.perf_counter() - t0, 1)
     return out
 
 
-def same_colour_frames(data: RunData) -> torch.Tensor:
-    """(N,) bool: the frames of demos whose layout holds a distractor of the target's colour, rebuilt
-    from each demo's suite, task and seed (an env reset per demo, no policy; ``analysis.layouts``)."""
+def layout_groups(data: RunData) -> torch.Tensor:
+    """(N,) long index into LAYOUT_GROUPS per frame: what else in its demo's layout has the target's
+    colour (a container counts first), rebuilt from each demo's suite, task and seed (an env reset per
+    demo, no policy; ``analysis.layouts``)."""
     from analysis.layouts import LayoutsError, layout_facts
     from otter_exp.envs.episode import TabletopTaskEnv
     from otter_exp.factories import env_kwargs
@@ -310,19 +313,20 @@ def same_colour_frames(data: RunData) -> torch.Tensor:
     if missing:
         raise LocaliseError(f"the dataset's episodes.csv lacks {missing}: recollect it (stage=collect) to "
                             "split by layout")
-    envs, flags = {}, []
+    envs, codes = {}, []
     try:
         for r in eps.itertuples():
             if r.suite not in envs:
                 envs[r.suite] = TabletopTaskEnv(r.suite, **env_kwargs(data.cfg))
             try:
-                flags.append(layout_facts(envs[r.suite], r.task_id, r.seed, r.instruction)["same_colour"])
+                f = layout_facts(envs[r.suite], r.task_id, r.seed, r.instruction)
             except LayoutsError as e:
                 raise LocaliseError(f"demo {r.episode}: {e}") from None
+            codes.append(2 if f["same_colour_container"] else 1 if f["same_colour"] else 0)
     finally:
         for e in envs.values():
             e.close()
-    return torch.tensor(flags, dtype=torch.bool)[data.dataset.td["episode"]]  # (N,)
+    return torch.tensor(codes, dtype=torch.long)[data.dataset.td["episode"]]  # (N,)
 
 
 def _grid(n: int) -> tuple[int, int]:
@@ -337,7 +341,7 @@ def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overri
     """One readout per (fusion, camera): a trained probe for otter, dfp and xattn, the parameter-free
     attention centre for ``centre``. ``overrides`` (``policy.pos_scale=0.25`` ...) change the fresh
     perception modules the probe builds (not the run), to measure a setting before training with it;
-    ``by_layout`` adds each error split by same-colour distractor."""
+    ``by_layout`` adds each error per LAYOUT_GROUPS."""
     data = open_run(run_dir)
     if overrides:
         try:
@@ -348,7 +352,7 @@ def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overri
     for f in fusions:
         if f not in FUSIONS:
             raise LocaliseError(f"fusion {f!r}: the probe supports {', '.join(FUSIONS)}")
-    kw["same_colour"] = same_colour_frames(data) if by_layout else None
+    kw["groups"] = layout_groups(data) if by_layout else None
     rows = [centre_one(data, c, **kw) if f == "centre" else probe_one(data, f, c, **kw)
             for f in fusions for c in cameras]
     df = pd.DataFrame(rows)
@@ -378,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="a config override for the probe's fresh perception modules (repeatable), e.g. "
                         "policy.pos_scale=0.25")
     p.add_argument("--by-layout", action="store_true",
-                   help="split each error by whether the layout holds a distractor of the target's colour")
+                   help="split each error by what else has the target's colour: " + ", ".join(LAYOUT_GROUPS))
     p.add_argument("--out", default=None, help="output folder (default: <run>/localise)")
     a = p.parse_args(argv)
     previous = torch.get_num_threads()  # restored: an in-process caller (tests, notebooks) keeps its own
@@ -397,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     cols = ["fusion", "camera", "overrides"] + [f"{t}{s}" for t in TARGETS
                                                 for s in ("_cm", "_train_cm", "_mean_guess_cm")]
     if a.by_layout:
-        cols += [f"object_cm_{tag}" for tag in ("other", "same_colour")]
+        cols += [f"object_cm_{tag}" for tag in LAYOUT_GROUPS]
     print(df[cols + ["seconds"]].to_string(index=False))
     r = df.iloc[0]
     print(f"(new layouts: {int(r['object_frames'])} approach frames for the object, "

@@ -82,21 +82,22 @@ def test_centre_readout_reads_the_selection_without_learning(tmp_path, compose):
     cache = SyntheticCache(torch.from_numpy(_cell(state[:, 0:2])), torch.from_numpy(_cell(state[:, 8:10])),
                            torch.Generator().manual_seed(0))
     data = localise.RunData(cfg, ds, cache, tmp_path)
-    # the first 30 demos' layouts "have a same-colour distractor": the split reports each part
-    same = torch.from_numpy(ds.td["episode"].numpy() < 30)
-    r = localise.centre_one(data, "primary", train_episodes=50, same_colour=same)
+    # the first 30 demos' layouts "have a same-colour object": the split reports each group
+    groups = torch.from_numpy((ds.td["episode"].numpy() < 30).astype(np.int64))
+    r = localise.centre_one(data, "primary", train_episodes=50, groups=groups)
     assert r["fusion"] == "centre" and r["steps"] == 0
     for target in localise.TARGETS:
         # each token's attention centre sits on its cell (5 cm): the ridge maps it to within a few cm
         assert r[f"{target}_cm"] < 0.4 * r[f"{target}_mean_guess_cm"], r
-    # the test layouts are demos 50-59, none of them in the "same colour" part
-    assert r["object_frames_other"] == r["object_frames"] == 40 and r["object_frames_same_colour"] == 0
-    assert r["object_cm_other"] == r["object_cm"]
+    # the test layouts are demos 50-59, all of them in the "none" group
+    assert r["object_frames_none"] == r["object_frames"] == 40
+    assert r["object_frames_object"] == r["object_frames_container"] == 0
+    assert r["object_cm_none"] == r["object_cm"]
     # with the text tokens shuffled away from what they name, the centre no longer finds the object
     cache.text = torch.stack([cache.text[0, 1], cache.text[0, 1]])[None]  # both tokens name the container
     blind = localise.centre_one(data, "primary", train_episodes=50)
     assert blind["object_cm"] > 0.8 * blind["object_mean_guess_cm"], blind
-    assert "object_cm_other" not in blind
+    assert "object_cm_none" not in blind
 
 
 def test_phase_masks_follow_the_grasp_and_the_success_step(tmp_path):
@@ -149,7 +150,7 @@ def test_cli_on_a_real_run(tiny_run, capsys):
     rows = json.loads((out / "localise.json").read_text())
     assert {r["fusion"] for r in rows} == {"centre"}
     for r in rows:
-        assert r["object_frames_other"] + r["object_frames_same_colour"] == r["object_frames"]
+        assert sum(r[f"object_frames_{g}"] for g in localise.LAYOUT_GROUPS) == r["object_frames"]
     with pytest.raises(SystemExit, match="fusion 'pixels'"):
         localise.main([str(root / "run"), "--fusions", "pixels"])
     assert all(r["object_cm"] >= 0 and r["object_mean_guess_cm"] >= 0 for r in rows)
