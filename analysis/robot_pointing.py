@@ -92,14 +92,16 @@ def _role_positions(words: list[str], color: str, shape: str) -> dict[str, int]:
 @torch.no_grad()
 def pointing(clip, tok, frames: list[dict], readout: str) -> pd.DataFrame:
     """One row per (frame, camera, role): hit (top patch on the target), on_same_color (top patch on
-    a distractor of the target's colour), condition (same_color when such a distractor is in the
-    layout, else other), target_px (the target's visible pixels)."""
+    a distractor of the target's colour), on_container (on a bowl or plate of the target's colour),
+    condition (same_color when such a distractor is in the layout, else same_color_container when such
+    a container is, else other), target_px (the target's visible pixels)."""
     grid = clip.visual.grid_size[0]
     rows = []
     for f in frames:
         color, shape = f["objects"][0]
         twins = [i for i, o in enumerate(f["objects"]) if i and o[0] == color]
-        cond = "same_color" if twins else "other"
+        hued = [CONTAINER_SEG + j for j, (c, _) in enumerate(f.get("containers", [])) if c == color]
+        cond = "same_color" if twins else "same_color_container" if hued else "other"
         tokens = tok([f["instruction"]])  # (1, L)
         f_l, _ = text_features(clip, tokens, tokens.shape[1])  # (1, L, D)
         pos = _role_positions(tok.words(f["instruction"]), color, shape)
@@ -108,11 +110,12 @@ def pointing(clip, tok, frames: list[dict], readout: str) -> pd.DataFrame:
             fv = _patches(clip, f, cam, readout)  # (N, D)
             on = on_patches(coverage(seg, [0], grid)[:, 0])  # (N,)
             twin_on = (coverage(seg, twins, grid).max(1) >= HIT_COVERAGE) if twins else np.zeros_like(on)
+            cont_on = (coverage(seg, hued, grid).max(1) >= HIT_COVERAGE) if hued else np.zeros_like(on)
             for role, p in pos.items():
                 top = int((f_l[0, p] @ fv.T).argmax())
                 rows.append({"suite": f["suite"], "camera": cam, "condition": cond, "role": role,
                              "hit": bool(on[top]), "on_same_color": bool(twin_on[top]),
-                             "target_px": int((seg == 0).sum())})
+                             "on_container": bool(cont_on[top]), "target_px": int((seg == 0).sum())})
     return pd.DataFrame(rows)
 
 
@@ -210,10 +213,12 @@ def shape_probe(clip, tok, frames: list[dict], readout: str, steps: int = 1500, 
 
 
 def summarise(df: pd.DataFrame, wrong: str = "on_same_color") -> pd.DataFrame:
-    """Hit and wrong-entity rates (``wrong``: on_same_color for objects, on_other for containers) per
-    suite, camera, condition and role."""
+    """Hit and wrong-entity rates (``wrong``: on_same_color for objects, on_other for containers; and
+    on_container, a bowl or plate of the object's colour, when recorded) per suite, camera, condition
+    and role."""
+    extra = {"on_container": ("on_container", "mean")} if "on_container" in df.columns else {}
     return (df.groupby(["suite", "camera", "condition", "role"])
-              .agg(n=("hit", "size"), hit=("hit", "mean"), **{wrong: (wrong, "mean")},
+              .agg(n=("hit", "size"), hit=("hit", "mean"), **{wrong: (wrong, "mean")}, **extra,
                    target_px=("target_px", "median"))
               .round(3).reset_index())
 

@@ -61,6 +61,33 @@ def test_pointing_hits_exactly_where_the_features_point(frames, tiny, monkeypatc
     assert not rp.pointing(clip, tok, [one], "attn").hit.any()
 
 
+def test_a_container_of_the_targets_colour_is_its_own_condition(frames, tiny, monkeypatch):
+    """A bowl or plate of the object's colour (the world has them) is where an encoder that never saw
+    one points for the object's words: the row says so."""
+    from otter_exp.pretrain.corpus import CONTAINER_SEG
+
+    clip, tok = tiny
+    grid = clip.visual.grid_size[0]
+    f = next(f for f in frames if f["containers"] and not any(o[0] == f["objects"][0][0]
+                                                             for o in f["objects"][1:]))
+    color = f["objects"][0][0]
+    one = {**f, "seg": {c: f["seg"]["primary"] for c in rp.CAMERAS},
+           "containers": [f["containers"][0], (color, "plate")] + f["containers"][2:]}
+    assert (one["seg"]["primary"] == CONTAINER_SEG + 1).any(), "the test needs the second container in view"
+
+    def fake_patches(clip_, frame, cam, readout):  # the coloured container's patches along e0
+        on = torch.from_numpy(on_patches(coverage(one["seg"]["primary"], [CONTAINER_SEG + 1], grid)[:, 0]))
+        return torch.stack([on.float(), 1 - on.float()], 1)  # (N, 2)
+
+    along_e0 = torch.tensor([1.0, 0.0])
+    monkeypatch.setattr(rp, "text_features", lambda c, t, k: (along_e0.expand(1, t.shape[1], 2), None))
+    monkeypatch.setattr(rp, "_patches", fake_patches)
+    df = rp.pointing(clip, tok, [one], "attn")
+    assert set(df.condition) == {"same_color_container"}
+    assert df.on_container.all() and not df.hit.any() and not df.on_same_color.any()
+    assert "on_container" in rp.summarise(df).columns
+
+
 def test_real_pointing_table_covers_every_condition_it_sees(frames, tiny):
     clip, tok = tiny
     df = rp.pointing(clip, tok, frames, "attn")
