@@ -57,13 +57,18 @@ def _dataset(tmp_path, episodes=60, length=4):
         return w.finalize()
 
 
-def test_probe_reads_positions_the_features_encode(tmp_path, compose):
+def _synthetic_run(tmp_path, compose) -> localise.RunData:
+    """A run of 60 synthetic demos whose cached features show the object and container in one cell each."""
     cfg = compose(["data=tiny", "train=tiny", "eval=tiny", "tasks=tiny", "encoder.pretrained=none"])
     ds = _dataset(tmp_path)
     state = ds.td["state"].numpy()
     cache = SyntheticCache(torch.from_numpy(_cell(state[:, 0:2])), torch.from_numpy(_cell(state[:, 8:10])),
                            torch.Generator().manual_seed(0))
-    data = localise.RunData(cfg, ds, cache, tmp_path)
+    return localise.RunData(cfg, ds, cache, tmp_path)
+
+
+def test_probe_reads_positions_the_features_encode(tmp_path, compose):
+    data = _synthetic_run(tmp_path, compose)
     otter = localise.probe_one(data, "otter", "primary", train_episodes=50, steps=300, batch_size=64)
     # Cells are 5 cm wide: a probe that reads the selected patch's position lands within a few cm,
     # while always guessing the mean is off by ~15 cm.
@@ -76,12 +81,8 @@ def test_probe_reads_positions_the_features_encode(tmp_path, compose):
 
 
 def test_centre_readout_reads_the_selection_without_learning(tmp_path, compose):
-    cfg = compose(["data=tiny", "train=tiny", "eval=tiny", "tasks=tiny", "encoder.pretrained=none"])
-    ds = _dataset(tmp_path)
-    state = ds.td["state"].numpy()
-    cache = SyntheticCache(torch.from_numpy(_cell(state[:, 0:2])), torch.from_numpy(_cell(state[:, 8:10])),
-                           torch.Generator().manual_seed(0))
-    data = localise.RunData(cfg, ds, cache, tmp_path)
+    data = _synthetic_run(tmp_path, compose)
+    ds, cache = data.dataset, data.cache
     # the first 30 demos' layouts "have a same-colour object": the split reports each group
     groups = torch.from_numpy((ds.td["episode"].numpy() < 30).astype(np.int64))
     r = localise.centre_one(data, "primary", train_episodes=50, groups=groups)
