@@ -56,11 +56,27 @@ def layout_facts(env, task_index: int, seed: int, instruction: str | None = None
     }
 
 
-def eval_layouts(eval_dir: Path, cfg) -> pd.DataFrame:
-    """``episodes.csv`` of one evaluation with the FACTS columns joined; cached as ``layouts.csv``."""
+def episode_facts(eps: pd.DataFrame, cfg, task: str = "task_index") -> list[dict]:
+    """layout_facts of every row of ``eps`` (columns suite, ``task``, seed, instruction), one env per
+    suite built from ``cfg``: evaluated episodes (``task_index``) or recorded demos (``task_id``)."""
     from otter_exp.envs.episode import TabletopTaskEnv
     from otter_exp.factories import env_kwargs
 
+    envs: dict = {}
+    rows = []
+    try:
+        for r in eps.itertuples():
+            if r.suite not in envs:
+                envs[r.suite] = TabletopTaskEnv(r.suite, **env_kwargs(cfg))
+            rows.append(layout_facts(envs[r.suite], getattr(r, task), r.seed, r.instruction))
+    finally:
+        for e in envs.values():
+            e.close()
+    return rows
+
+
+def eval_layouts(eval_dir: Path, cfg) -> pd.DataFrame:
+    """``episodes.csv`` of one evaluation with the FACTS columns joined; cached as ``layouts.csv``."""
     eps = pd.read_csv(eval_dir / "episodes.csv")
     cached = eval_dir / LAYOUTS
     if cached.exists():
@@ -69,16 +85,7 @@ def eval_layouts(eval_dir: Path, cfg) -> pd.DataFrame:
             (old[k].values == eps[k].values).all() for k in ("suite", "task_index", "seed"))
         if same:  # the facts depend on the episode's suite, task and seed alone
             return old
-    envs: dict = {}
-    rows = []
-    try:
-        for r in eps.itertuples():
-            if r.suite not in envs:
-                envs[r.suite] = TabletopTaskEnv(r.suite, **env_kwargs(cfg))
-            rows.append(layout_facts(envs[r.suite], r.task_index, r.seed, r.instruction))
-    finally:
-        for e in envs.values():
-            e.close()
+    rows = episode_facts(eps, cfg)
     out = pd.concat([eps, pd.DataFrame(rows, index=eps.index)], axis=1)
     out.to_csv(cached, index=False)
     return out

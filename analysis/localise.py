@@ -174,12 +174,10 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
     train_rows, test_rows = split_frames(ds, train_episodes)
-    y = labels(ds, camera)  # (N, 4)
-    m = phase_masks(ds).repeat_interleave(2, dim=1).float()  # (N, 4) which labels count
+    y, keep, mean, frame_text = _targets(ds, cache, camera, train_rows)
+    m = keep.float()  # (N, 4) which labels count
     mt = m[train_rows]
-    mean = (y[train_rows] * mt).sum(0) / mt.sum(0).clamp_min(1)  # (4,)
     std = (((y[train_rows] - mean) ** 2 * mt).sum(0) / mt.sum(0).clamp_min(1)).sqrt().clamp_min(1e-4)
-    frame_text = cache.text_index(ds.episodes["instruction"].astype(str).tolist())[ds.td["episode"]]  # (N,)
     sample = _features(cache, train_rows[:1], camera)
     probe = Probe(data.cfg, fusion, camera, sample.shape[-1], _grid(sample.shape[1]))
     params = [q for q in probe.parameters() if q.requires_grad]
@@ -210,7 +208,7 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
 
     out = {"fusion": fusion, "camera": camera, "train_frames": len(train_rows), "test_frames": len(test_rows),
            "steps": steps, "seconds": seconds}
-    return out | _report(predict, y, m.bool(), mean, train_rows, test_rows, groups)
+    return out | _report(predict, y, keep, mean, train_rows, test_rows, groups)
 
 
 def _errors(pred: torch.Tensor, truth: torch.Tensor, keep: torch.Tensor, mean: torch.Tensor) -> dict:
@@ -254,6 +252,17 @@ def _report(predict, y, keep, mean, train_rows, test_rows, groups=None) -> dict:
     return out
 
 
+def _targets(ds, cache, camera: str, train_rows: torch.Tensor):
+    """What every readout of one camera needs: labels y (N, 4), keep (N, 4) bool (the frames where each
+    target is to be found), the training mean (4,) and each frame's instruction index (N,)."""
+    y = labels(ds, camera)  # (N, 4)
+    keep = phase_masks(ds).repeat_interleave(2, dim=1)  # (N, 4)
+    mt = keep[train_rows].float()
+    mean = (y[train_rows] * mt).sum(0) / mt.sum(0).clamp_min(1)  # (4,)
+    frame_text = cache.text_index(ds.episodes["instruction"].astype(str).tolist())[ds.td["episode"]]  # (N,)
+    return y, keep, mean, frame_text
+
+
 def centre_one(data: RunData, camera: str, *, train_episodes: int = 180, ridge: float = 1e-2,
                groups: torch.Tensor | None = None, **_) -> dict:
     """The ``centre`` readout: each text token's Eq. 4 attention centre at the policy's initial 1/tau
@@ -263,12 +272,11 @@ def centre_one(data: RunData, camera: str, *, train_episodes: int = 180, ridge: 
         raise LocaliseError(f"camera {camera!r} is not in the cache (it has {sorted(cache.patches)})")
     t0 = time.perf_counter()
     train_rows, test_rows = split_frames(ds, train_episodes)
-    y = labels(ds, camera)  # (N, 4)
-    keep = phase_masks(ds).repeat_interleave(2, dim=1)  # (N, 4)
-    mt = keep[train_rows].float()
-    mean = (y[train_rows] * mt).sum(0) / mt.sum(0).clamp_min(1)  # (4,)
-    frame_text = cache.text_index(ds.episodes["instruction"].astype(str).tolist())[ds.td["episode"]]  # (N,)
+    y, keep, mean, frame_text = _targets(ds, cache, camera, train_rows)
     scale = 1.0 / float(data.cfg.policy.tau_init)
+    grid = _grid(_features(cache, train_rows[:1], camera).shape[1])
+    ij = torch.stack(torch.meshgrid(torch.arange(grid[0]), torch.arange(grid[1]), indexing="ij"), -1)
+    cells = ij.reshape(-1, 2).float() / max(grid) - 0.5  # (N, 2) patch positions in [-0.5, 0.5)
 
     def features(rows: torch.Tensor) -> torch.Tensor:
         out = []
@@ -276,10 +284,8 @@ def centre_one(data: RunData, camera: str, *, train_episodes: int = 180, ridge: 
             fv = _features(cache, chunk, camera)  # (M, N, D)
             ti = frame_text[chunk]
             fl, mask = cache.text[ti].float(), cache.text_mask[ti]  # (M, K, D), (M, K)
-            grid = _grid(fv.shape[1])
             attn = (scale * torch.einsum("mkd,mnd->mkn", fl, fv)).softmax(-1)  # (M, K, N)
-            ij = torch.stack(torch.meshgrid(torch.arange(grid[0]), torch.arange(grid[1]), indexing="ij"), -1)
-            c = attn @ (ij.reshape(-1, 2).float() / max(grid) - 0.5)  # (M, K, 2) in [-0.5, 0.5)
+            c = attn @ cells  # (M, K, 2)
             a, b = c[..., 0], c[..., 1]
             poly = torch.stack([a, b, a * a, b * b, a * b, a**3, b**3, a * a * b, a * b * b], -1)  # (M, K, 9)
             poly = poly * mask[..., None]  # padded tokens read as zero
@@ -304,28 +310,18 @@ def layout_groups(data: RunData) -> torch.Tensor:
     """(N,) long index into LAYOUT_GROUPS per frame: what else in its demo's layout has the target's
     colour (a container counts first), rebuilt from each demo's suite, task and seed (an env reset per
     demo, no policy; ``analysis.layouts``)."""
-    from analysis.layouts import LayoutsError, layout_facts
-    from otter_exp.envs.episode import TabletopTaskEnv
-    from otter_exp.factories import env_kwargs
+    from analysis.layouts import LayoutsError, episode_facts
 
     eps = data.dataset.episodes
     missing = [c for c in ("suite", "task_id", "seed", "instruction") if c not in eps.columns]
     if missing:
         raise LocaliseError(f"the dataset's episodes.csv lacks {missing}: recollect it (stage=collect) to "
                             "split by layout")
-    envs, codes = {}, []
     try:
-        for r in eps.itertuples():
-            if r.suite not in envs:
-                envs[r.suite] = TabletopTaskEnv(r.suite, **env_kwargs(data.cfg))
-            try:
-                f = layout_facts(envs[r.suite], r.task_id, r.seed, r.instruction)
-            except LayoutsError as e:
-                raise LocaliseError(f"demo {r.episode}: {e}") from None
-            codes.append(2 if f["same_colour_container"] else 1 if f["same_colour"] else 0)
-    finally:
-        for e in envs.values():
-            e.close()
+        facts = episode_facts(eps, data.cfg, task="task_id")
+    except LayoutsError as e:
+        raise LocaliseError(f"the demos' layouts cannot be rebuilt: {e}") from None
+    codes = [2 if f["same_colour_container"] else 1 if f["same_colour"] else 0 for f in facts]
     return torch.tensor(codes, dtype=torch.long)[data.dataset.td["episode"]]  # (N,)
 
 
