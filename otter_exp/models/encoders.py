@@ -39,7 +39,8 @@ READOUTS = ("attn", "value", "out")
 OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
 OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
 
-# ViT-Ti/16 (width 192, 3 heads, MLP 768) with half of its 12 layers: the paper's no_clip_vision tower.
+# ViT-Ti/16 (width 192, 3 heads, MLP 768) with half of its 12 layers: the paper's no_clip_vision tower
+# beside a real CLIP (beside an embedded stand-in: scratch_vit_dims).
 SCRATCH_VIT = {"width": 192, "heads": 3, "layers": 6, "mlp_ratio": 4.0, "patch_at_224": 16}
 
 
@@ -194,18 +195,54 @@ def _scratch_patch(image_size: int) -> int:
     return min(divisors, key=lambda p: (abs(p - want), -p))
 
 
-def scratch_vision_tower(image_size: int, feature_dim: int) -> VisionTransformer:
-    """The no_clip_vision tower, randomly initialised, as an open_clip VisionTransformer so that the
-    same explicit forward (and FLOP count) applies."""
-    return VisionTransformer(
-        image_size=image_size,
-        patch_size=_scratch_patch(image_size),
-        width=SCRATCH_VIT["width"],
-        layers=SCRATCH_VIT["layers"],
-        heads=SCRATCH_VIT["heads"],
-        mlp_ratio=SCRATCH_VIT["mlp_ratio"],
-        output_dim=feature_dim,
-    )
+def scratch_vit_dims(image_size: int, stand_in: dict | None = None) -> dict:
+    """The no_clip_vision tower's patch, width, heads, layers and MLP ratio.
+
+    The paper replaces its ViT-L/14 CLIP with ViT-Ti/16 at half its layers: a *smaller* tower. Beside a
+    real CLIP (open_clip) that is what is built, the patch scaled with the image. Beside an embedded
+    stand-in (``stand_in``: its open_clip ``vision_cfg``), which is itself smaller than ViT-Ti, ViT-Ti/16
+    would be the larger tower (at 96 px: 256 tokens, 6 layers of width 192, ~10x the step cost of
+    finetuning the embedded small), so the tower keeps the paper's relation instead: the stand-in's own
+    patch, width and heads with half its layers, on the same patch grid as the frozen rows."""
+    if stand_in is None:
+        return {
+            "patch_size": _scratch_patch(image_size),
+            **{k: SCRATCH_VIT[k] for k in ("width", "heads", "layers", "mlp_ratio")},
+        }
+    width = int(stand_in["width"])
+    return {
+        "patch_size": int(stand_in["patch_size"]),
+        "width": width,
+        "heads": max(1, width // int(stand_in.get("head_width", 64))),
+        "layers": max(1, int(stand_in["layers"]) // 2),
+        "mlp_ratio": float(stand_in.get("mlp_ratio", 4.0)),
+    }
+
+
+def embedded_vision_cfg(enc_cfg: Any) -> dict | None:
+    """The open_clip ``vision_cfg`` of an embedded encoder config (None for other kinds)."""
+    if cfg_get(enc_cfg, "kind", "open_clip") != "embedded":
+        return None
+    from otter_exp.models.embedded import register_model_configs
+
+    register_model_configs()
+    cfg = open_clip.get_model_config(cfg_get(enc_cfg, "model"))
+    if cfg is None:
+        raise ValueError(f"open_clip knows no model {cfg_get(enc_cfg, 'model')!r}")
+    return dict(cfg["vision_cfg"])
+
+
+def scratch_vision_tower(
+    image_size: int, feature_dim: int, stand_in: dict | None = None
+) -> VisionTransformer:
+    """The no_clip_vision tower (``scratch_vit_dims``), randomly initialised, as an open_clip
+    VisionTransformer so that the same explicit forward (and FLOP count) applies."""
+    dims = scratch_vit_dims(image_size, stand_in)
+    if image_size % dims["patch_size"]:
+        raise ValueError(
+            f"image_size={image_size} is not a multiple of the scratch ViT's patch {dims['patch_size']}"
+        )
+    return VisionTransformer(image_size=image_size, output_dim=feature_dim, **dims)
 
 
 class Encoder(nn.Module):
@@ -385,7 +422,9 @@ def build_encoder(enc_cfg: Any, ablation_cfg: Any = None) -> Encoder:
     image_size = int(cfg_get(enc_cfg, "image_size", clip.visual.image_size[0]))
     scratch_visual = None
     if scratch:
-        scratch_visual = scratch_vision_tower(image_size, int(clip.visual.proj.shape[1]))
+        scratch_visual = scratch_vision_tower(
+            image_size, int(clip.visual.proj.shape[1]), embedded_vision_cfg(enc_cfg)
+        )
     elif image_size != clip.visual.image_size[0]:
         raise ValueError(
             f"encoder.image_size={image_size} but {cfg_get(enc_cfg, 'model')} takes "
@@ -421,7 +460,7 @@ def encoder_geometry(enc_cfg: Any, ablation_cfg: Any = None) -> tuple[int, tuple
     dim = int(cfg["embed_dim"])
     size = int(cfg_get(enc_cfg, "image_size", 0) or cfg["vision_cfg"].get("image_size", 224))
     if kind == "scratch_vit" or cfg_get(ablation_cfg, "vision", "clip") == "scratch_vit":
-        g = size // _scratch_patch(size)
+        g = size // scratch_vit_dims(size, embedded_vision_cfg(enc_cfg))["patch_size"]
         return dim, (g, g)
     patch = cfg["vision_cfg"]["patch_size"]
     native = cfg["vision_cfg"].get("image_size", 224)

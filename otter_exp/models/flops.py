@@ -22,8 +22,15 @@ from torch import nn
 from otter_exp.config import cfg_get
 
 
-def vit_macs(image_size: int, patch: int, width: int, layers: int, mlp_width: int, out_dim: int,
-             stem_macs: int | None = None) -> int:
+def vit_macs(
+    image_size: int,
+    patch: int,
+    width: int,
+    layers: int,
+    mlp_width: int,
+    out_dim: int,
+    stem_macs: int | None = None,
+) -> int:
     """Multiply-accumulates of a CLS-token ViT forward (one image); ``stem_macs`` replaces the linear
     patch embedding's count for a conv stem."""
     n_patch = (image_size // patch) ** 2
@@ -49,8 +56,9 @@ def vision_tower_flops(visual: nn.Module) -> int:
         stem_macs = None
     else:  # models.embedded.ConvStem
         width, patch, stem_macs = stem[-1].out_channels, stem.patch, stem.macs(image)
-    return 2 * vit_macs(image, int(patch), int(width), len(blocks), int(mlp_width), int(visual.proj.shape[1]),
-                        stem_macs)
+    return 2 * vit_macs(
+        image, int(patch), int(width), len(blocks), int(mlp_width), int(visual.proj.shape[1]), stem_macs
+    )
 
 
 def _from_open_clip_config(model: str) -> int:
@@ -73,11 +81,10 @@ def _from_open_clip_config(model: str) -> int:
     return 2 * vit_macs(image, v["patch_size"], width, v["layers"], mlp, cfg["embed_dim"], stem)
 
 
-
 def image_gflops(encoder_or_cfg: Any, ablation_cfg: Any = None) -> float:
     """GFLOPs per image for an ``Encoder``, a vision tower module, or an EncoderConfig (+ ablation):
-    open_clip and embedded kinds from open_clip's model config (no weights), scratch_vit from the
-    ViT-Ti/16-half dimensions."""
+    open_clip and embedded kinds from open_clip's model config (no weights), scratch_vit from
+    ``encoders.scratch_vit_dims``."""
     if hasattr(encoder_or_cfg, "flops_per_image"):
         return encoder_or_cfg.flops_per_image() / 1e9
     if isinstance(encoder_or_cfg, nn.Module):
@@ -85,10 +92,15 @@ def image_gflops(encoder_or_cfg: Any, ablation_cfg: Any = None) -> float:
     cfg = encoder_or_cfg
     kind = cfg_get(cfg, "kind", "open_clip")
     if kind == "scratch_vit" or cfg_get(ablation_cfg, "vision", "clip") == "scratch_vit":
-        from otter_exp.models.encoders import scratch_vision_tower
+        from otter_exp.models.encoders import embedded_vision_cfg, scratch_vision_tower
 
-        size, dim = int(cfg_get(cfg, "image_size", 224)), int(cfg_get(cfg, "feature_dim", 768))
-        tower = scratch_vision_tower(size, dim)
+        stand_in = embedded_vision_cfg(cfg)
+        default_size = stand_in["image_size"] if stand_in else 224
+        size, dim = (
+            int(cfg_get(cfg, "image_size", None) or default_size),
+            int(cfg_get(cfg, "feature_dim", 768)),
+        )
+        tower = scratch_vision_tower(size, dim, stand_in)
         return vision_tower_flops(tower) / 1e9
     if kind == "embedded":
         from otter_exp.models.embedded import register_model_configs

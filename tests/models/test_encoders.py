@@ -140,6 +140,26 @@ def test_scratch_vit_is_trainable_and_text_stays_frozen():
     assert cfg.kind == "open_clip"
 
 
+def test_scratch_vit_beside_an_embedded_stand_in_is_smaller_on_the_same_grid():
+    """Beside the embedded CLIP stand-in the no_clip_vision tower keeps the paper's relation (a smaller
+    ViT than the CLIP it replaces): the stand-in's patch and width, half its layers, the same grid."""
+    from otter_exp.models.encoders import embedded_vision_cfg, encoder_geometry, scratch_vision_tower
+    from otter_exp.models.flops import image_gflops
+
+    enc_cfg = {"kind": "embedded", "model": "otter-emb-small", "image_size": 96, "feature_dim": 96}
+    stand_in = embedded_vision_cfg(enc_cfg)
+    tower = scratch_vision_tower(96, 96, stand_in)
+    assert tower.conv1.kernel_size == (stand_in["patch_size"],) * 2
+    assert tower.transformer.width == stand_in["width"]
+    assert len(tower.transformer.resblocks) == stand_in["layers"] // 2
+    ablation = AblationConfig(name="no_clip_vision", vision="scratch_vit")
+    assert encoder_geometry(enc_cfg, ablation) == encoder_geometry(enc_cfg) == (96, (12, 12))
+    assert image_gflops(enc_cfg, ablation) < 0.6 * image_gflops(enc_cfg)
+    assert embedded_vision_cfg({"kind": "open_clip", "model": "ViT-B-32"}) is None
+    with pytest.raises(ValueError, match="not a multiple"):
+        scratch_vision_tower(100, 96, stand_in)
+
+
 def test_missing_weights_fail_at_once_with_the_ways_to_provide_them(tmp_path):
     start = time.monotonic()
     with pytest.raises(RuntimeError, match="encoder.pretrained=/path") as err:
