@@ -25,7 +25,8 @@ import numpy as np
 import pandas as pd
 from omegaconf import OmegaConf
 
-FACTS = ("same_colour", "same_shape", "same_colour_container", "n_distractors", "nearest_distractor_m")
+FACTS = ("same_colour", "same_shape", "same_colour_container", "same_colour_pair", "n_distractors",
+         "nearest_distractor_m")
 LAYOUTS = "layouts.csv"
 
 
@@ -51,9 +52,17 @@ def layout_facts(env, task_index: int, seed: int, instruction: str | None = None
         "same_shape": any(s == shape for _, s in others),
         # a bowl or plate of the target's colour (the world's containers take object colours too)
         "same_colour_container": any(c.color == colour for c in env.layout.containers),
+        # "<target shape>~<shape of the nearest object of its colour>" ("none" without one): which shape
+        # pairs the policy cannot tell apart when only shape selects (docs/diagnosis.md 1c)
+        "same_colour_pair": _same_colour_pair(shape, colour, others, dist),
         "n_distractors": len(others),
         "nearest_distractor_m": round(float(dist.min()), 4) if len(dist) else math.nan,
     }
+
+
+def _same_colour_pair(shape: str, colour: str, others: list, dist: np.ndarray) -> str:
+    twins = [(d, s) for (c, s), d in zip(others, dist) if c == colour]
+    return f"{shape}~{min(twins)[1]}" if twins else "none"
 
 
 def episode_facts(eps: pd.DataFrame, cfg, task: str = "task_index") -> list[dict]:

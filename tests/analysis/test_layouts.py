@@ -2,6 +2,7 @@
 
 import shutil
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -17,6 +18,13 @@ def test_split_success_counts_and_bounds_each_cell():
     assert (t.lo <= t.success).all() and (t.success <= t.hi).all() and (t.lo >= 0).all() and (t.hi <= 1).all()
     with pytest.raises(layouts.LayoutsError, match="no column 'colour'"):
         layouts.split_success(df, "colour")
+
+
+def test_same_colour_pair_names_the_nearest_twin():
+    others = [("red", "sphere"), ("blue", "cube"), ("red", "block")]
+    assert layouts._same_colour_pair("cube", "red", others, np.array([0.2, 0.05, 0.1])) == "cube~block"
+    assert layouts._same_colour_pair("cube", "red", others, np.array([0.05, 0.2, 0.1])) == "cube~sphere"
+    assert layouts._same_colour_pair("cube", "green", others, np.array([0.1, 0.1, 0.1])) == "none"
 
 
 def test_rebuilds_a_real_runs_layouts_and_caches_them(tiny_run):
@@ -44,6 +52,12 @@ def test_rebuilds_a_real_runs_layouts_and_caches_them(tiny_run):
     assert bool(row.same_shape) == any(s == objs[0][1] for _, s in objs[1:])
     assert row.n_distractors == len(objs) - 1
     assert bool(row.same_colour_container) == (objs[0][0] in containers)
+    twins = [s for c, s in objs[1:] if c == objs[0][0]]
+    if twins:
+        target, twin = row.same_colour_pair.split("~")
+        assert target == objs[0][1] and twin in twins
+    else:
+        assert row.same_colour_pair == "none"
     cached = next(run.glob("eval/*/layouts.csv"))
     assert pd.read_csv(cached).drop(columns=list(layouts.FACTS)).equals(eps)
     marked = pd.read_csv(cached).assign(n_distractors=99)  # a complete cache is read back, not rebuilt
