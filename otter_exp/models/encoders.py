@@ -219,6 +219,14 @@ def scratch_vit_dims(image_size: int, stand_in: dict | None = None) -> dict:
     }
 
 
+def uses_scratch_vit(enc_cfg: Any, ablation_cfg: Any = None) -> bool:
+    """Whether the image tower is the no_clip_vision one (``encoder.kind`` or ``ablation.vision``)."""
+    return (
+        cfg_get(enc_cfg, "kind", "open_clip") == "scratch_vit"
+        or cfg_get(ablation_cfg, "vision", "clip") == "scratch_vit"
+    )
+
+
 def embedded_vision_cfg(enc_cfg: Any) -> dict | None:
     """The open_clip ``vision_cfg`` of an embedded encoder config (None for other kinds)."""
     if cfg_get(enc_cfg, "kind", "open_clip") != "embedded":
@@ -405,7 +413,7 @@ def encoder_is_trainable(ablation_cfg: Any) -> bool:
 def build_encoder(enc_cfg: Any, ablation_cfg: Any = None) -> Encoder:
     """EncoderConfig (+ AblationConfig) -> Encoder; see the module docstring for the kinds."""
     kind = cfg_get(enc_cfg, "kind", "open_clip")
-    scratch = kind == "scratch_vit" or cfg_get(ablation_cfg, "vision", "clip") == "scratch_vit"
+    scratch = uses_scratch_vit(enc_cfg, ablation_cfg)
     finetune = bool(cfg_get(ablation_cfg, "finetune_encoder", False))
     if scratch and finetune:
         raise ValueError("no_clip_vision and finetune_clip are exclusive")
@@ -459,8 +467,8 @@ def encoder_geometry(enc_cfg: Any, ablation_cfg: Any = None) -> tuple[int, tuple
         raise ValueError(f"open_clip knows no model {model!r}")
     dim = int(cfg["embed_dim"])
     size = int(cfg_get(enc_cfg, "image_size", 0) or cfg["vision_cfg"].get("image_size", 224))
-    if kind == "scratch_vit" or cfg_get(ablation_cfg, "vision", "clip") == "scratch_vit":
-        g = size // scratch_vit_dims(size, embedded_vision_cfg(enc_cfg))["patch_size"]
+    if uses_scratch_vit(enc_cfg, ablation_cfg):
+        g = size // scratch_vit_dims(size, cfg["vision_cfg"] if kind == "embedded" else None)["patch_size"]
         return dim, (g, g)
     patch = cfg["vision_cfg"]["patch_size"]
     native = cfg["vision_cfg"].get("image_size", 224)

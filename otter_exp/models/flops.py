@@ -91,9 +91,9 @@ def image_gflops(encoder_or_cfg: Any, ablation_cfg: Any = None) -> float:
         return vision_tower_flops(encoder_or_cfg) / 1e9
     cfg = encoder_or_cfg
     kind = cfg_get(cfg, "kind", "open_clip")
-    if kind == "scratch_vit" or cfg_get(ablation_cfg, "vision", "clip") == "scratch_vit":
-        from otter_exp.models.encoders import embedded_vision_cfg, scratch_vision_tower
+    from otter_exp.models.encoders import embedded_vision_cfg, scratch_vision_tower, uses_scratch_vit
 
+    if uses_scratch_vit(cfg, ablation_cfg):
         stand_in = embedded_vision_cfg(cfg)
         default_size = stand_in["image_size"] if stand_in else 224
         size, dim = (
