@@ -10,6 +10,11 @@ kind and by object area. It is a lower bound on what a model could read (a small
 thousand crops), measured the same way at every size.
 
     python -m analysis.pixel_shape --sizes 96,128 [--n 4000] [--steps 1500] [--out results/pixel_shape]
+    python -m analysis.pixel_shape --corpus data_cache/pretrain/train --images 40000 --width 2 --steps 20000
+
+The second form reads an already rendered corpus (the pretraining one: the encoder's own images) and
+trains a wider CNN longer, with flips, to ask how far the ceiling moves with more data and capacity;
+it writes the confusion matrix next to the accuracies.
 """
 
 from __future__ import annotations
@@ -55,53 +60,76 @@ def object_crops(images: np.ndarray, records: list[dict], crop: int, min_px: int
     return torch.stack(xs), torch.tensor(ys), np.array(index), np.array(kinds), np.array(areas)
 
 
-def small_cnn(classes: int = len(SHAPES)) -> nn.Module:
+def small_cnn(classes: int = len(SHAPES), width: int = 1) -> nn.Module:
+    """The 3-layer reader; ``width`` multiplies its channels (width 2 adds a fourth conv layer)."""
+    c1, c2 = 32 * width, 64 * width
+    deeper = [nn.Conv2d(c2, c2, 3, padding=1), nn.ReLU()] if width > 1 else []
     return nn.Sequential(
-        nn.Conv2d(3, 32, 3, padding=1), nn.ReLU(),
-        nn.Conv2d(32, 64, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-        nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(),
-        nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(64, classes),
+        nn.Conv2d(3, c1, 3, padding=1), nn.ReLU(),
+        nn.Conv2d(c1, c2, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+        nn.Conv2d(c2, c2, 3, padding=1), nn.ReLU(), *deeper,
+        nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(c2, classes),
     )
 
 
 def fit_and_score(x: torch.Tensor, y: torch.Tensor, train: np.ndarray, steps: int, seed: int = 0,
-                  batch: int = 128, lr: float = 2e-3) -> np.ndarray:
-    """Train small_cnn on the rows where ``train`` holds; -> predictions for the other rows."""
+                  batch: int = 128, lr: float = 2e-3, width: int = 1, flips: bool = False) -> np.ndarray:
+    """Train small_cnn on the rows where ``train`` holds; -> predictions for the other rows.
+
+    ``flips``: each training crop is mirrored left-right at random (a shape's class does not change)."""
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
-    net = small_cnn()
+    net = small_cnn(width=width)
     opt = torch.optim.AdamW(net.parameters(), lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))
     xt, yt = x[torch.from_numpy(train)], y[torch.from_numpy(train)]
     for _ in range(steps):
         b = torch.randint(len(yt), (min(batch, len(yt)),), generator=gen)
-        loss = F.cross_entropy(net(xt[b]), yt[b])
+        xb = xt[b]  # (b, 3, crop, crop)
+        if flips:
+            flip = torch.rand(len(b), generator=gen) < 0.5
+            xb = torch.where(flip[:, None, None, None], xb.flip(-1), xb)
+        loss = F.cross_entropy(net(xb), yt[b])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        sched.step()
+    net.eval()
     with torch.no_grad():
         return torch.cat([net(c).argmax(1) for c in x[torch.from_numpy(~train)].split(512)]).numpy()
 
 
-def score_size(path: str | Path, crop: int = 24, steps: int = 1500, seed: int = 0) -> dict:
-    """Shape accuracy of the supervised CNN on one rendered corpus folder."""
+def score_size(path: str | Path, crop: int = 24, steps: int = 1500, seed: int = 0, images: int = 0,
+               width: int = 1, flips: bool = False) -> dict:
+    """Shape accuracy of the supervised CNN on one rendered corpus folder (its first ``images``
+    images when > 0). The returned ``confusion`` is a list of rows (truth) over SHAPES (predicted)."""
     path = Path(path)
-    images = np.load(path / "images.npy", mmap_mode="r")
-    records = [json.loads(line) for line in (path / "scenes.jsonl").read_text().splitlines()]
-    x, y, index, kinds, areas = object_crops(images, records, crop)
+    pixels = np.load(path / "images.npy", mmap_mode="r")
+    lines = (path / "scenes.jsonl").read_text().splitlines()
+    if images > 0:
+        if images > len(lines):
+            raise ValueError(f"--images {images}: the corpus at {path} holds {len(lines)}")
+        lines, pixels = lines[:images], pixels[:images]
+    records = [json.loads(line) for line in lines]
+    x, y, index, kinds, areas = object_crops(pixels, records, crop)
     train = index < int(0.8 * len(records))  # split by image: twins of a test image stay out of training
     t0 = time.perf_counter()
-    pred = fit_and_score(x, y, train, steps, seed)
-    hit = pred == y.numpy()[~train]
+    pred = fit_and_score(x, y, train, steps, seed, width=width, flips=flips)
+    truth = y.numpy()[~train]
+    hit = pred == truth
     k, a = kinds[~train], areas[~train]
-    out = {"image_size": int(images.shape[1]), "crops": len(y), "test_crops": int((~train).sum()),
-           "steps": steps, "seconds": round(time.perf_counter() - t0, 1),
-           "accuracy": round(float(hit.mean()), 3)}
+    out = {"image_size": int(pixels.shape[1]), "images": len(records), "crops": len(y),
+           "test_crops": int((~train).sum()), "steps": steps, "width": width, "flips": flips,
+           "seconds": round(time.perf_counter() - t0, 1), "accuracy": round(float(hit.mean()), 3)}
     for kind in sorted(set(k)):
         out[f"acc_{kind}"] = round(float(hit[k == kind].mean()), 3)
     for lo, hi in AREA_BINS:
         m = (a >= lo) & (a < hi)
         name = f"acc_area_{lo}_{hi if hi < 10**9 else 'up'}"
         out[name] = round(float(hit[m].mean()), 3) if m.any() else None
+    conf = np.zeros((len(SHAPES), len(SHAPES)), dtype=int)
+    np.add.at(conf, (truth, pred), 1)
+    out["confusion"] = conf.tolist()
     return out
 
 
@@ -115,24 +143,39 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--crop", type=int, default=24)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--corpus", default=None, help="score this rendered corpus folder instead of rendering")
+    p.add_argument("--images", type=int, default=0, help="with --corpus: its first N images (0: all)")
+    p.add_argument("--width", type=int, default=1, help="CNN channel multiplier (2: wider and deeper)")
+    p.add_argument("--flips", action="store_true", help="mirror training crops at random")
     p.add_argument("--work", default="data_cache/pixel_shape", help="where the corpora are rendered")
     p.add_argument("--out", default="results/pixel_shape")
     a = p.parse_args(argv)
     previous = torch.get_num_threads()
     torch.set_num_threads(a.threads)
+    if a.corpus is not None and not (Path(a.corpus) / "scenes.jsonl").is_file():
+        p.error(f"--corpus {a.corpus}: no scenes.jsonl there "
+                "(python -m otter_exp.pretrain.corpus renders one)")
     rows = []
     try:
-        for size in (int(s) for s in a.sizes.split(",") if s):
-            folder = Path(a.work) / f"s{size}-n{a.n}-seed{a.seed}"
+        if a.corpus is not None:
+            folders = [Path(a.corpus)]
+        else:
+            folders = [Path(a.work) / f"s{size}-n{a.n}-seed{a.seed}" for size in
+                       (int(s) for s in a.sizes.split(",") if s)]
+        for folder in folders:
             if not (folder / "scenes.jsonl").is_file():  # the same scenes (seed) at every size
+                size = int(folder.name.split("-")[0][1:])
                 generate(folder, a.n, "train", seed=a.seed, size=size, progress=False)
-            rows.append(score_size(folder, a.crop, a.steps, a.seed))
+            rows.append(score_size(folder, a.crop, a.steps, a.seed, a.images, a.width, a.flips))
             print(json.dumps(rows[-1]))
     finally:
         torch.set_num_threads(previous)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    df = pd.DataFrame(rows)
+    (out / "confusion.json").write_text(json.dumps(
+        {"shapes": list(SHAPES), "rows": [{"image_size": r["image_size"], "confusion": r["confusion"]}
+                                          for r in rows]}, indent=1))
+    df = pd.DataFrame([{k: v for k, v in r.items() if k != "confusion"} for r in rows])
     df.to_csv(out / "pixel_shape.csv", index=False)
     print(df.to_string(index=False))
     return 0

@@ -3,9 +3,10 @@
 import json
 
 import numpy as np
+import pytest
 import torch
 
-from analysis.pixel_shape import SHAPES, fit_and_score, object_crops, score_size
+from analysis.pixel_shape import SHAPES, fit_and_score, object_crops, score_size, small_cnn
 
 
 def test_crops_cover_every_visible_object(train_corpus):
@@ -36,3 +37,20 @@ def test_score_reports_per_kind_and_area(train_corpus):
     out = score_size(train_corpus, crop=16, steps=2)
     assert out["image_size"] == 96 and out["test_crops"] > 0 and 0.0 <= out["accuracy"] <= 1.0
     assert any(k.startswith("acc_area_") for k in out) and any(k in out for k in ("acc_primary", "acc_orbit"))
+
+
+def test_score_on_the_first_images_counts_every_test_crop_in_its_confusion(train_corpus):
+    n = len((train_corpus / "scenes.jsonl").read_text().splitlines())
+    out = score_size(train_corpus, crop=16, steps=2, images=n - 2, width=2, flips=True)
+    assert out["images"] == n - 2 and out["width"] == 2 and out["flips"] is True
+    conf = np.array(out["confusion"])
+    assert conf.shape == (len(SHAPES), len(SHAPES)) and conf.sum() == out["test_crops"]
+    assert abs(np.trace(conf) / conf.sum() - out["accuracy"]) < 1e-3
+    with pytest.raises(ValueError, match="holds"):
+        score_size(train_corpus, crop=16, steps=1, images=n + 1)
+
+
+def test_the_wider_reader_names_six_classes():
+    assert small_cnn(width=2)(torch.rand(3, 3, 16, 16)).shape == (3, len(SHAPES))
+    count = [sum(p.numel() for p in small_cnn(width=w).parameters()) for w in (1, 2)]
+    assert count[1] > count[0]
