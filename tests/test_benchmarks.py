@@ -40,6 +40,10 @@ def test_bench_versions_against_the_checked_out_commit():
     rows = bench_versions.main(["--base", "HEAD", "--encoder", "emb_tiny", "--contexts", "2",
                                 "--batches", "1", "--repeats", "2"])
     assert len(rows) == 1 and float(rows[0]["max action diff"]) >= 0
+    rows = bench_versions.main(["--base", "HEAD", "--encoder", "emb_tiny", "--train", "--contexts", "2",
+                                "--batches", "4", "--repeats", "2"])
+    assert len(rows) == 1 and float(rows[0]["after ms"]) > 0
+    assert float(rows[0]["max loss diff"]) < 1e-4  # the same weights and batches in both versions
 
 
 def test_bench_rollout_pool_and_serial_against_raw():

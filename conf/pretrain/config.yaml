@@ -46,6 +46,7 @@ train:
   # Shape classes of the shape term: text ("the cube", ...), prototype (learned vectors) or linear (a
   # linear head on each object's pooled patch feature, plus the text term; train.object_shape_loss)
   shape_classes: ${oc.select:size.shape_classes,text}
+  shape_weight: ${oc.select:size.shape_weight,1.0}  # the shape term (text + linear when shape_classes=linear)
 
 eval_root: data_cache/pretrain/eval  # held-out point / probe renders (fixed seeds 1, 2)
 run_dir: data_cache/pretrain/runs/${size.name}
