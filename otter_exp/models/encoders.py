@@ -112,7 +112,8 @@ def vision_features(
     unknown = set(keys) - {"patches", "cls"}
     if unknown or not keys:
         raise ValueError(f"keys={keys!r}: use 'patches' and/or 'cls'")
-    x = visual.conv1(images.to(visual.conv1.weight.dtype))  # (B, C, h, w)
+    dtype = next(visual.conv1.parameters()).dtype  # a linear patch embedding or a ConvStem
+    x = visual.conv1(images.to(dtype))  # (B, C, h, w)
     x = x.flatten(2).transpose(1, 2)  # (B, N, C)
     cls = visual.class_embedding.to(x.dtype).expand(x.shape[0], 1, -1)  # (B, 1, C)
     x = torch.cat([cls, x], dim=1) + visual.positional_embedding.to(x.dtype)  # (B, 1+N, C)

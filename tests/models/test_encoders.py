@@ -269,3 +269,17 @@ def test_large_towers_random_init_shapes(name, model, dim, grid):
         and out["patches"].shape == (1, grid * grid, dim)
         and f_l.shape == (1, 15, dim)
     )
+
+
+def test_a_conv_stem_encoder_encodes_frames_for_the_policy():
+    """encoder=emb_small_conv through build_encoder and the policy's encode path (the ConvStem has no
+    single ``weight`` to read the dtype from, as the linear patch embedding has)."""
+    from otter_exp.config import compose
+
+    cfg = compose(["encoder=emb_small_conv", "encoder.pretrained=none"], check=True)
+    enc = build_encoder(cfg.encoder, cfg.ablation).eval()
+    frames = torch.randint(0, 256, (2, 96, 96, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        out = enc.encode_image(enc.preprocess(frames))
+    assert out["patches"].shape == (2, 144, enc.feature_dim) and out["cls"].shape == (2, enc.feature_dim)
+    assert torch.allclose(out["patches"].norm(dim=-1), torch.ones(2, 144), atol=1e-5)
