@@ -10,11 +10,13 @@ kind and by object area. It is a lower bound on what a model could read (a small
 thousand crops), measured the same way at every size.
 
     python -m analysis.pixel_shape --sizes 96,128 [--n 4000] [--steps 1500] [--out results/pixel_shape]
-    python -m analysis.pixel_shape --corpus data_cache/pretrain/train --images 40000 --width 2 --steps 20000
+    python -m analysis.pixel_shape --corpus data_cache/pretrain/train --images 20000 --crop 16 --steps 8000 \
+        --flips
 
 The second form reads an already rendered corpus (the pretraining one: the encoder's own images) and
-trains a wider CNN longer, with flips, to ask how far the ceiling moves with more data and capacity;
-it writes the confusion matrix next to the accuracies.
+trains longer on more crops, with flips (``--width 2``: a wider, deeper reader), to ask how far the
+ceiling moves with more data (results/pixel_shape: 0.83, 0.93 in the primary camera); every run writes
+the confusion matrix next to the accuracies.
 """
 
 from __future__ import annotations
