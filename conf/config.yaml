@@ -1,7 +1,7 @@
 # Root config: python -m otter_exp [group=option ...] [key=value ...]
 defaults:
   - otter_schema
-  - encoder: emb_small
+  - encoder: emb_small_conv  # conv stem + shape asked for hard (docs/encoder.md); emb_small: the linear patch
   - policy: base_narrow  # the CPU-scale OTTER; policy=base / large: the paper's models
   - ablation: otter  # the full model; conf/ablation: what each row removes or swaps
   - data: pnp

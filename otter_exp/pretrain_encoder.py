@@ -20,7 +20,7 @@ def main(cfg: DictConfig) -> None:
     from otter_exp.pretrain.data import Corpus
     from otter_exp.pretrain.evaluate import evaluate, write_metrics
     from otter_exp.pretrain.train import TrainSettings, train
-    from otter_exp.pretrain.weights import save_fp16, ship
+    from otter_exp.pretrain.weights import lineage, save_fp16, ship
 
     c = cfg.corpus
     meta_path = Path(c.path) / "meta.json"
@@ -66,6 +66,7 @@ def main(cfg: DictConfig) -> None:
     print(json.dumps(summary))
     if cfg.ship:
         settings_d = {k: getattr(settings, k) for k in settings.__dataclass_fields__}
+        command = f"python -m otter_exp.pretrain_encoder size={z.name}"
         ship(
             weights,
             z.model,
@@ -73,7 +74,8 @@ def main(cfg: DictConfig) -> None:
                 "train_settings": settings_d,
                 "train_summary": summary,
                 "corpus": corpus_info,
-                "command": f"python -m otter_exp.pretrain_encoder size={z.name}",
+                "command": command,
+                **lineage(z.get("init"), command),
             },
         )
     if cfg.evaluate:

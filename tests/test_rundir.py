@@ -18,7 +18,8 @@ def test_name_is_stable_and_ignores_stage(compose, tmp_path):
 
 
 def test_name_says_the_policy_option_used(compose, tmp_path):
-    assert resolve_run_dir(compose([f"out_root={tmp_path}"])).name.startswith("emb_small-base_narrow-otter-")
+    default = resolve_run_dir(compose([f"out_root={tmp_path}"]))
+    assert default.name.startswith("emb_small_conv-base_narrow-otter-")
     large = resolve_run_dir(compose([f"out_root={tmp_path}", "encoder=vitl14", "policy=large"]))
     assert large.name.startswith("vitl14-large-otter-")
 
@@ -106,8 +107,10 @@ def test_settings_added_later_keep_earlier_run_names_while_unset():
     from otter_exp.runtime.rundir import run_name
 
     # The main job's default until its feature cache went bf16 (results/main_job_400x3000) ...
-    assert run_name(compose_root(["train.cache_precision=null"])).endswith("-5a15896777")
-    assert run_name(compose_root([])).endswith("-9ba2e1bb87")  # ... and since (train.cache_precision=auto)
+    assert run_name(compose_root(["encoder=emb_small", "train.cache_precision=null"])).endswith("-5a15896777")
+    assert run_name(compose_root(["encoder=emb_small"])).endswith("-9ba2e1bb87")  # ... and since (bf16 cache)
+    # ... and the default since its encoder became the conv stem (2026-12-21, results/main_job_conv_shape).
+    assert run_name(compose_root([])) == "emb_small_conv-base_narrow-otter-pnp-s0-13562eda42"
     dfp = compose_root(["+experiment=single_primitive", "variant=dfp", "seed=1"])
     assert run_name(dfp).endswith("-e3f9f6693d")  # a committed table row
     moved = compose_root(["data.dart_fade=[0.0,0.05]"])

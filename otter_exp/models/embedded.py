@@ -151,8 +151,11 @@ def add_stem(clip, model: str):
 
 
 def regenerate_command(model: str) -> str:
+    """The manifest's recorded chain of commands for ``model`` (pretrain/weights.lineage), else the size
+    named after it."""
+    recorded = read_manifest().get(model, {}).get("regenerate")
     size = model.removeprefix("otter-emb-")
-    return f"python -m otter_exp.pretrain_encoder size={size}"
+    return recorded or f"python -m otter_exp.pretrain_encoder size={size}"
 
 
 def read_manifest() -> dict[str, Any]:

@@ -28,6 +28,37 @@ def save_fp16(model: torch.nn.Module, path: str | Path) -> Path:
     return path
 
 
+def lineage(init: str | None, command: str) -> dict:
+    """Provenance of a run that starts from another run's weights: what it continued from, and the chain
+    of commands that regenerates it from nothing.
+
+    Why: a size whose ``init`` is a run folder's file (data_cache/pretrain/runs/NAME/...) cannot be remade
+    by its own command on a fresh clone; the manifest's ``regenerate`` field lists the runs in order, and
+    the loader's "missing or corrupt" error prints it. ``command``: this run's own. Returns
+    ``{"regenerate": ...}`` plus ``continued_from`` when ``init`` is such a file.
+    """
+    path = Path(init) if init and init not in ("none", "shipped") else None
+    run = path.parent if path is not None else None
+    files = ("config.yaml", "summary.json")
+    if run is None or not path.is_file() or not all((run / f).is_file() for f in files):
+        return {"regenerate": command}
+    import yaml
+
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    name = cfg["size"]["name"]
+    parent = lineage(cfg["size"].get("init"), f"python -m otter_exp.pretrain_encoder size={name} ship=false")
+    done = json.loads((run / "summary.json").read_text())["train"]
+    entry = {
+        "sha256": file_digest(path, "sha256"),
+        "command": f"python -m otter_exp.pretrain_encoder size={name} ship=false",
+        "images_seen": done.get("images_seen"),
+        "minutes": done.get("minutes"),
+    }
+    if "continued_from" in parent:
+        entry["continued_from"] = parent["continued_from"]
+    return {"continued_from": entry, "regenerate": f"{parent['regenerate']} && {command}"}
+
+
 def ship(weights: str | Path, model: str, provenance: dict) -> dict:
     """Copy ``weights`` into otter_exp/assets/weights and record its checksum (under a file lock)."""
     WEIGHTS_DIR.mkdir(parents=True, exist_ok=True)

@@ -23,13 +23,14 @@ DEFAULT = {
 }
 
 
-def test_default_encoder_yaml_matches_the_shipped_model():
-    from omegaconf import OmegaConf
+def test_default_encoder_yaml_matches_a_shipped_model():
+    from otter_exp.config import compose
 
-    y = OmegaConf.load(Path(__file__).resolve().parents[2] / "conf" / "encoder" / "emb_small.yaml")
+    y = compose([]).encoder  # the root default (conf/config.yaml, conf/scale/cpu.yaml)
+    assert y.kind == "embedded" and y.pretrained == "shipped" and y.model in embedded.read_manifest()
     embedded.register_model_configs()
-    cfg = open_clip.get_model_config("otter-emb-small")
-    assert y.model == "otter-emb-small" and y.image_size == cfg["vision_cfg"]["image_size"]
+    cfg = open_clip.get_model_config(y.model)
+    assert y.image_size == cfg["vision_cfg"]["image_size"]
     assert y.feature_dim == cfg["embed_dim"] and y.readout in ("attn", "value", "out")
 
 

@@ -1,0 +1,53 @@
+"""Weights made from another run's weights record how to remake them from nothing, and the loader's
+error for a missing shipped file prints that chain instead of a command that makes other weights."""
+
+import json
+
+import pytest
+import yaml
+
+from otter_exp.models import embedded
+from otter_exp.pretrain.weights import lineage
+
+CMD = "python -m otter_exp.pretrain_encoder"
+
+
+def fake_run(root, name, init, images):
+    """A finished pretraining run folder as pretrain_encoder leaves it: config, summary, weights."""
+    run = root / name
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text(yaml.safe_dump({"size": {"name": name, "init": init}}))
+    (run / "summary.json").write_text(json.dumps({"train": {"images_seen": images, "minutes": 1.0}}))
+    (run / "w.safetensors").write_bytes(name.encode())
+    return run / "w.safetensors"
+
+
+def test_a_chain_of_runs_is_recorded_oldest_first(tmp_path):
+    first = fake_run(tmp_path, "scratch", "none", 100)
+    second = fake_run(tmp_path, "shape", str(first), 50)
+    got = lineage(str(second), f"{CMD} size=long")
+    assert got["regenerate"] == (
+        f"{CMD} size=scratch ship=false && {CMD} size=shape ship=false && {CMD} size=long"
+    )
+    assert got["continued_from"]["command"] == f"{CMD} size=shape ship=false"
+    assert got["continued_from"]["images_seen"] == 50
+    assert got["continued_from"]["continued_from"]["images_seen"] == 100
+    assert len(got["continued_from"]["sha256"]) == 64
+
+
+@pytest.mark.parametrize("init", [None, "none", "shipped", "otter-emb-small"])
+def test_weights_not_from_a_run_folder_regenerate_with_their_own_command(init, tmp_path):
+    assert lineage(init, f"{CMD} size=small") == {"regenerate": f"{CMD} size=small"}
+
+
+def test_the_loader_names_the_recorded_chain_when_the_file_is_missing(tmp_path, monkeypatch):
+    manifest = tmp_path / "weights.json"
+    chain = f"{CMD} size=a ship=false && {CMD} size=b"
+    entry = {"file": "weights/x.safetensors", "sha256": "0" * 64, "regenerate": chain}
+    manifest.write_text(json.dumps({"otter-emb-small-conv": entry}))
+    monkeypatch.setattr(embedded, "ASSETS", tmp_path)
+    monkeypatch.setattr(embedded, "MANIFEST", manifest)
+    with pytest.raises(FileNotFoundError, match="missing.*size=a ship=false && .*size=b"):
+        embedded.shipped_weights("otter-emb-small-conv")
+    # A model without a recorded chain falls back to the size named after it.
+    assert embedded.regenerate_command("otter-emb-tiny") == f"{CMD} size=tiny"
