@@ -47,6 +47,7 @@ train:
   # linear head on each object's pooled patch feature, plus the text term; train.object_shape_loss)
   shape_classes: ${oc.select:size.shape_classes,text}
   shape_weight: ${oc.select:size.shape_weight,1.0}  # the shape term (text + linear when shape_classes=linear)
+  word_shape_weight: ${oc.select:size.word_shape_weight,0.0}  # shape word + EOT through the linear shape head
 
 eval_root: data_cache/pretrain/eval  # held-out point / probe renders (fixed seeds 1, 2)
 run_dir: data_cache/pretrain/runs/${size.name}

@@ -167,7 +167,9 @@ class DenseTargets:
     covering most of it (patch units, ``patch_offsets``); tok_centre (T, 2): the centroid of the one
     entity a token names (CENTRE_ROLES; NaN for the colour words, which name every object of a colour);
     tok_twin (T,) bool: the token names one object (shape word, EOT) and another object of its colour is
-    in view, so only shape can tell the two apart (the same-colour layouts the policy fails most)."""
+    in view, so only shape can tell the two apart (the same-colour layouts the policy fails most);
+    tok_shape (T,) long: the SHAPE_TEXTS index of the object a shape word or EOT names, -1 for the
+    other tokens."""
 
     texts: list[str]
     cover: torch.Tensor
@@ -183,6 +185,7 @@ class DenseTargets:
     offset_w: torch.Tensor | None = None
     tok_centre: torch.Tensor | None = None
     tok_twin: torch.Tensor | None = None
+    tok_shape: torch.Tensor | None = None
 
 
 def build_targets(
@@ -209,7 +212,7 @@ def build_targets(
     covers, ent_image, ent_text, ent_on = [], [], [], []
     shape_cover = np.zeros((len(recs), n, len(SHAPE_TEXTS)), dtype=np.float32)  # (B, N, S)
     shapes = list(catalog.SHAPES)
-    instructions, tok_image, tok_pos, tok_on, tok_centre, tok_twin = [], [], [], [], [], []
+    instructions, tok_image, tok_pos, tok_on, tok_centre, tok_twin, tok_shape = [], [], [], [], [], [], []
     offset = np.zeros((len(recs), n, 2), dtype=np.float32)  # (B, N, 2)
     offset_w = np.zeros((len(recs), n), dtype=np.float32)  # (B, N)
     for b, (seg, rec) in enumerate(zip(segs, recs)):
@@ -274,6 +277,7 @@ def build_targets(
                 nan = np.full(2, np.nan, dtype=np.float32)
                 tok_centre.append(code_cent[named[role]] if role in named else nan)
                 tok_twin.append(role in ("obj_shape", "eot") and len(same_color) > 1)
+                tok_shape.append(shapes.index(o["shape"]) if role in ("obj_shape", "eot") else -1)
     cover = np.zeros((len(recs), n, len(texts)), dtype=np.float32)  # (B, N, C)
     for b, row in enumerate(covers):
         for c, v in row.items():
@@ -297,4 +301,5 @@ def build_targets(
         offset_w=torch.from_numpy(offset_w),
         tok_centre=torch.from_numpy(np.stack(tok_centre)) if tok_centre else torch.zeros(0, 2),
         tok_twin=torch.tensor(tok_twin, dtype=torch.bool),
+        tok_shape=torch.tensor(tok_shape, dtype=torch.long),
     )

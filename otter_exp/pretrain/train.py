@@ -62,6 +62,9 @@ class TrainSettings:
     # object in view (DenseTargets.tok_twin): 1 weighs every query alike
     twin_weight: float = 1.0
     shape_weight: float = 1.0  # object patches against six shape classes
+    # the instruction's shape word and EOT features through the same linear shape read as the objects'
+    # patches (shape_classes="linear"): the text side's shape in the image side's shape directions
+    word_shape_weight: float = 0.0
     offset_weight: float = 0.0  # each patch's linear read of the offset to its entity's centroid
     centre_weight: float = 0.0  # Eq. 4's softmax-weighted patch centre against the named entity's centroid
     # "text": the texts "the cube", ...; "prototype": learned vectors; "linear": a linear head on each
@@ -94,7 +97,7 @@ def lr_at(step: int, s: TrainSettings, minutes: float = 0.0) -> float:
 
 
 NO_DECAY = ("embedding",)  # CLIP's token and position embeddings: exempt from weight decay
-DENSE_TERMS = ("ce", "mass", "tok", "shape", "offset", "centre")  # the dense losses, the log's column order
+DENSE_TERMS = ("ce", "mass", "tok", "shape", "offset", "centre", "word_shape")  # the log's column order
 
 
 class DenseScales(torch.nn.Module):
@@ -156,6 +159,24 @@ def object_shape_loss(patches: torch.Tensor, shape_cover: torch.Tensor, head: to
     return torch.nn.functional.cross_entropy(head(pooled[keep]), labels)
 
 
+def word_shape_loss(q: torch.Tensor, tok_shape: torch.Tensor | None, head: torch.nn.Linear) -> torch.Tensor:
+    """Cross-entropy of the shape read of the image's objects (``object_shape_loss``'s head) applied to
+    the per-token features of the instruction words that name an object (shape word, EOT).
+
+    Why: measured on the conv-stem encoder trained for shape, its objects' features name the shape
+    0.60 of the time in the robot's frames, but the shape word's features of "move the red {shape}
+    to ..." stay 0.89 cosine-similar across the six shapes (zero-shot shape word 0.28, chance 0.17),
+    and the policy still picks a same-colour distractor about half the time. This asks the text side
+    to carry the shape along the directions the image side reads it from.
+    q (T, D) token features; tok_shape (T,) shape index or -1. Scalar."""
+    if tok_shape is None:
+        return q.sum() * 0
+    keep = tok_shape >= 0
+    if not keep.any():
+        return q.sum() * 0
+    return torch.nn.functional.cross_entropy(head(q[keep]), tok_shape[keep])
+
+
 def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales, s: TrainSettings) -> dict:
     """The dense terms for one batch; patches (B, N, D) the readout being trained."""
     d = batch["dense"]
@@ -177,8 +198,10 @@ def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales,
         out["tok"] = patch_mass_loss(q, patches[d.tok_image], d.tok_on, scales.mass, w)
         out["centre"] = (attention_centre_loss(q, patches[d.tok_image], d.tok_centre, scales.mass,
                                                model.visual.grid_size[0]) if s.centre_weight else zero)
+        words = s.word_shape_weight
+        out["word_shape"] = word_shape_loss(q, d.tok_shape, scales.shape_head) if words else zero
     else:
-        out["tok"] = out["centre"] = zero
+        out["tok"] = out["centre"] = out["word_shape"] = zero
     offset = patch_offset_loss(patches, scales.offset, d.offset, d.offset_w) if s.offset_weight else zero
     out["offset"] = offset
     out["shape"] = shape_loss(model, patches, batch, scales, s) if s.shape_weight else zero
@@ -235,6 +258,9 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
     model.train()
     if s.shape_classes not in ("text", "prototype", "linear"):
         raise ValueError(f"shape_classes {s.shape_classes!r} is not one of text, prototype, linear")
+    if s.word_shape_weight and not (s.dense and s.shape_classes == "linear" and s.shape_weight):
+        raise ValueError("word_shape_weight reads the words through the objects' linear shape head: it needs "
+                         "dense=true, shape_classes=linear and shape_weight > 0")
     if not s.twin_weight > 0:
         raise ValueError(f"train.twin_weight={s.twin_weight} must be > 0 (1 weighs every token query alike)")
     scales = DenseScales(model.visual.output_dim)
@@ -283,7 +309,7 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
         if s.dense:
             dl = dense_losses(model, patches, batch, scales, s)
             loss = loss + s.dense_weight * dl["ce"] + s.mass_weight * dl["mass"] + s.token_weight * dl["tok"]
-            loss = loss + s.shape_weight * dl["shape"]
+            loss = loss + s.shape_weight * dl["shape"] + s.word_shape_weight * dl["word_shape"]
             loss = loss + s.offset_weight * dl["offset"] + s.centre_weight * dl["centre"]
             for k, v in dl.items():
                 dense_ema[k] = v.item() if k not in dense_ema else 0.95 * dense_ema[k] + 0.05 * v.item()

@@ -65,6 +65,11 @@ def test_targets_name_every_entity_and_the_tokens_of_the_instruction():
     twin = {int(p): bool(t) for p, t in zip(d.tok_pos, d.tok_twin)}
     assert twin[roles["obj_shape"]] and twin[roles["eot"]]
     assert not twin[roles["obj_color"]] and not twin[roles["cont_kind"]]
+    # the shape word and EOT carry the cube's shape class for the word shape term; the others -1
+    shape = {int(p): int(k) for p, k in zip(d.tok_pos, d.tok_shape)}
+    cube = [t.split()[-1] for t in SHAPE_TEXTS].index("cube")
+    assert shape[roles["obj_shape"]] == shape[roles["eot"]] == cube
+    assert shape[roles["obj_color"]] == shape[roles["cont_kind"]] == -1
     alone = _rec()
     alone["objects"][1]["color"] = "blue"
     d = build_targets(_seg()[None], [alone], 4, np.random.default_rng(0), focus=[0])

@@ -39,11 +39,12 @@ def test_schedule_warms_up_then_decays():
     assert lr_at(50, s) < lr_at(20, s)
 
 
-@pytest.mark.parametrize("shape_classes,position,twin", [("text", 0.0, 1.0), ("prototype", 1.0, 1.0),
-                                                      ("linear", 0.0, 4.0)])
-def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes, position, twin):
+@pytest.mark.parametrize("shape_classes,position,twin,words",
+                         [("text", 0.0, 1.0, 0.0), ("prototype", 1.0, 1.0, 0.0), ("linear", 0.0, 4.0, 2.0)])
+def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes, position, twin, words):
     s = TrainSettings(
         twin_weight=twin,
+        word_shape_weight=words,
         offset_weight=position,
         centre_weight=position,
         model="otter-emb-tiny",
@@ -57,8 +58,9 @@ def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_cl
     )
     _, summary = train(Corpus(train_corpus), s, log_path=tmp_path / "log.csv")
     ema = summary["final_dense_ema"]
-    assert set(ema) == {"ce", "mass", "tok", "shape", "offset", "centre"}
+    assert set(ema) == {"ce", "mass", "tok", "shape", "offset", "centre", "word_shape"}
     assert all(ema[k] > 0 for k in ("ce", "mass", "tok", "shape"))
+    assert ema["word_shape"] > 0 if words else ema["word_shape"] == 0  # computed only when weighted
     # the position terms are computed only when weighted (0 in the log otherwise)
     assert (ema["offset"] > 0 and ema["centre"] > 0) if position else ema["offset"] == ema["centre"] == 0
     header = (tmp_path / "log.csv").read_text().splitlines()[0]
@@ -94,6 +96,23 @@ def test_object_shape_loss_reads_each_objects_pooled_patches():
     assert object_shape_loss(patches, torch.zeros_like(cover), head).item() == 0.0
 
 
+def test_word_shape_loss_reads_the_naming_tokens_through_the_objects_head():
+    from otter_exp.pretrain.train import word_shape_loss
+
+    torch.manual_seed(0)
+    q = torch.randn(5, 8)
+    shapes = torch.tensor([2, -1, 0, -1, 2])  # tokens 1 and 3 name no object (colour, container words)
+    head = torch.nn.Linear(8, 3)
+    want = torch.nn.functional.cross_entropy(head(q[[0, 2, 4]]), torch.tensor([2, 0, 2]))
+    assert torch.allclose(word_shape_loss(q, shapes, head), want)
+    assert word_shape_loss(q, torch.full((5,), -1), head).item() == 0.0
+    assert word_shape_loss(q, None, head).item() == 0.0
+    # the gradient reaches the token features: words pulled along the head's shape directions
+    q.requires_grad_(True)
+    word_shape_loss(q, shapes, head).backward()
+    assert q.grad[[0, 2, 4]].abs().sum() > 0 and q.grad[[1, 3]].abs().sum() == 0
+
+
 def test_unknown_dense_settings_are_refused(train_corpus):
     with pytest.raises(ValueError, match="shape_classes"):
         train(
@@ -102,6 +121,9 @@ def test_unknown_dense_settings_are_refused(train_corpus):
         )
     with pytest.raises(ValueError, match="readout"):
         train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, readout="cls"))
+    with pytest.raises(ValueError, match="word_shape_weight.*shape_classes=linear"):
+        bad = TrainSettings(model="otter-emb-tiny", steps=1, dense=True, word_shape_weight=1)
+        train(Corpus(train_corpus), bad)
     with pytest.raises(ValueError, match="twin_weight"):
         train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, twin_weight=0))
 
