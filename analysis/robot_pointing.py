@@ -10,6 +10,8 @@ the episode gives. Two questions, answered per camera and per distractor conditi
   the same colour instead (where only shape can decide)?
 - **containers**: does the top patch of the container's colour and kind words lie on the target
   container, or on the other one (split by whether it shares the target's colour or kind)?
+- **words**: how alike are the shape word's features across shapes (and the colour word's across
+  colours), as Eq. 4 reads them?
 - **shape**: is shape in the patch features at all? A linear probe on each object's coverage-weighted
   patch feature (trained on 70% of the objects, tested on the rest) next to the zero-shot shape read
   through the text tower (the shape word of "the {colour} {shape}", the true colour given). A probe
@@ -212,6 +214,27 @@ def shape_probe(clip, tok, frames: list[dict], readout: str, steps: int = 1500, 
             "majority": round(float(np.bincount(y[te].numpy()).max() / len(te)), 3)}
 
 
+def word_similarity(clip, tok, colors=("red", "blue", "green", "yellow"), container="the black bowl") -> dict:
+    """Mean cosine similarity, between different shapes, of the shape word's per-token features in
+    "move the {colour} {shape} to {container}" (averaged over ``colors``), and of the colour word's
+    between different colours (shape fixed). The text side of Eq. 4: shape words that are all alike
+    cannot select one of two same-coloured objects, whatever the image side holds."""
+
+    def off_diagonal(f: torch.Tensor) -> float:  # f (S, D), L2-normalised rows
+        sim = f @ f.T
+        return float(sim[~torch.eye(len(f), dtype=torch.bool)].mean())
+
+    shape_sims = []
+    for c in colors:
+        tokens = tok([f"move the {c} {s} to {container}" for s in SHAPES])  # (S, L)
+        f_l, _ = text_features(clip, tokens, tokens.shape[1])  # (S, L, D); SOT move the c s
+        shape_sims.append(off_diagonal(f_l[:, 4]))
+    tokens = tok([f"move the {c} {SHAPES[0]} to {container}" for c in colors])
+    f_l, _ = text_features(clip, tokens, tokens.shape[1])
+    colour_sim = off_diagonal(f_l[:, 3])
+    return {"shape_word": round(float(np.mean(shape_sims)), 3), "colour_word": round(colour_sim, 3)}
+
+
 def summarise(df: pd.DataFrame, wrong: str = "on_same_color") -> pd.DataFrame:
     """Hit and wrong-entity rates (``wrong``: on_same_color for objects, on_other for containers; and
     on_container, a bowl or plate of the object's colour, when recorded) per suite, camera, condition
@@ -252,9 +275,11 @@ def main(argv: list[str] | None = None) -> None:
     table = summarise(df)
     conts = summarise(container_pointing(clip, tok, frames, readout), wrong="on_other")
     probe = shape_probe(clip, tok, frames, readout)
+    words = word_similarity(clip, tok)
     print(table.to_string(index=False))
     print(conts.to_string(index=False))
     print(json.dumps(probe))
+    print("cosine similarity of the words' features across shapes / colours:", json.dumps(words))
     if a.out:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -262,7 +287,7 @@ def main(argv: list[str] | None = None) -> None:
         conts.to_csv(out / "container_pointing.csv", index=False)
         (out / "summary.json").write_text(json.dumps(
             {"encoder": a.encoder, "weights": a.weights or "shipped", "readout": readout,
-             "episodes": a.episodes, "shape": probe}, indent=1))
+             "episodes": a.episodes, "shape": probe, "word_similarity": words}, indent=1))
 
 
 if __name__ == "__main__":

@@ -165,3 +165,17 @@ def test_container_words_hit_where_the_features_point(frames, tiny, monkeypatch)
     assert not rp.container_pointing(clip, tok, frames, "attn").hit.any()
     with pytest.raises(ValueError, match="does not name"):
         rp._container_positions(["move", "the", "red", "cube", "to", "the", "gray", "bowl"], "tan", "bowl")
+
+
+def test_word_similarity_reads_the_shape_and_colour_words(tiny, monkeypatch):
+    clip, tok = tiny
+    got = rp.word_similarity(clip, tok)
+    assert set(got) == {"shape_word", "colour_word"} and all(-1 <= v <= 1 for v in got.values())
+    # Features that are one-hot in the row (every sentence its own direction at every position): 0;
+    # features equal across rows: 1.
+    monkeypatch.setattr(rp, "text_features", lambda c, t, k: (torch.eye(t.shape[0])[:, None].expand(
+        t.shape[0], t.shape[1], t.shape[0]), None))
+    assert rp.word_similarity(clip, tok) == {"shape_word": 0.0, "colour_word": 0.0}
+    same = lambda c, t, k: (torch.ones(t.shape[0], t.shape[1], 2) / 2**0.5, None)  # noqa: E731
+    monkeypatch.setattr(rp, "text_features", same)
+    assert rp.word_similarity(clip, tok) == {"shape_word": 1.0, "colour_word": 1.0}
