@@ -214,6 +214,7 @@ def shape_probe(clip, tok, frames: list[dict], readout: str, steps: int = 1500, 
             "majority": round(float(np.bincount(y[te].numpy()).max() / len(te)), 3)}
 
 
+@torch.no_grad()
 def word_similarity(clip, tok, colors=("red", "blue", "green", "yellow"), container="the black bowl") -> dict:
     """Mean cosine similarity, between different shapes, of the shape word's per-token features in
     "move the {colour} {shape} to {container}" (averaged over ``colors``), and of the colour word's
