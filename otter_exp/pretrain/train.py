@@ -62,8 +62,8 @@ class TrainSettings:
     # object in view (DenseTargets.tok_twin): 1 weighs every query alike
     twin_weight: float = 1.0
     shape_weight: float = 1.0  # object patches against six shape classes
-    # the instruction's shape word and EOT features through the same linear shape read as the objects'
-    # patches (shape_classes="linear"): the text side's shape in the image side's shape directions
+    # the instruction's shape word and EOT against the batch's shape centroids of the objects' patch
+    # features (word_shape_loss): the text side's shape where Eq. 4 reads the image side's
     word_shape_weight: float = 0.0
     offset_weight: float = 0.0  # each patch's linear read of the offset to its entity's centroid
     centre_weight: float = 0.0  # Eq. 4's softmax-weighted patch centre against the named entity's centroid
@@ -159,22 +159,34 @@ def object_shape_loss(patches: torch.Tensor, shape_cover: torch.Tensor, head: to
     return torch.nn.functional.cross_entropy(head(pooled[keep]), labels)
 
 
-def word_shape_loss(q: torch.Tensor, tok_shape: torch.Tensor | None, head: torch.nn.Linear) -> torch.Tensor:
-    """Cross-entropy of the shape read of the image's objects (``object_shape_loss``'s head) applied to
-    the per-token features of the instruction words that name an object (shape word, EOT).
+def word_shape_loss(q: torch.Tensor, tok_shape: torch.Tensor | None, patches: torch.Tensor,
+                    shape_cover: torch.Tensor, scale: torch.Tensor, min_patches: float = 0.5) -> torch.Tensor:
+    """Each instruction word that names an object (shape word, EOT) against the batch's six shape
+    centroids of the objects' patch features, in Eq. 4's geometry (cosine x learnable 1/tau).
 
     Why: measured on the conv-stem encoder trained for shape, its objects' features name the shape
     0.60 of the time in the robot's frames, but the shape word's features of "move the red {shape}
     to ..." stay 0.89 cosine-similar across the six shapes (zero-shot shape word 0.28, chance 0.17),
-    and the policy still picks a same-colour distractor about half the time. This asks the text side
-    to carry the shape along the directions the image side reads it from.
-    q (T, D) token features; tok_shape (T,) shape index or -1. Scalar."""
+    and the policy still picks a same-colour distractor about half the time. This pulls each word
+    towards the image features of its shape and away from the other shapes'. The centroids are
+    detached: the term moves the text side only. (Reading the words through the objects' linear
+    shape head instead was tried: it fought Eq. 4's token mass, whose loss rose 0.19 -> 0.55 in
+    300 steps; docs/encoder.md.)
+    q (T, D) normalised token features; tok_shape (T,) shape index or -1; patches (B, N, D);
+    shape_cover (B, N, S). Scalar."""
     if tok_shape is None:
         return q.sum() * 0
-    keep = tok_shape >= 0
-    if not keep.any():
+    mass = shape_cover.sum(1)  # (B, S)
+    counted = (mass >= min_patches).to(patches.dtype)  # (B, S)
+    pooled = torch.einsum("bns,bnd->bsd", shape_cover, patches.detach()) / mass.clamp_min(1e-6)[..., None]
+    centre = torch.nn.functional.normalize(torch.einsum("bs,bsd->sd", counted, pooled), dim=-1)  # (S, D)
+    present = counted.sum(0) > 0  # (S,) shapes with an object in the batch
+    keep = (tok_shape >= 0) & present[tok_shape.clamp_min(0)]
+    if not keep.any() or present.sum() < 2:
         return q.sum() * 0
-    return torch.nn.functional.cross_entropy(head(q[keep]), tok_shape[keep])
+    logits = scale.exp() * q[keep] @ centre.T  # (T', S)
+    logits = logits.masked_fill(~present, float("-inf"))
+    return torch.nn.functional.cross_entropy(logits, tok_shape[keep])
 
 
 def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales, s: TrainSettings) -> dict:
@@ -199,7 +211,8 @@ def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales,
         out["centre"] = (attention_centre_loss(q, patches[d.tok_image], d.tok_centre, scales.mass,
                                                model.visual.grid_size[0]) if s.centre_weight else zero)
         words = s.word_shape_weight
-        out["word_shape"] = word_shape_loss(q, d.tok_shape, scales.shape_head) if words else zero
+        out["word_shape"] = (word_shape_loss(q, d.tok_shape, patches, d.shape_cover, scales.mass)
+                             if words else zero)
     else:
         out["tok"] = out["centre"] = out["word_shape"] = zero
     offset = patch_offset_loss(patches, scales.offset, d.offset, d.offset_w) if s.offset_weight else zero
@@ -258,9 +271,8 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
     model.train()
     if s.shape_classes not in ("text", "prototype", "linear"):
         raise ValueError(f"shape_classes {s.shape_classes!r} is not one of text, prototype, linear")
-    if s.word_shape_weight and not (s.dense and s.shape_classes == "linear" and s.shape_weight):
-        raise ValueError("word_shape_weight reads the words through the objects' linear shape head: it needs "
-                         "dense=true, shape_classes=linear and shape_weight > 0")
+    if s.word_shape_weight and not s.dense:
+        raise ValueError("word_shape_weight is a term of the dense objective: it needs dense=true")
     if not s.twin_weight > 0:
         raise ValueError(f"train.twin_weight={s.twin_weight} must be > 0 (1 weighs every token query alike)")
     scales = DenseScales(model.visual.output_dim)

@@ -96,21 +96,34 @@ def test_object_shape_loss_reads_each_objects_pooled_patches():
     assert object_shape_loss(patches, torch.zeros_like(cover), head).item() == 0.0
 
 
-def test_word_shape_loss_reads_the_naming_tokens_through_the_objects_head():
+def test_word_shape_loss_pulls_words_to_their_shapes_centroid_of_patch_features():
     from otter_exp.pretrain.train import word_shape_loss
 
-    torch.manual_seed(0)
-    q = torch.randn(5, 8)
-    shapes = torch.tensor([2, -1, 0, -1, 2])  # tokens 1 and 3 name no object (colour, container words)
-    head = torch.nn.Linear(8, 3)
-    want = torch.nn.functional.cross_entropy(head(q[[0, 2, 4]]), torch.tensor([2, 0, 2]))
-    assert torch.allclose(word_shape_loss(q, shapes, head), want)
-    assert word_shape_loss(q, torch.full((5,), -1), head).item() == 0.0
-    assert word_shape_loss(q, None, head).item() == 0.0
-    # the gradient reaches the token features: words pulled along the head's shape directions
-    q.requires_grad_(True)
-    word_shape_loss(q, shapes, head).backward()
-    assert q.grad[[0, 2, 4]].abs().sum() > 0 and q.grad[[1, 3]].abs().sum() == 0
+    b, n, d = 2, 4, 3
+    cover = torch.zeros(b, n, 3)
+    cover[0, 0, 0] = cover[1, 1, 0] = 1.0  # shape 0 on one patch of each image
+    cover[0, 2, 1] = 1.0  # shape 1 in image 0; shape 2 nowhere in the batch
+    patches = torch.zeros(b, n, d)
+    patches[0, 0, 0] = patches[1, 1, 0] = 1.0  # shape 0's features along e0
+    patches[0, 2, 1] = 1.0  # shape 1's along e1
+    scale = torch.tensor(0.0)  # 1/tau = 1
+    q = torch.tensor([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [1.0, 0, 0]], requires_grad=True)
+    tok = torch.tensor([0, 1, -1, 2])  # a word of an absent shape (2) and a non-naming word (-1) drop out
+    got = word_shape_loss(q, tok, patches, cover, scale)
+    logits = torch.tensor([[1.0, 0.0], [0.0, 1.0]])  # cosines with the two present centroids
+    assert torch.allclose(got, torch.nn.functional.cross_entropy(logits, torch.tensor([0, 1])))
+    got.backward()
+    assert q.grad[:2].abs().sum() > 0 and q.grad[2:].abs().sum() == 0
+    # the image side gets no gradient from this term (centroids detached)
+    p = patches.clone().requires_grad_(True)
+    word_shape_loss(q.detach().requires_grad_(True), tok, p, cover, scale).backward()
+    assert p.grad is None or p.grad.abs().sum() == 0
+    # fewer than two shapes in the batch, or no naming word: an exact zero
+    one = cover.clone()
+    one[..., 1] = 0
+    assert word_shape_loss(q, tok, patches, one, scale).item() == 0.0
+    assert word_shape_loss(q, torch.full((4,), -1), patches, cover, scale).item() == 0.0
+    assert word_shape_loss(q, None, patches, cover, scale).item() == 0.0
 
 
 def test_unknown_dense_settings_are_refused(train_corpus):
@@ -121,8 +134,8 @@ def test_unknown_dense_settings_are_refused(train_corpus):
         )
     with pytest.raises(ValueError, match="readout"):
         train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, readout="cls"))
-    with pytest.raises(ValueError, match="word_shape_weight.*shape_classes=linear"):
-        bad = TrainSettings(model="otter-emb-tiny", steps=1, dense=True, word_shape_weight=1)
+    with pytest.raises(ValueError, match="word_shape_weight.*dense=true"):
+        bad = TrainSettings(model="otter-emb-tiny", steps=1, dense=False, word_shape_weight=1)
         train(Corpus(train_corpus), bad)
     with pytest.raises(ValueError, match="twin_weight"):
         train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, twin_weight=0))
