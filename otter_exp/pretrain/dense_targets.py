@@ -26,6 +26,8 @@ TABLE = "the table"  # the background entity: every pixel no entity covers
 HIT_COVERAGE = 0.125  # a patch is "on" an entity if it covers >= 1/8 of it (or it is its best patch)
 POKE_EXTRA = ("pick up the {t}", "grasp the {t}", "lift the {t}")  # instructions with no place
 SHAPE_TEXTS = tuple(f"the {s}" for s in catalog.SHAPES)  # the shape term's classes
+# (colour, shape) classes of the word shape term: index colour * len(SHAPES) + shape
+COMBOS = tuple((c, s) for c in catalog.COLORS for s in catalog.SHAPES)
 SHAPE_MIN_COVER = 0.25  # a patch enters the shape term when objects cover at least this much of it
 OFFSET_MIN_COVER = 1 / 16  # a patch enters the offset term when an object or container covers >= 4 px of 64
 OFFSET_CLAMP = 3.0  # offsets (patch units) are clipped here: close views show objects many patches wide
@@ -168,7 +170,8 @@ class DenseTargets:
     entity a token names (CENTRE_ROLES; NaN for the colour words, which name every object of a colour);
     tok_twin (T,) bool: the token names one object (shape word, EOT) and another object of its colour is
     in view, so only shape can tell the two apart (the same-colour layouts the policy fails most);
-    tok_shape (T,) long: the SHAPE_TEXTS index of the object a shape word or EOT names, -1 for the
+    combo_cover (B, N, K) float: fraction of each patch covered by objects of each COMBOS (colour,
+    shape); tok_combo (T,) long: the COMBOS index of the object a shape word or EOT names, -1 for the
     other tokens."""
 
     texts: list[str]
@@ -185,7 +188,8 @@ class DenseTargets:
     offset_w: torch.Tensor | None = None
     tok_centre: torch.Tensor | None = None
     tok_twin: torch.Tensor | None = None
-    tok_shape: torch.Tensor | None = None
+    combo_cover: torch.Tensor | None = None
+    tok_combo: torch.Tensor | None = None
 
 
 def build_targets(
@@ -212,7 +216,9 @@ def build_targets(
     covers, ent_image, ent_text, ent_on = [], [], [], []
     shape_cover = np.zeros((len(recs), n, len(SHAPE_TEXTS)), dtype=np.float32)  # (B, N, S)
     shapes = list(catalog.SHAPES)
-    instructions, tok_image, tok_pos, tok_on, tok_centre, tok_twin, tok_shape = [], [], [], [], [], [], []
+    combo_cover = np.zeros((len(recs), n, len(COMBOS)), dtype=np.float32)  # (B, N, K)
+    combo = {k: i for i, k in enumerate(COMBOS)}
+    instructions, tok_image, tok_pos, tok_on, tok_centre, tok_twin, tok_combo = [], [], [], [], [], [], []
     offset = np.zeros((len(recs), n, 2), dtype=np.float32)  # (B, N, 2)
     offset_w = np.zeros((len(recs), n), dtype=np.float32)  # (B, N)
     for b, (seg, rec) in enumerate(zip(segs, recs)):
@@ -230,7 +236,9 @@ def build_targets(
         covers.append(row)
         for k, (code, _, kind) in enumerate(ents):
             if kind == "object":
-                shape_cover[b, :, shapes.index(rec["objects"][code]["shape"])] += cov[:, 1 + k]
+                ob = rec["objects"][code]
+                shape_cover[b, :, shapes.index(ob["shape"])] += cov[:, 1 + k]
+                combo_cover[b, :, combo[ob["color"], ob["shape"]]] += cov[:, 1 + k]
         for c, v in row.items():
             if c:
                 ent_image.append(b)
@@ -277,7 +285,7 @@ def build_targets(
                 nan = np.full(2, np.nan, dtype=np.float32)
                 tok_centre.append(code_cent[named[role]] if role in named else nan)
                 tok_twin.append(role in ("obj_shape", "eot") and len(same_color) > 1)
-                tok_shape.append(shapes.index(o["shape"]) if role in ("obj_shape", "eot") else -1)
+                tok_combo.append(combo[o["color"], o["shape"]] if role in ("obj_shape", "eot") else -1)
     cover = np.zeros((len(recs), n, len(texts)), dtype=np.float32)  # (B, N, C)
     for b, row in enumerate(covers):
         for c, v in row.items():
@@ -301,5 +309,6 @@ def build_targets(
         offset_w=torch.from_numpy(offset_w),
         tok_centre=torch.from_numpy(np.stack(tok_centre)) if tok_centre else torch.zeros(0, 2),
         tok_twin=torch.tensor(tok_twin, dtype=torch.bool),
-        tok_shape=torch.tensor(tok_shape, dtype=torch.long),
+        combo_cover=torch.from_numpy(combo_cover),
+        tok_combo=torch.tensor(tok_combo, dtype=torch.long),
     )

@@ -62,8 +62,8 @@ class TrainSettings:
     # object in view (DenseTargets.tok_twin): 1 weighs every query alike
     twin_weight: float = 1.0
     shape_weight: float = 1.0  # object patches against six shape classes
-    # the instruction's shape word and EOT against the batch's shape centroids of the objects' patch
-    # features (word_shape_loss): the text side's shape where Eq. 4 reads the image side's
+    # the instruction's shape word and EOT against the batch's (own colour, each shape) centroids of the
+    # objects' patch features (word_shape_loss): the text side's shape where Eq. 4 reads the image side's
     word_shape_weight: float = 0.0
     offset_weight: float = 0.0  # each patch's linear read of the offset to its entity's centroid
     centre_weight: float = 0.0  # Eq. 4's softmax-weighted patch centre against the named entity's centroid
@@ -159,34 +159,37 @@ def object_shape_loss(patches: torch.Tensor, shape_cover: torch.Tensor, head: to
     return torch.nn.functional.cross_entropy(head(pooled[keep]), labels)
 
 
-def word_shape_loss(q: torch.Tensor, tok_shape: torch.Tensor | None, patches: torch.Tensor,
-                    shape_cover: torch.Tensor, scale: torch.Tensor, min_patches: float = 0.5) -> torch.Tensor:
-    """Each instruction word that names an object (shape word, EOT) against the batch's six shape
-    centroids of the objects' patch features, in Eq. 4's geometry (cosine x learnable 1/tau).
+def word_shape_loss(q: torch.Tensor, tok_combo: torch.Tensor | None, patches: torch.Tensor,
+                    combo_cover: torch.Tensor, scale: torch.Tensor, n_shapes: int = len(SHAPE_TEXTS),
+                    min_patches: float = 0.5) -> torch.Tensor:
+    """Each instruction word that names an object (shape word, EOT) against the batch's centroids of
+    the objects' patch features of its colour, one per shape: pick its own shape among them, in Eq. 4's
+    geometry (cosine x learnable 1/tau).
 
     Why: measured on the conv-stem encoder trained for shape, its objects' features name the shape
     0.60 of the time in the robot's frames, but the shape word's features of "move the red {shape}
     to ..." stay 0.89 cosine-similar across the six shapes (zero-shot shape word 0.28, chance 0.17),
-    and the policy still picks a same-colour distractor about half the time. This pulls each word
-    towards the image features of its shape and away from the other shapes'. The centroids are
-    detached: the term moves the text side only. (Reading the words through the objects' linear
-    shape head instead was tried: it fought Eq. 4's token mass, whose loss rose 0.19 -> 0.55 in
-    300 steps; docs/encoder.md.)
-    q (T, D) normalised token features; tok_shape (T,) shape index or -1; patches (B, N, D);
-    shape_cover (B, N, S). Scalar."""
-    if tok_shape is None:
+    and the policy picks a same-colour distractor about half the time. All the candidates share the
+    word's colour, so only shape separates them. The centroids are detached: the text side moves.
+    (Against centroids of shape alone the words separated, 0.89 -> 0.29, but lost their colour:
+    pointing with no distractor fell on robot-unseen objects; docs/encoder.md.)
+    q (T, D) normalised token features; tok_combo (T,) COMBOS index or -1; patches (B, N, D);
+    combo_cover (B, N, K) with K = colours x ``n_shapes``. Scalar."""
+    if tok_combo is None or combo_cover is None:
         return q.sum() * 0
-    mass = shape_cover.sum(1)  # (B, S)
-    counted = (mass >= min_patches).to(patches.dtype)  # (B, S)
-    pooled = torch.einsum("bns,bnd->bsd", shape_cover, patches.detach()) / mass.clamp_min(1e-6)[..., None]
-    centre = torch.nn.functional.normalize(torch.einsum("bs,bsd->sd", counted, pooled), dim=-1)  # (S, D)
-    present = counted.sum(0) > 0  # (S,) shapes with an object in the batch
-    keep = (tok_shape >= 0) & present[tok_shape.clamp_min(0)]
-    if not keep.any() or present.sum() < 2:
+    mass = combo_cover.sum(1)  # (B, K)
+    counted = (mass >= min_patches).to(patches.dtype)  # (B, K)
+    pooled = torch.einsum("bnk,bnd->bkd", combo_cover, patches.detach()) / mass.clamp_min(1e-6)[..., None]
+    centre = torch.nn.functional.normalize(torch.einsum("bk,bkd->kd", counted, pooled), dim=-1)  # (K, D)
+    present = counted.sum(0) > 0  # (K,)
+    k = tok_combo.clamp_min(0)  # (T,)
+    colour = torch.arange(len(present), device=q.device) // n_shapes  # (K,)
+    cand = present[None] & (colour[None] == (k // n_shapes)[:, None])  # (T, K) same colour, in the batch
+    keep = (tok_combo >= 0) & present[k] & (cand.sum(1) >= 2)
+    if not keep.any():
         return q.sum() * 0
-    logits = scale.exp() * q[keep] @ centre.T  # (T', S)
-    logits = logits.masked_fill(~present, float("-inf"))
-    return torch.nn.functional.cross_entropy(logits, tok_shape[keep])
+    logits = (scale.exp() * q[keep] @ centre.T).masked_fill(~cand[keep], float("-inf"))  # (T', K)
+    return torch.nn.functional.cross_entropy(logits, k[keep])
 
 
 def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales, s: TrainSettings) -> dict:
@@ -211,7 +214,7 @@ def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales,
         out["centre"] = (attention_centre_loss(q, patches[d.tok_image], d.tok_centre, scales.mass,
                                                model.visual.grid_size[0]) if s.centre_weight else zero)
         words = s.word_shape_weight
-        out["word_shape"] = (word_shape_loss(q, d.tok_shape, patches, d.shape_cover, scales.mass)
+        out["word_shape"] = (word_shape_loss(q, d.tok_combo, patches, d.combo_cover, scales.mass)
                              if words else zero)
     else:
         out["tok"] = out["centre"] = out["word_shape"] = zero

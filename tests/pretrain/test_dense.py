@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from otter_exp.models.embedded import WordTokenizer
 from otter_exp.pretrain.corpus import CONTAINER_SEG, GRIPPER_SEG
 from otter_exp.pretrain.data import Corpus
-from otter_exp.pretrain.dense_targets import SHAPE_TEXTS, TABLE, build_targets, coverage, token_roles
+from otter_exp.pretrain.dense_targets import COMBOS, SHAPE_TEXTS, TABLE, build_targets, coverage, token_roles
 from otter_exp.pretrain.loss import (
     attention_centre_loss,
     patch_entity_loss,
@@ -65,11 +65,12 @@ def test_targets_name_every_entity_and_the_tokens_of_the_instruction():
     twin = {int(p): bool(t) for p, t in zip(d.tok_pos, d.tok_twin)}
     assert twin[roles["obj_shape"]] and twin[roles["eot"]]
     assert not twin[roles["obj_color"]] and not twin[roles["cont_kind"]]
-    # the shape word and EOT carry the cube's shape class for the word shape term; the others -1
-    shape = {int(p): int(k) for p, k in zip(d.tok_pos, d.tok_shape)}
-    cube = [t.split()[-1] for t in SHAPE_TEXTS].index("cube")
-    assert shape[roles["obj_shape"]] == shape[roles["eot"]] == cube
-    assert shape[roles["obj_color"]] == shape[roles["cont_kind"]] == -1
+    # the shape word and EOT carry the red cube's (colour, shape) class for the word shape term; others -1
+    combo = {int(p): int(k) for p, k in zip(d.tok_pos, d.tok_combo)}
+    assert combo[roles["obj_shape"]] == combo[roles["eot"]] == COMBOS.index(("red", "cube"))
+    assert combo[roles["obj_color"]] == combo[roles["cont_kind"]] == -1
+    assert d.combo_cover[0, 0, COMBOS.index(("red", "cube"))] == 1
+    assert d.combo_cover[0, 2, COMBOS.index(("red", "sphere"))] == 1 and d.combo_cover[0, 12].sum() == 0
     alone = _rec()
     alone["objects"][1]["color"] = "blue"
     d = build_targets(_seg()[None], [alone], 4, np.random.default_rng(0), focus=[0])

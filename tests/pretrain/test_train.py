@@ -96,33 +96,38 @@ def test_object_shape_loss_reads_each_objects_pooled_patches():
     assert object_shape_loss(patches, torch.zeros_like(cover), head).item() == 0.0
 
 
-def test_word_shape_loss_pulls_words_to_their_shapes_centroid_of_patch_features():
+def test_word_shape_loss_picks_the_words_shape_among_the_centroids_of_its_colour():
     from otter_exp.pretrain.train import word_shape_loss
 
-    b, n, d = 2, 4, 3
-    cover = torch.zeros(b, n, 3)
-    cover[0, 0, 0] = cover[1, 1, 0] = 1.0  # shape 0 on one patch of each image
-    cover[0, 2, 1] = 1.0  # shape 1 in image 0; shape 2 nowhere in the batch
+    # 2 colours x 2 shapes: combos 0 (c0, s0), 1 (c0, s1), 2 (c1, s0), 3 (c1, s1)
+    b, n, d = 2, 4, 4
+    cover = torch.zeros(b, n, 4)
+    cover[0, 0, 0] = cover[1, 1, 0] = 1.0  # (c0, s0) in both images
+    cover[0, 2, 1] = 1.0  # (c0, s1)
+    cover[1, 3, 2] = 1.0  # (c1, s0); (c1, s1) nowhere
     patches = torch.zeros(b, n, d)
-    patches[0, 0, 0] = patches[1, 1, 0] = 1.0  # shape 0's features along e0
-    patches[0, 2, 1] = 1.0  # shape 1's along e1
+    patches[0, 0, 0] = patches[1, 1, 0] = 1.0
+    patches[0, 2, 1] = 1.0
+    patches[1, 3, 2] = 1.0
     scale = torch.tensor(0.0)  # 1/tau = 1
-    q = torch.tensor([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [1.0, 0, 0]], requires_grad=True)
-    tok = torch.tensor([0, 1, -1, 2])  # a word of an absent shape (2) and a non-naming word (-1) drop out
-    got = word_shape_loss(q, tok, patches, cover, scale)
-    logits = torch.tensor([[1.0, 0.0], [0.0, 1.0]])  # cosines with the two present centroids
+    q = torch.eye(4)[[0, 1, 2, 0]].requires_grad_(True)
+    # words naming (c0, s0), (c0, s1), (c1, s0) (its colour has one candidate only: dropped), and a
+    # non-naming word
+    tok = torch.tensor([0, 1, 2, -1])
+    got = word_shape_loss(q, tok, patches, cover, scale, n_shapes=2)
+    logits = torch.tensor([[1.0, 0.0], [0.0, 1.0]])  # the two (c0, .) centroids; (c1, s0) is not a candidate
     assert torch.allclose(got, torch.nn.functional.cross_entropy(logits, torch.tensor([0, 1])))
     got.backward()
     assert q.grad[:2].abs().sum() > 0 and q.grad[2:].abs().sum() == 0
     # the image side gets no gradient from this term (centroids detached)
     p = patches.clone().requires_grad_(True)
-    word_shape_loss(q.detach().requires_grad_(True), tok, p, cover, scale).backward()
+    word_shape_loss(q.detach().requires_grad_(True), tok, p, cover, scale, n_shapes=2).backward()
     assert p.grad is None or p.grad.abs().sum() == 0
-    # fewer than two shapes in the batch, or no naming word: an exact zero
+    # no colour with two shapes in the batch, or no naming word: an exact zero
     one = cover.clone()
     one[..., 1] = 0
-    assert word_shape_loss(q, tok, patches, one, scale).item() == 0.0
-    assert word_shape_loss(q, torch.full((4,), -1), patches, cover, scale).item() == 0.0
+    assert word_shape_loss(q, tok, patches, one, scale, n_shapes=2).item() == 0.0
+    assert word_shape_loss(q, torch.full((4,), -1), patches, cover, scale, n_shapes=2).item() == 0.0
     assert word_shape_loss(q, None, patches, cover, scale).item() == 0.0
 
 
