@@ -1,8 +1,8 @@
 # otter-emb-small with a convolutional stem (docs/encoder.md "A convolutional stem"): the same transformer,
 # its patch embedding replaced by stride-2 3x3 convolutions so that sub-patch objects keep their shape.
-# The default encoder since 2026-12-21 (conf/config.yaml): its shipped weights are size=small-conv-scratch
-# trained on as size=small-conv-shape (the shape asked for hard), 67.1% / 67.9% in the main job against
-# emb_small's 65.4% / 58.3% (results/main_job_conv_shape).
+# The default encoder since 2026-12-21 (conf/config.yaml). Its shipped weights: size=small-conv-scratch,
+# trained on as size=small-conv-shape then size=small-conv-shape-long (the shape asked for hard; 636k
+# images): 74.6% / 78.0% in the main job against emb_small's 65.4% / 58.3% (results/main_job_conv_shape).
 defaults: [{/schema/encoder@_here_: base}, _self_]
 name: emb_small_conv
 kind: embedded
