@@ -55,6 +55,7 @@ def test_end_to_end_tiny_run_writes_every_product(tiny_run, logged):
 
     # Rerunning the same command reuses every product: no step trained, no episode rolled out again.
     before = _files(run / "eval")
+    first_seconds = json.loads((run / "status.json").read_text())["seconds"]
     logged()
     assert pipeline.run(cfg) == result
     out = logged()
@@ -63,10 +64,12 @@ def test_end_to_end_tiny_run_writes_every_product(tiny_run, logged):
     assert "train:" in out and "samples/s" not in out
     assert "success" in out and "±" in out  # the results table
     assert _files(run / "eval") == before
-    # The reused stages took ~0 s this time; the first call's stage times are kept beside them.
+    # The reused stages were timed again; the first call's stage times are kept beside them, unchanged.
+    # (Comparing the two train times was flaky: resuming loads the encoder and policy, which takes as
+    # long as the 6 steps of this tiny run; 0.6 s both, seen in CI.)
     status = json.loads((run / "status.json").read_text())
-    first = status["earlier_calls"][-1]
-    assert set(first) == {"collect", "cache", "train", "eval"} and first["train"] > status["seconds"]["train"]
+    assert status["earlier_calls"][-1] == first_seconds
+    assert set(first_seconds) == {"collect", "cache", "train", "eval"}
 
 
 def test_resume_after_kill_matches_the_uninterrupted_run(tiny_run):
