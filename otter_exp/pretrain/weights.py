@@ -45,12 +45,12 @@ def lineage(init: str | None, command: str) -> dict:
     import yaml
 
     cfg = yaml.safe_load((run / "config.yaml").read_text())
-    name = cfg["size"]["name"]
-    parent = lineage(cfg["size"].get("init"), f"python -m otter_exp.pretrain_encoder size={name} ship=false")
+    own = f"python -m otter_exp.pretrain_encoder size={cfg['size']['name']} ship=false"  # that run's command
+    parent = lineage(cfg["size"].get("init"), own)
     done = json.loads((run / "summary.json").read_text())["train"]
     entry = {
         "sha256": file_digest(path, "sha256"),
-        "command": f"python -m otter_exp.pretrain_encoder size={name} ship=false",
+        "command": own,
         "images_seen": done.get("images_seen"),
         "minutes": done.get("minutes"),
     }
