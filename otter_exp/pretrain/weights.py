@@ -40,8 +40,10 @@ def lineage(init: str | None, command: str) -> dict:
     path = Path(init) if init and init not in ("none", "shipped") else None
     run = path.parent if path is not None else None
     files = ("config.yaml", "summary.json")
-    if run is None or not path.is_file() or not all((run / f).is_file() for f in files):
+    if run is None or not path.is_file():
         return {"regenerate": command}
+    if not all((run / f).is_file() for f in files):
+        return _shipped_lineage(path, command)
     import yaml
 
     cfg = yaml.safe_load((run / "config.yaml").read_text())
@@ -57,6 +59,27 @@ def lineage(init: str | None, command: str) -> dict:
     if "continued_from" in parent:
         entry["continued_from"] = parent["continued_from"]
     return {"continued_from": entry, "regenerate": f"{parent['regenerate']} && {command}"}
+
+
+def _shipped_lineage(path: Path, command: str) -> dict:
+    """Lineage of an init file that is a copy of shipped weights (a fresh clone has the asset but not the
+    run folder that made it): the manifest entry with the same checksum holds that run's record."""
+    digest = file_digest(path, "sha256")
+    manifest = json.loads(MANIFEST.read_text()) if MANIFEST.exists() else {}
+    match = [e for e in manifest.values() if e.get("sha256") == digest and e.get("command")]
+    if not match:
+        return {"regenerate": command}
+    rec = match[0]
+    done = rec.get("train_summary", {})
+    entry = {
+        "sha256": digest,
+        "command": rec["command"],
+        "images_seen": done.get("images_seen"),
+        "minutes": done.get("minutes"),
+    }
+    if "continued_from" in rec:
+        entry["continued_from"] = rec["continued_from"]
+    return {"continued_from": entry, "regenerate": f"{rec.get('regenerate', rec['command'])} && {command}"}
 
 
 def ship(weights: str | Path, model: str, provenance: dict) -> dict:

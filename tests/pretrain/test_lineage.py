@@ -51,3 +51,32 @@ def test_the_loader_names_the_recorded_chain_when_the_file_is_missing(tmp_path, 
         embedded.shipped_weights("otter-emb-small-conv")
     # A model without a recorded chain falls back to the size named after it.
     assert embedded.regenerate_command("otter-emb-tiny") == f"{CMD} size=tiny"
+
+
+def test_a_copy_of_shipped_weights_takes_the_shipped_record(tmp_path, monkeypatch):
+    """A fresh clone has the asset but not the run folder that made it: a size continuing from a copy
+    of the shipped file inherits the manifest's chain (matched by checksum)."""
+    from otter_exp.pretrain import weights
+
+    copy = tmp_path / "runs" / "long" / "w.safetensors"
+    copy.parent.mkdir(parents=True)
+    copy.write_bytes(b"shipped bytes")
+    chain = f"{CMD} size=a ship=false && {CMD} size=long"
+    entry = {
+        "sha256": weights.file_digest(copy, "sha256"),
+        "command": f"{CMD} size=long",
+        "train_summary": {"images_seen": 7, "minutes": 2.0},
+        "continued_from": {"command": f"{CMD} size=a ship=false"},
+        "regenerate": chain,
+    }
+    manifest = tmp_path / "weights.json"
+    manifest.write_text(json.dumps({"otter-emb-x": entry, "otter-emb-y": {"sha256": "1" * 64}}))
+    monkeypatch.setattr(weights, "MANIFEST", manifest)
+    got = lineage(str(copy), f"{CMD} size=words")
+    assert got["regenerate"] == f"{chain} && {CMD} size=words"
+    assert got["continued_from"]["command"] == f"{CMD} size=long"
+    assert got["continued_from"]["images_seen"] == 7
+    assert got["continued_from"]["continued_from"]["command"] == f"{CMD} size=a ship=false"
+    # Bytes that match no shipped file keep only their own command.
+    copy.write_bytes(b"other bytes")
+    assert lineage(str(copy), f"{CMD} size=words") == {"regenerate": f"{CMD} size=words"}
