@@ -71,15 +71,18 @@ def _shipped_lineage(path: Path, command: str) -> dict:
         return {"regenerate": command}
     rec = match[0]
     done = rec.get("train_summary", {})
+    own = rec["command"] if "ship=false" in rec["command"] else f"{rec['command']} ship=false"
     entry = {
         "sha256": digest,
-        "command": rec["command"],
+        "command": own,
         "images_seen": done.get("images_seen"),
         "minutes": done.get("minutes"),
     }
     if "continued_from" in rec:
         entry["continued_from"] = rec["continued_from"]
-    return {"continued_from": entry, "regenerate": f"{rec.get('regenerate', rec['command'])} && {command}"}
+    chain = rec.get("regenerate", rec["command"])
+    chain = chain[: -len(rec["command"])] + own if chain.endswith(rec["command"]) else chain
+    return {"continued_from": entry, "regenerate": f"{chain} && {command}"}
 
 
 def ship(weights: str | Path, model: str, provenance: dict) -> dict:

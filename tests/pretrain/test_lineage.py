@@ -73,8 +73,9 @@ def test_a_copy_of_shipped_weights_takes_the_shipped_record(tmp_path, monkeypatc
     manifest.write_text(json.dumps({"otter-emb-x": entry, "otter-emb-y": {"sha256": "1" * 64}}))
     monkeypatch.setattr(weights, "MANIFEST", manifest)
     got = lineage(str(copy), f"{CMD} size=words")
-    assert got["regenerate"] == f"{chain} && {CMD} size=words"
-    assert got["continued_from"]["command"] == f"{CMD} size=long"
+    # The shipped run's own step no longer ships: the last command of the chain does.
+    assert got["regenerate"] == f"{CMD} size=a ship=false && {CMD} size=long ship=false && {CMD} size=words"
+    assert got["continued_from"]["command"] == f"{CMD} size=long ship=false"
     assert got["continued_from"]["images_seen"] == 7
     assert got["continued_from"]["continued_from"]["command"] == f"{CMD} size=a ship=false"
     # Bytes that match no shipped file keep only their own command.
