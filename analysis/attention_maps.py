@@ -1,13 +1,15 @@
 """The attention-map figure (paper Figure 6, quantified in docs/encoder.md): similarity of a word's
 text feature with every patch, softmax(f_l f_v^T / tau) over patches, for the same frames and words.
 
-    python -m analysis.attention_maps [--encoder emb_small] [--finetuned RUN_DIR] [--out DIR]
+    python -m analysis.attention_maps [--encoder emb_small_conv] [--finetuned RUN_DIR] [--out DIR]
 
-Columns: the frame, then one map per feature: the frozen encoder's X_attn (the paper's f_v), its X_out
-(the block output CLIP normally uses), its X_value (MaskCLIP), and, with ``--finetuned``, the encoder of a
-``finetune_clip`` run (its trained weights come from the run's checkpoint). Rows: scenes; each names one
-object of the scene, whose pixels are outlined, and the fraction of its map's mass on that object is
-printed into the panel.
+Columns: the frame, then one map per feature: the frozen encoder's X_attn (the paper's f_v) queried by
+the phrase's mean word feature, by its shape word and by its end token (the per-token features Eq. 4
+selects with), its X_out (the block output CLIP normally uses), its X_value (MaskCLIP), and, with
+``--finetuned``, the encoder of a ``finetune_clip`` run (its trained weights come from the run's
+checkpoint). Rows: scenes, the last two with a distractor of the named object's colour or shape; each
+names one object of the scene, whose pixels are outlined, and the fraction of its map's mass on that
+object is printed into the panel and written to ``mass_on_object_<encoder>.csv``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
 import torch  # noqa: E402
 
 from analysis.plots import save_figure  # noqa: E402
@@ -50,7 +53,24 @@ SCENES = (  # (objects (color, shape, xy), which one the phrase names)
         ],
         0,
     ),
+    (  # a same-colour distractor: only the shape word tells them apart (the policy's hardest layouts)
+        [
+            ("red", "cube", (-0.06, 0.04)),
+            ("red", "sphere", (0.06, -0.04)),
+            ("blue", "cylinder", (0.0, -0.10)),
+        ],
+        0,
+    ),
+    (  # a same-shape distractor: only the colour word does
+        [
+            ("green", "cylinder", (0.05, 0.06)),
+            ("yellow", "cylinder", (-0.06, -0.02)),
+            ("pink", "cube", (0.02, -0.10)),
+        ],
+        0,
+    ),
 )
+QUERIES = ("words", "shape", "eot")  # the phrase's mean word feature, its last (shape) word, its EOT
 
 
 def render_scenes(image_size: int):
@@ -70,16 +90,24 @@ def render_scenes(image_size: int):
     return np.stack(frames), np.stack(masks), phrases
 
 
-def similarity_maps(encoder, frames: np.ndarray, phrases: list[str], tau: float = 0.01) -> np.ndarray:
-    """(S, h, w) softmax over patches of the phrase's mean word feature against f_v."""
+def similarity_maps(encoder, frames: np.ndarray, phrases: list[str], tau: float = 0.01,
+                    query: str = "words") -> np.ndarray:
+    """(S, h, w) softmax over patches of one text feature of each phrase against f_v: the mean word
+    feature (``words``), or one token as Eq. 4 uses them, the last word (``shape``: "the red cube" ->
+    "cube") or the end token (``eot``)."""
+    if query not in QUERIES:
+        raise ValueError(f"query={query!r}: expected one of {', '.join(QUERIES)}")
     with torch.no_grad():
         f_v = encoder.encode_image(encoder.preprocess(torch.from_numpy(frames)))["patches"]  # (S, N, D)
         f_l, mask = encoder.encode_text(phrases)  # (S, K, D), (S, K)
-        # Word tokens only: drop SOT (position 0) and EOT (the last True of each row).
-        words = mask.clone()
-        words[:, 0] = False
-        words[torch.arange(len(phrases)), mask.sum(1) - 1] = False
-        q = (f_l * words[..., None]).sum(1) / words.sum(1, keepdim=True).clamp_min(1)  # (S, D)
+        rows, eot = torch.arange(len(phrases)), mask.sum(1) - 1  # EOT: the last True of each row
+        if query == "words":  # word tokens only: drop SOT (position 0) and EOT
+            words = mask.clone()
+            words[:, 0] = False
+            words[rows, eot] = False
+            q = (f_l * words[..., None]).sum(1) / words.sum(1, keepdim=True).clamp_min(1)  # (S, D)
+        else:
+            q = f_l[rows, eot - 1 if query == "shape" else eot]  # (S, D)
         q = q / q.norm(dim=-1, keepdim=True)
         logits = torch.einsum("sd,snd->sn", q, f_v) / tau  # (S, N)
         att = logits.softmax(-1)
@@ -116,7 +144,7 @@ def finetuned_encoder(run_dir: Path):
 
 def main(argv: list[str] | None = None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--encoder", default="emb_small")
+    ap.add_argument("--encoder", default="emb_small_conv")  # the default encoder
     ap.add_argument("--pretrained", default=None, help="override encoder.pretrained (e.g. none)")
     ap.add_argument("--finetuned", default=None, help="run directory of a finetune_clip run")
     ap.add_argument("--out", default="analysis/figures")
@@ -129,13 +157,15 @@ def main(argv: list[str] | None = None) -> Path:
     cfg = compose(overrides)
     frames, masks, phrases = render_scenes(cfg.encoder.image_size)
     columns = {}
-    for readout, label in (
-        ("attn", "frozen $X_{attn}$"),
-        ("out", "frozen $X_{out}$"),
-        ("value", "frozen $X_{value}$"),
+    for readout, query, label in (
+        ("attn", "words", "frozen $X_{attn}$"),
+        ("attn", "shape", "$X_{attn}$, shape word"),
+        ("attn", "eot", "$X_{attn}$, EOT"),
+        ("out", "words", "frozen $X_{out}$"),
+        ("value", "words", "frozen $X_{value}$"),
     ):
         enc = build_encoder({**dict(cfg.encoder), "readout": readout}, cfg.ablation).eval()
-        columns[label] = similarity_maps(enc, frames, phrases)
+        columns[label] = similarity_maps(enc, frames, phrases, query=query)
     if args.finetuned:
         columns["finetuned"] = similarity_maps(finetuned_encoder(Path(args.finetuned)), frames, phrases)
     fig, axes = plt.subplots(
@@ -158,6 +188,12 @@ def main(argv: list[str] | None = None) -> Path:
         ax.axis("off")
     fig.tight_layout()
     png = save_figure(fig, Path(args.out), f"attention_maps_{args.encoder}")
+    masses = pd.DataFrame([
+        {"phrase": p, **{label: round(mass_on_object(m[i], masks[i]), 3) for label, m in columns.items()}}
+        for i, p in enumerate(phrases)
+    ])
+    masses.to_csv(png.parent / f"mass_on_object_{args.encoder}.csv", index=False)
+    print(masses.to_string(index=False))
     print(f"wrote {png}")
     return png.parent
 
