@@ -23,7 +23,8 @@ task and seed, as ``analysis.layouts`` does): nothing (``none``), another object
 tells them apart) or a bowl or plate (``container``).
 
     python -m analysis.localise runs/<run> [--fusions otter,dfp,centre] [--cameras primary,wrist]
-                                [--steps 800] [--by-layout] [--set policy.pos_scale=0.25 ...]
+                                [--steps 800] [--by-layout] [--tokens all|eot|no_colour]
+                                [--set policy.pos_scale=0.25 ...]
 
 writes <run>/localise/localise.csv and .json and prints the table.
 """
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,12 +53,44 @@ class LocaliseError(RuntimeError):
     """A run the probe cannot read: it names the stage or setting that provides what is missing."""
 
 
+TOKENS = ("all", "eot", "no_colour")  # --tokens: which of Eq. 4's text-token rows the probe's pooler reads
+
+
 @dataclass
 class RunData:
     cfg: object
     dataset: object
     cache: object
     run_dir: Path
+    text_mask: torch.Tensor | None = None  # (U, K) the rows read (--tokens); None: the cache's own
+
+    def rows_read(self, ti: torch.Tensor) -> torch.Tensor:
+        """(M,) instruction indices -> (M, K) bool: the text tokens whose Eq. 4 rows the pooler reads."""
+        return (self.cache.text_mask if self.text_mask is None else self.text_mask)[ti]
+
+
+def token_rows(instructions: list[str], mask: torch.Tensor, which: str) -> torch.Tensor:
+    """(U, K) bool: the tokens of each instruction whose Eq. 4 rows a readout keeps. ``all``: every real
+    token; ``eot``: the end token only; ``no_colour``: all but the target's colour word (the first colour
+    word: the instruction names its object first), whose row averages every object of that colour.
+    Token k is the instruction's (k-1)-th word (SOT first), as the embedded tokenizer numbers them."""
+    from otter_exp.envs.catalog import COLORS
+
+    if which not in TOKENS:
+        raise LocaliseError(f"--tokens {which!r}: use one of {', '.join(TOKENS)}")
+    out = mask.clone() if which != "eot" else torch.zeros_like(mask)
+    for i, text in enumerate(instructions):
+        n = int(mask[i].sum())  # SOT, words, EOT
+        if which == "eot":
+            out[i, n - 1] = True
+            continue
+        if which == "no_colour":
+            words = re.findall(r"[a-z]+", text.lower())
+            colour = next((j for j, w in enumerate(words) if w in COLORS), None)
+            if colour is None or colour + 1 >= n - 1:
+                raise LocaliseError(f"--tokens no_colour: {text!r} names no colour among its tokens")
+            out[i, colour + 1] = False
+    return out
 
 
 def open_run(run_dir: str | Path) -> RunData:
@@ -188,7 +222,7 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
     for _ in range(steps):
         rows = train_rows[torch.randint(len(train_rows), (batch_size,), generator=gen)]  # (M,)
         ti = frame_text[rows]
-        pred = probe(_features(cache, rows, camera), cache.text[ti], cache.text_mask[ti])  # (M, 4)
+        pred = probe(_features(cache, rows, camera), cache.text[ti], data.rows_read(ti))  # (M, 4)
         err = nn.functional.smooth_l1_loss(pred, (y[rows] - mean) / std, beta=0.1, reduction="none")
         loss = (err * m[rows]).sum() / m[rows].sum().clamp_min(1)
         opt.zero_grad(set_to_none=True)
@@ -203,7 +237,7 @@ def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 
         with torch.no_grad():
             for chunk in rows.split(512):
                 ti = frame_text[chunk]
-                preds.append(probe(_features(cache, chunk, camera), cache.text[ti], cache.text_mask[ti]))
+                preds.append(probe(_features(cache, chunk, camera), cache.text[ti], data.rows_read(ti)))
         return torch.cat(preds) * std + mean  # (M, 4) metres
 
     out = {"fusion": fusion, "camera": camera, "train_frames": len(train_rows), "test_frames": len(test_rows),
@@ -283,7 +317,7 @@ def centre_one(data: RunData, camera: str, *, train_episodes: int = 180, ridge: 
         for chunk in rows.split(1024):
             fv = _features(cache, chunk, camera)  # (M, N, D)
             ti = frame_text[chunk]
-            fl, mask = cache.text[ti].float(), cache.text_mask[ti]  # (M, K, D), (M, K)
+            fl, mask = cache.text[ti].float(), data.rows_read(ti)  # (M, K, D), (M, K)
             attn = (scale * torch.einsum("mkd,mnd->mkn", fl, fv)).softmax(-1)  # (M, K, N)
             c = attn @ cells  # (M, K, 2)
             a, b = c[..., 0], c[..., 1]
@@ -333,12 +367,15 @@ def _grid(n: int) -> tuple[int, int]:
 
 
 def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overrides=(), by_layout=False,
-             **kw) -> pd.DataFrame:
+             tokens: str = "all", **kw) -> pd.DataFrame:
     """One readout per (fusion, camera): a trained probe for otter, dfp and xattn, the parameter-free
     attention centre for ``centre``. ``overrides`` (``policy.pos_scale=0.25`` ...) change the fresh
     perception modules the probe builds (not the run), to measure a setting before training with it;
-    ``by_layout`` adds each error per LAYOUT_GROUPS."""
+    ``by_layout`` adds each error per LAYOUT_GROUPS; ``tokens`` (TOKENS) keeps only some text tokens'
+    Eq. 4 rows, to see which tokens carry the position (dfp reads no text and ignores it)."""
     data = open_run(run_dir)
+    if tokens != "all":
+        data.text_mask = token_rows(list(data.cache.instructions), data.cache.text_mask, tokens)
     if overrides:
         try:
             data.cfg = OmegaConf.merge(data.cfg, OmegaConf.from_dotlist(list(overrides)))
@@ -353,6 +390,7 @@ def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overri
             for f in fusions for c in cameras]
     df = pd.DataFrame(rows)
     df.insert(2, "overrides", " ".join(overrides))
+    df.insert(3, "tokens", tokens)
     return df
 
 
@@ -379,6 +417,10 @@ def main(argv: list[str] | None = None) -> int:
                         "policy.pos_scale=0.25")
     p.add_argument("--by-layout", action="store_true",
                    help="split each error by what else has the target's colour: " + ", ".join(LAYOUT_GROUPS))
+    p.add_argument("--tokens", default="all", choices=TOKENS,
+                   help="the text tokens whose Eq. 4 rows the pooler reads: all (the policy's), the end "
+                        "token only, or all but the target's colour word (its row averages every object of "
+                        "that colour)")
     p.add_argument("--out", default=None, help="output folder (default: <run>/localise)")
     a = p.parse_args(argv)
     previous = torch.get_num_threads()  # restored: an in-process caller (tests, notebooks) keeps its own
@@ -386,15 +428,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         df = localise(a.run, fusions=[f for f in a.fusions.split(",") if f],
                       cameras=[c for c in a.cameras.split(",") if c] if a.cameras else None,
-                      overrides=a.overrides, by_layout=a.by_layout, train_episodes=a.train_episodes,
+                      overrides=a.overrides, by_layout=a.by_layout, tokens=a.tokens,
+                      train_episodes=a.train_episodes,
                       steps=a.steps, batch_size=a.batch_size, seed=a.seed)
     except LocaliseError as e:
         raise SystemExit(f"localise: {e}") from None
     finally:
         torch.set_num_threads(previous)
-    stem = "localise" if not a.overrides else "localise-" + "-".join(o.replace("=", "_") for o in a.overrides)
+    stem = "-".join(["localise", *(o.replace("=", "_") for o in a.overrides)]
+                    + ([f"tokens_{a.tokens}"] if a.tokens != "all" else []))
     write_table(df, Path(a.out) if a.out else Path(a.run) / "localise", stem)  # one file per override set
-    cols = ["fusion", "camera", "overrides"] + [f"{t}{s}" for t in TARGETS
+    cols = ["fusion", "camera", "overrides", "tokens"] + [f"{t}{s}" for t in TARGETS
                                                 for s in ("_cm", "_train_cm", "_mean_guess_cm")]
     if a.by_layout:
         cols += [f"object_cm_{tag}" for tag in LAYOUT_GROUPS]

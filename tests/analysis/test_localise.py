@@ -101,6 +101,31 @@ def test_centre_readout_reads_the_selection_without_learning(tmp_path, compose):
     assert "object_cm_none" not in blind
 
 
+def test_token_rows_keep_what_the_option_names():
+    texts = ["move the red cube to the black bowl", "pick up the blue cylinder and put it in the tan bowl"]
+    mask = torch.zeros(2, 16, dtype=torch.bool)
+    mask[0, :10], mask[1, :14] = True, True  # SOT, words, EOT
+    assert torch.equal(localise.token_rows(texts, mask, "all"), mask)
+    eot = localise.token_rows(texts, mask, "eot")
+    assert eot.sum(1).tolist() == [1, 1] and eot[0, 9] and eot[1, 13]
+    drop = localise.token_rows(texts, mask, "no_colour")
+    # "red" is word 2 (token 3) and "blue" word 3 (token 4); the container's colour word stays
+    assert (mask & ~drop).nonzero().tolist() == [[0, 3], [1, 4]]
+    with pytest.raises(localise.LocaliseError, match="names no colour"):
+        localise.token_rows(["move the thing to the place"], mask[:1], "no_colour")
+    with pytest.raises(localise.LocaliseError, match="--tokens"):
+        localise.token_rows(texts, mask, "words")
+
+
+def test_readout_of_the_end_token_alone_loses_what_only_other_tokens_name(tmp_path, compose):
+    data = _synthetic_run(tmp_path, compose)
+    # the synthetic instruction's two tokens name the object, then the container (its last token)
+    data.text_mask = localise.token_rows(data.cache.instructions, data.cache.text_mask, "eot")
+    r = localise.centre_one(data, "primary", train_episodes=50)
+    assert r["container_cm"] < 0.4 * r["container_mean_guess_cm"], r
+    assert r["object_cm"] > 0.8 * r["object_mean_guess_cm"], r
+
+
 def test_phase_masks_follow_the_grasp_and_the_success_step(tmp_path):
     rng = np.random.default_rng(1)
     with DatasetWriter(tmp_path / "ds", cameras=["primary"], image_size=8) as w:
