@@ -8,7 +8,7 @@ defaults:
 corpus:
   path: ${oc.select:size.corpus_path,data_cache/pretrain/train}  # rendered here first if missing
   n: 100000
-  seed: 0
+  seed: ${oc.select:size.corpus_seed,0}  # a size may train on another draw of the world (small-conv-words2)
   workers: 2
   image_size: ${oc.select:size.image_size,96}  # a size may take larger images (small-128)
 
@@ -18,7 +18,7 @@ train:
   level_p: [0.55, 0.25, 0.05, 0.15]  # single-object levels: color+shape, shape, color, size+color+shape
   p_crop: 0.3  # share of twin pairs zoomed on one object (40-72 px square resized to 96 px)
   threads: 1  # one thread: with the 2 cores shared, 2 OpenMP threads ran 5x slower
-  seed: 0
+  seed: ${oc.select:size.corpus_seed,0}  # a size may train on another draw of the world (small-conv-words2)
   log_every: 20
   # none | shipped | a safetensors path | another embedded model (its shipped weights, position
   # embeddings interpolated): fine-tune an encoder instead of training from scratch

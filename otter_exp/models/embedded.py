@@ -31,7 +31,7 @@ MANIFEST = ASSETS / "weights.json"  # {model: {file, sha256, bytes, ...provenanc
 VOCAB = ASSETS / "vocab.json"
 MODEL_NAMES = (
     "otter-emb-tiny", "otter-emb-small", "otter-emb-base", "otter-emb-small-128", "otter-emb-small-pos",
-    "otter-emb-small-conv",
+    "otter-emb-small-conv", "otter-emb-tiny-conv",
 )
 STEMS = MODEL_CONFIG_DIR / "stems.json"  # {model: {"channels": [...]}}: a conv stem instead of conv1
 

@@ -1,0 +1,17 @@
+# The shipped default (size=small-conv-long-words) trained on for 70 minutes with the same recipe on a
+# fresh draw of the corpus (seed 1, 100k new images): it had seen its 100k images ~7 times, and its
+# shape zero-shot on the held-out colour-shape combinations is 0.13 against 0.75 on seen ones, the mark
+# of conjunctions learned by heart. New images ask for shape over the same world.
+name: small-conv-words2
+model: otter-emb-small-conv
+init: shipped
+corpus_path: data_cache/pretrain/train_s1
+corpus_seed: 1
+shape_classes: linear
+shape_weight: 5.0
+word_shape_weight: 1.0
+steps: 20000  # upper bound; max_minutes ends the (clock-scheduled) cosine first
+batch_size: 128
+lr: 3.0e-4
+weight_decay: 0.1
+max_minutes: 70
