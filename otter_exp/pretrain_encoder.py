@@ -75,7 +75,7 @@ def main(cfg: DictConfig) -> None:
                 "train_summary": summary,
                 "corpus": corpus_info,
                 "command": command,
-                **lineage(z.get("init"), command),
+                **lineage(z.get("init"), command, model=z.model),
             },
         )
     if cfg.evaluate:

@@ -28,15 +28,19 @@ def save_fp16(model: torch.nn.Module, path: str | Path) -> Path:
     return path
 
 
-def lineage(init: str | None, command: str) -> dict:
+def lineage(init: str | None, command: str, model: str | None = None) -> dict:
     """Provenance of a run that starts from another run's weights: what it continued from, and the chain
     of commands that regenerates it from nothing.
 
     Why: a size whose ``init`` is a run folder's file (data_cache/pretrain/runs/NAME/...) cannot be remade
     by its own command on a fresh clone; the manifest's ``regenerate`` field lists the runs in order, and
     the loader's "missing or corrupt" error prints it. ``command``: this run's own. Returns
-    ``{"regenerate": ...}`` plus ``continued_from`` when ``init`` is such a file.
+    ``{"regenerate": ...}`` plus ``continued_from`` when ``init`` is such a file. ``init="shipped"`` with
+    ``model`` given reads that model's shipped file, before this run replaces it: shipping would
+    otherwise leave a chain that starts from the new weights themselves.
     """
+    if init == "shipped" and model is not None and (WEIGHTS_DIR / f"{model}.safetensors").is_file():
+        return _shipped_lineage(WEIGHTS_DIR / f"{model}.safetensors", command)
     path = Path(init) if init and init not in ("none", "shipped") else None
     run = path.parent if path is not None else None
     files = ("config.yaml", "summary.json")

@@ -40,6 +40,25 @@ def test_weights_not_from_a_run_folder_regenerate_with_their_own_command(init, t
     assert lineage(init, f"{CMD} size=small") == {"regenerate": f"{CMD} size=small"}
 
 
+def test_continuing_from_the_shipped_file_keeps_its_chain(tmp_path, monkeypatch):
+    """init=shipped names the model's own asset, which shipping the new run replaces: the chain must be
+    read from the asset's record first, or it would start from the new weights themselves."""
+    from otter_exp.pretrain import weights
+
+    (tmp_path / "otter-emb-x.safetensors").write_bytes(b"old weights")
+    entry = {"sha256": weights.file_digest(tmp_path / "otter-emb-x.safetensors", "sha256"),
+             "command": f"{CMD} size=long", "train_summary": {"images_seen": 3, "minutes": 1.0},
+             "regenerate": f"{CMD} size=a ship=false && {CMD} size=long"}
+    (tmp_path / "weights.json").write_text(json.dumps({"otter-emb-x": entry}))
+    monkeypatch.setattr(weights, "MANIFEST", tmp_path / "weights.json")
+    monkeypatch.setattr(weights, "WEIGHTS_DIR", tmp_path)
+    got = lineage("shipped", f"{CMD} size=fresh", model="otter-emb-x")
+    assert got["regenerate"] == f"{CMD} size=a ship=false && {CMD} size=long ship=false && {CMD} size=fresh"
+    assert got["continued_from"]["images_seen"] == 3
+    # a model with nothing shipped has no chain to keep
+    assert lineage("shipped", f"{CMD} size=fresh", model="otter-emb-y") == {"regenerate": f"{CMD} size=fresh"}
+
+
 def test_the_loader_names_the_recorded_chain_when_the_file_is_missing(tmp_path, monkeypatch):
     manifest = tmp_path / "weights.json"
     chain = f"{CMD} size=a ship=false && {CMD} size=b"

@@ -4,7 +4,7 @@
 # of conjunctions learned by heart. New images ask for shape over the same world.
 name: small-conv-words2
 model: otter-emb-small-conv
-init: shipped
+init: shipped  # the default's weights (sha256 444debcc...); the manifest keeps their chain (pretrain/weights.lineage)
 corpus_path: data_cache/pretrain/train_s1
 corpus_seed: 1
 shape_classes: linear
