@@ -1,10 +1,12 @@
-# The shipped default (size=small-conv-long-words) trained on for 70 minutes with the same recipe on a
-# fresh draw of the corpus (seed 1, 100k new images): it had seen its 100k images ~7 times, and its
-# shape zero-shot on the held-out colour-shape combinations is 0.13 against 0.75 on seen ones, the mark
-# of conjunctions learned by heart. New images ask for shape over the same world.
+# The shipped default since 2026-12-22 (sha256 133c668c...): size=small-conv-long-words trained on for
+# 70 minutes with the same recipe on a fresh draw of the corpus (seed 1, 100k new images). Those weights
+# had seen their 100k images ~7 times, and their shape zero-shot on the held-out colour-shape
+# combinations was 0.13 against 0.75 on seen ones, the mark of conjunctions learned by heart. New images
+# ask for shape over the same world. On a fresh clone, copy the previous default (sha256 444debcc...) to
+# the init path first, or regenerate it with the manifest's chain (the lineage is matched by checksum).
 name: small-conv-words2
 model: otter-emb-small-conv
-init: shipped  # the default's weights (sha256 444debcc...); the manifest keeps their chain (pretrain/weights.lineage)
+init: data_cache/pretrain/runs/small-conv-long-words/otter-emb-small-conv.safetensors  # sha256 444debcc...
 corpus_path: data_cache/pretrain/train_s1
 corpus_seed: 1
 shape_classes: linear
