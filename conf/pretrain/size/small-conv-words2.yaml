@@ -1,4 +1,4 @@
-# The shipped default since 2026-12-22 (sha256 133c668c...): size=small-conv-long-words trained on for
+# The shipped default 2026-12-22 11:00-12:15 (sha256 133c668c...): size=small-conv-long-words trained on for
 # 70 minutes with the same recipe on a fresh draw of the corpus (seed 1, 100k new images). Those weights
 # had seen their 100k images ~7 times, and their shape zero-shot on the held-out colour-shape
 # combinations was 0.13 against 0.75 on seen ones, the mark of conjunctions learned by heart. New images

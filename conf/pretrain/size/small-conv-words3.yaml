@@ -1,4 +1,5 @@
-# size=small-conv-words2 (the shipped default since 2026-12-22 11:00, sha256 133c668c...) trained on
+# The shipped default since 2026-12-22 12:15 (sha256 4ac05cd5...; 81.7% / 79.8% in the main job,
+# results/main_job_conv_shape "words3"): size=small-conv-words2 (sha256 133c668c...) trained on
 # with the same recipe on a third draw of the corpus (seed 2, 100k new images): the second draw moved the
 # same-colour pointing (EOT 0.84 -> 0.88 / 0.78 -> 0.83) and the same-colour layouts of the main job
 # (24/63 -> 30/63). This run asks whether a third draw keeps moving them. On a fresh clone, copy the
