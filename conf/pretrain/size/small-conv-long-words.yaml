@@ -1,8 +1,9 @@
 # The shipped default (size=small-conv-shape-long) trained on with the word-shape term (version 3,
 # train.word_shape_weight): the same term from the 35-minute weights (size=small-conv-words) put the
 # instruction's shape word on the target in 0.88 of the robot's same-colour frames (0.78 shipped) and
-# split the shape words' features (cosine 0.85 -> 0.49). On a fresh clone, copy the shipped file to the
-# init path first, or regenerate it with the manifest's chain (the lineage is matched by checksum).
+# split the shape words' features (cosine 0.85 -> 0.49). On a fresh clone, restore the init file from the
+# commit that shipped it (git show d24746c:otter_exp/assets/weights/otter-emb-small-conv.safetensors > <init path>,
+# sha256 ba026cb7...), or regenerate it with the manifest's chain (the lineage is matched by checksum).
 name: small-conv-long-words
 model: otter-emb-small-conv
 init: data_cache/pretrain/runs/small-conv-shape-long/otter-emb-small-conv.safetensors

@@ -2,8 +2,9 @@
 # results/main_job_conv_shape "words3"): size=small-conv-words2 (sha256 133c668c...) trained on
 # with the same recipe on a third draw of the corpus (seed 2, 100k new images): the second draw moved the
 # same-colour pointing (EOT 0.84 -> 0.88 / 0.78 -> 0.83) and the same-colour layouts of the main job
-# (24/63 -> 30/63). This run asks whether a third draw keeps moving them. On a fresh clone, copy the
-# shipped file to the init path first, or regenerate it with the manifest's chain.
+# (24/63 -> 30/63). This run asks whether a third draw keeps moving them. On a fresh clone, restore the
+# init file from the commit that shipped it (git show 3bab3f6:otter_exp/assets/weights/otter-emb-small-conv.safetensors > <init path>,
+# sha256 133c668c...), or regenerate it with the manifest's chain.
 name: small-conv-words3
 model: otter-emb-small-conv
 init: data_cache/pretrain/runs/small-conv-words2/otter-emb-small-conv.safetensors  # sha256 133c668c...
