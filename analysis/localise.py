@@ -8,7 +8,9 @@ reported in cm next to guess-the-mean (the train mean). If the probe cannot beat
 policy trained on these features can place the object: the failure is perception, not control.
 The same probe's error on its own training frames (``*_train_cm``) is reported beside it: a readout
 that fits the training layouts but not new ones is bound by how many layouts the demos show, one that
-fits neither by what the features hold.
+fits neither by what the features hold. ``*_patch_floor_cm`` (primary camera) is the error of naming
+exactly the patch that holds the target's centre (``otter_exp.projection.patch_floor``): a readout at
+it reads position to one patch, and only sub-patch evidence gets below it.
 
 Labels come from the dataset's privileged state (``envs.state``): the primary camera regresses table xy;
 the wrist camera, which moves with the gripper, regresses xy relative to the gripper.
@@ -26,7 +28,8 @@ tells them apart) or a bowl or plate (``container``).
                                 [--steps 800] [--by-layout] [--tokens all|eot|no_colour]
                                 [--set policy.pos_scale=0.25 ...]
 
-writes <run>/localise/localise.csv and .json and prints the table.
+writes <run>/localise/localise.csv and .json (a setting other than the defaults adds its name to the stem:
+localise-policy.pos_scale_0.25, localise-steps_3000, ...) and prints the table.
 """
 
 from __future__ import annotations
@@ -286,6 +289,33 @@ def _report(predict, y, keep, mean, train_rows, test_rows, groups=None) -> dict:
     return out
 
 
+STATE_XYZ = {"object": slice(0, 3), "container": slice(8, 11)}  # world xyz of each target (envs.state)
+
+
+def patch_floor(data: RunData, camera: str, rows: torch.Tensor, keep: torch.Tensor) -> dict:
+    """Per target, the mean table-xy error (cm) over ``rows`` (where ``keep`` (N, 4) says the target is
+    to be found) of a readout that knows which patch holds the target's centre and answers with that
+    patch's centre (``projection.patch_floor``): the resolution limit of a one-patch readout. Only for
+    the fixed primary camera of one embodiment; NaN otherwise (the wrist camera moves, "mixed" data
+    mixes two placements)."""
+    from otter_exp.envs.scene_model import PRIMARY_PLACEMENTS
+    from otter_exp.projection import patch_floor as floor
+
+    placement = PRIMARY_PLACEMENTS.get(str(data.cfg.data.embodiment))
+    nan = {f"{t}_patch_floor_cm": float("nan") for t in TARGETS}
+    if camera != "primary" or placement is None:
+        return nan
+    size = int(data.cfg.encoder.image_size)
+    side = _grid(data.cache.patches[camera].shape[-2])[0]
+    state = data.dataset.td["state"][rows].double().numpy()  # (M, S)
+    out = {}
+    for i, t in enumerate(TARGETS):
+        k = keep[rows, 2 * i].numpy()
+        err = floor(placement, state[k][:, STATE_XYZ[t]], size, size / side) * 100
+        out[f"{t}_patch_floor_cm"] = round(float(err.mean()), 2) if len(err) else float("nan")
+    return out
+
+
 def _targets(ds, cache, camera: str, train_rows: torch.Tensor):
     """What every readout of one camera needs: labels y (N, 4), keep (N, 4) bool (the frames where each
     target is to be found), the training mean (4,) and each frame's instruction index (N,)."""
@@ -388,7 +418,10 @@ def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overri
     kw["groups"] = layout_groups(data) if by_layout else None
     rows = [centre_one(data, c, **kw) if f == "centre" else probe_one(data, f, c, **kw)
             for f in fusions for c in cameras]
-    df = pd.DataFrame(rows)
+    _, test_rows = split_frames(data.dataset, kw.get("train_episodes", 180))
+    keep = phase_masks(data.dataset).repeat_interleave(2, dim=1)  # (N, 4)
+    floors = {c: patch_floor(data, c, test_rows, keep) for c in cameras}
+    df = pd.DataFrame([r | floors[r["camera"]] for r in rows])
     df.insert(2, "overrides", " ".join(overrides))
     df.insert(3, "tokens", tokens)
     return df
@@ -436,16 +469,19 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         torch.set_num_threads(previous)
     stem = "-".join(["localise", *(o.replace("=", "_") for o in a.overrides)]
-                    + ([f"tokens_{a.tokens}"] if a.tokens != "all" else []))
-    write_table(df, Path(a.out) if a.out else Path(a.run) / "localise", stem)  # one file per override set
-    cols = ["fusion", "camera", "overrides", "tokens"] + [f"{t}{s}" for t in TARGETS
-                                                for s in ("_cm", "_train_cm", "_mean_guess_cm")]
+                    + ([f"tokens_{a.tokens}"] if a.tokens != "all" else [])
+                    + ([f"steps_{a.steps}"] if a.steps != 800 else [])
+                    + ([f"train_episodes_{a.train_episodes}"] if a.train_episodes != 180 else []))
+    write_table(df, Path(a.out) if a.out else Path(a.run) / "localise", stem)  # one file per setting
+    suffixes = ("_cm", "_train_cm", "_mean_guess_cm", "_patch_floor_cm")
+    cols = ["fusion", "camera", "overrides", "tokens"] + [f"{t}{s}" for t in TARGETS for s in suffixes]
     if a.by_layout:
         cols += [f"object_cm_{tag}" for tag in LAYOUT_GROUPS]
     print(df[cols + ["seconds"]].to_string(index=False))
     r = df.iloc[0]
     print(f"(new layouts: {int(r['object_frames'])} approach frames for the object, "
-          f"{int(r['container_frames'])} for the container; wrist: xy relative to the gripper)")
+          f"{int(r['container_frames'])} for the container; wrist: xy relative to the gripper; "
+          "patch_floor: the error of naming the patch that holds the target's centre, primary camera)")
     return 0
 
 

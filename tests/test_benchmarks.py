@@ -11,6 +11,7 @@ from benchmarks import (
     bench_inference,
     bench_integrity,
     bench_memory,
+    bench_patch_grid,
     bench_rollout,
     bench_store,
     bench_train,
@@ -25,6 +26,16 @@ def keep_threads():
     n = torch.get_num_threads()
     yield
     torch.set_num_threads(n)
+
+
+def test_bench_patch_grid_builds_each_grid_and_prices_it():
+    rows = bench_patch_grid.main(["--model", "otter-emb-tiny-conv", "--grids", "32/8,32/4", "--repeats", "1",
+                                  "--rounds", "1"])
+    assert [r["tokens"] for r in rows] == [16, 64]
+    assert rows[1]["floor cm"] < rows[0]["floor cm"]  # a finer grid names position more finely
+    assert rows[0]["x first (cpu)"] == 1.0 and rows[1]["cpu ms"] > 0
+    with pytest.raises(SystemExit, match="power of two"):
+        bench_patch_grid.main(["--grids", "96/6"])
 
 
 def test_bench_inference():

@@ -58,14 +58,12 @@ def _camera_frame(scene, cam: dict):
 
 def project(scene, cam: dict, point, size: int) -> tuple[float, float, bool]:
     """Pixel (u, v) of a world point and whether it lies in front of the camera and inside the image."""
-    pos, right, up, fwd, fovy = _camera_frame(scene, cam)
-    rel = np.asarray(point, dtype=float) - pos
-    z = float(rel @ fwd)
-    if z <= 1e-6:
+    from otter_exp.projection import pinhole_project
+
+    uv, front = pinhole_project(*_camera_frame(scene, cam), point, size)
+    if not front[0]:
         return -1.0, -1.0, False
-    f = (size / 2) / math.tan(math.radians(fovy) / 2)
-    u = size / 2 + f * float(rel @ right) / z
-    v = size / 2 - f * float(rel @ up) / z
+    u, v = float(uv[0, 0]), float(uv[0, 1])
     return u, v, (0 <= u < size and 0 <= v < size)
 
 

@@ -167,13 +167,21 @@ def test_runs_without_cache_or_state_name_the_stage(tmp_path, compose):
 def test_cli_on_a_real_run(tiny_run, capsys):
     root, _, _ = tiny_run
     assert localise.main([str(root / "run"), "--steps", "3", "--train-episodes", "1"]) == 0
-    rows = json.loads((root / "run" / "localise" / "localise.json").read_text())
+    # a setting other than the defaults gets its own file: runs at other settings do not overwrite it
+    rows = json.loads((root / "run" / "localise" / "localise-steps_3-train_episodes_1.json").read_text())
     assert {(r["fusion"], r["camera"]) for r in rows} >= {("otter", "primary"), ("dfp", "primary")}
+    # the patch floor: finite for the fixed primary camera, below guessing the mean; none for the wrist
+    for r in rows:
+        for t in localise.TARGETS:
+            if r["camera"] == "primary":
+                assert 0 < r[f"{t}_patch_floor_cm"] < r[f"{t}_mean_guess_cm"], r
+            else:
+                assert r[f"{t}_patch_floor_cm"] is None or np.isnan(r[f"{t}_patch_floor_cm"])
     # the parameter-free centre, split by layouts rebuilt from the demos' suite, task and seed
     out = root / "run" / "localise-layout"
     assert localise.main([str(root / "run"), "--fusions", "centre", "--train-episodes", "1", "--by-layout",
                           "--out", str(out)]) == 0
-    rows = json.loads((out / "localise.json").read_text())
+    rows = json.loads((out / "localise-train_episodes_1.json").read_text())
     assert {r["fusion"] for r in rows} == {"centre"}
     for r in rows:
         assert sum(r[f"object_frames_{g}"] for g in localise.LAYOUT_GROUPS) == r["object_frames"]
