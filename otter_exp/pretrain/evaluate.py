@@ -73,25 +73,45 @@ def _mean_by_group(values: list[float], groups: list[list[str]]) -> dict:
 
 
 @torch.no_grad()
+def object_patch_embeddings(clip, images: np.ndarray, seg: np.ndarray, readout: str = "attn",
+                            bs: int = 128) -> torch.Tensor:
+    """(N, D) normalised mean of object 0's patch features (``readout``), weighted by how much of each
+    patch it covers: what Eq. 4 can select of that object, read without the global pooling."""
+    grid = clip.visual.grid_size[0]
+    out = []
+    for s in _batches(len(images), bs):
+        x = preprocess(torch.from_numpy(np.array(images[s])), clip)
+        f = patch_features(clip, x, readout)  # (b, P, D)
+        w = torch.from_numpy(patch_coverage(np.asarray(seg[s]), 0, grid)).float()  # (b, P)
+        out.append(torch.nn.functional.normalize((w[..., None] * f).sum(1), dim=-1))
+    return torch.cat(out)
+
+
+@torch.no_grad()
 def zero_shot(clip, tok: WordTokenizer, corpus: Corpus) -> dict:
-    """Color (10-way), shape (6-way) and color+shape (60-way) zero-shot accuracy on probe renders."""
+    """Color (10-way), shape (6-way) and color+shape (60-way) zero-shot accuracy on probe renders, and
+    ``shape_dense``: the 6-way shape read from the object's X_attn patches (the readout Eq. 4 selects
+    from) instead of the global embedding."""
     keep = [i for i, r in enumerate(corpus.records) if r["objects"][0]["px"] >= MIN_PX]
     img = image_embeddings(clip, corpus.images[keep])  # (N, D)
+    dense = object_patch_embeddings(clip, corpus.images[keep], np.asarray(corpus.seg)[keep])  # (N, D)
     colors, shapes = list(catalog.COLORS), list(catalog.SHAPES)
     combos = [(c, s) for c in colors for s in shapes]
     prompts = {
         "color": (colors, [f"a {c} object" for c in colors]),
         "shape": (shapes, [f"a {s}" for s in shapes]),
         "color_shape": (combos, [f"a {c} {s}" for c, s in combos]),
+        "shape_dense": (shapes, [f"a {s}" for s in shapes]),
     }
     objs = [corpus.records[i]["objects"][0] for i in keep]
     groups = [object_groups(o["color"], o["shape"]) for o in objs]
     out = {}
     for task, (labels, texts) in prompts.items():
-        pred = (img @ text_embeddings(clip, tok, texts).T).argmax(1).tolist()  # (N,)
+        feats = dense if task == "shape_dense" else img
+        pred = (feats @ text_embeddings(clip, tok, texts).T).argmax(1).tolist()  # (N,)
         truth = [
-            o["color"] if task == "color" else o["shape"] if task == "shape" else (o["color"], o["shape"])
-            for o in objs
+            o["color"] if task == "color" else (o["color"], o["shape"]) if task == "color_shape"
+            else o["shape"] for o in objs
         ]
         out[task] = _mean_by_group([float(labels[p] == t) for p, t in zip(pred, truth)], groups)
     return out

@@ -54,6 +54,18 @@ def test_shipped_weights_reproduce_recorded_zero_shot(model, probe_dir):
         assert abs(got[task] - metrics["probe_small"][task]) <= TOLERANCE, (task, got, metrics["probe_small"])
 
 
+def test_dense_zero_shot_reads_shape_from_the_object_patches(probe_dir):
+    """``shape_dense`` reads the object's own X_attn patches (what Eq. 4 selects from): the shipped
+    default names shapes there far above chance, an untrained tower of the same architecture does not."""
+    model = "otter-emb-small-conv"
+    trained = embedded.create_embedded(model, "shipped")
+    torch.manual_seed(0)
+    untrained = embedded.create_embedded(model, "none")
+    tok = embedded.WordTokenizer.load()
+    got, blind = probe_small_accuracy(trained, tok, probe_dir), probe_small_accuracy(untrained, tok, probe_dir)
+    assert got["shape_dense"] > 0.5 and blind["shape_dense"] < 0.4, (got, blind)
+
+
 @pytest.mark.parametrize("model", SHIPPED)
 def test_shipped_weights_are_small_fp16_and_match_their_encoder_yaml(model):
     from omegaconf import OmegaConf
