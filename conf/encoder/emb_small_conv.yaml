@@ -2,8 +2,9 @@
 # its patch embedding replaced by stride-2 3x3 convolutions so that sub-patch objects keep their shape.
 # The default encoder since 2026-12-21 (conf/config.yaml). Its shipped weights (2026-12-22): the chain
 # size=small-conv-scratch, -shape, -shape-long (the shape asked for hard; 636k images), -long-words (the
-# word-shape term, 157k), -words2 and -words3 (two fresh corpus draws, 269k + 201k): 81.7% / 79.8% in the
-# main job against emb_small's 65.4% / 58.3% (results/main_job_conv_shape; weights.json "regenerate").
+# word-shape term, 157k), -words2, -words3 and -words4 (three fresh corpus draws, 269k + 201k + 194k):
+# 86.7% / 78.0% in the main job against emb_small's 65.4% / 58.3% (results/main_job_conv_shape;
+# weights.json "regenerate").
 defaults: [{/schema/encoder@_here_: base}, _self_]
 name: emb_small_conv
 kind: embedded

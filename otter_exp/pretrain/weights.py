@@ -45,7 +45,11 @@ def lineage(init: str | None, command: str, model: str | None = None) -> dict:
     run = path.parent if path is not None else None
     files = ("config.yaml", "summary.json")
     if run is None or not path.is_file():
-        return {"regenerate": command}
+        # The init file is gone (a lost data cache): a shipped chain may still record the run that made it.
+        rec = _recorded_run(name=run.name) if run is not None and run.name else None
+        if rec is None:
+            return {"regenerate": command}
+        return {"continued_from": rec, "regenerate": f"{_chain(rec)} && {command}"}
     if not all((run / f).is_file() for f in files):
         return _shipped_lineage(path, command)
     import yaml
@@ -65,6 +69,31 @@ def lineage(init: str | None, command: str, model: str | None = None) -> dict:
     return {"continued_from": entry, "regenerate": f"{parent['regenerate']} && {command}"}
 
 
+def _recorded_run(name: str | None = None, sha256: str | None = None) -> dict | None:
+    """The record of run ``size=name`` (or of the weights with checksum ``sha256``) anywhere in a shipped
+    model's chain (``continued_from`` nests), or None: what is known of a run whose folder or weights no
+    longer exist, or whose weights were shipped and later trained on."""
+    want = f"python -m otter_exp.pretrain_encoder size={name} ship=false"
+    manifest = json.loads(MANIFEST.read_text()) if MANIFEST.exists() else {}
+    for entry in manifest.values():
+        node = entry.get("continued_from") if isinstance(entry, dict) else None
+        while node:
+            if (name is not None and node.get("command") == want) or (
+                    sha256 is not None and node.get("sha256") == sha256):
+                return node
+            node = node.get("continued_from")
+    return None
+
+
+def _chain(node: dict) -> str:
+    """The commands of a ``continued_from`` record and its ancestors, oldest first."""
+    commands = []
+    while node:
+        commands.append(node["command"])
+        node = node.get("continued_from")
+    return " && ".join(reversed(commands))
+
+
 def _shipped_lineage(path: Path, command: str) -> dict:
     """Lineage of an init file that is a copy of shipped weights (a fresh clone has the asset but not the
     run folder that made it): the manifest entry with the same checksum holds that run's record."""
@@ -72,7 +101,10 @@ def _shipped_lineage(path: Path, command: str) -> dict:
     manifest = json.loads(MANIFEST.read_text()) if MANIFEST.exists() else {}
     match = [e for e in manifest.values() if e.get("sha256") == digest and e.get("command")]
     if not match:
-        return {"regenerate": command}
+        rec = _recorded_run(sha256=digest)  # an earlier link of a shipped chain
+        if rec is None:
+            return {"regenerate": command}
+        return {"continued_from": rec, "regenerate": f"{_chain(rec)} && {command}"}
     rec = match[0]
     done = rec.get("train_summary", {})
     own = rec["command"] if "ship=false" in rec["command"] else f"{rec['command']} ship=false"

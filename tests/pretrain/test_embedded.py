@@ -62,7 +62,8 @@ def test_dense_zero_shot_reads_shape_from_the_object_patches(probe_dir):
     torch.manual_seed(0)
     untrained = embedded.create_embedded(model, "none")
     tok = embedded.WordTokenizer.load()
-    got, blind = probe_small_accuracy(trained, tok, probe_dir), probe_small_accuracy(untrained, tok, probe_dir)
+    got = probe_small_accuracy(trained, tok, probe_dir)
+    blind = probe_small_accuracy(untrained, tok, probe_dir)
     assert got["shape_dense"] > 0.5 and blind["shape_dense"] < 0.4, (got, blind)
 
 

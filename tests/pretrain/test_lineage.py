@@ -35,6 +35,39 @@ def test_a_chain_of_runs_is_recorded_oldest_first(tmp_path):
     assert len(got["continued_from"]["sha256"]) == 64
 
 
+def test_a_run_whose_init_file_is_gone_keeps_the_chain_the_manifest_recorded(tmp_path, monkeypatch):
+    """A run folder survives but the weights it started from were lost (a wiped data cache): the shipped
+    chain that recorded that earlier run still gives its ancestry."""
+    from otter_exp.pretrain import weights
+
+    older = {"sha256": "a" * 64, "command": f"{CMD} size=scratch ship=false", "images_seen": 7,
+             "minutes": 1.0}
+    gone = {"sha256": "b" * 64, "command": f"{CMD} size=words2 ship=false", "images_seen": 9, "minutes": 2.0,
+            "continued_from": older}
+    (tmp_path / "weights.json").write_text(json.dumps({"otter-emb-x": {"continued_from": gone}}))
+    monkeypatch.setattr(weights, "MANIFEST", tmp_path / "weights.json")
+    third = fake_run(tmp_path / "runs", "words3", str(tmp_path / "runs" / "words2" / "w.safetensors"), 11)
+    got = lineage(str(third), f"{CMD} size=words4")
+    assert got["regenerate"] == (f"{CMD} size=scratch ship=false && {CMD} size=words2 ship=false && "
+                                 f"{CMD} size=words3 ship=false && {CMD} size=words4")
+    assert got["continued_from"]["images_seen"] == 11
+    assert got["continued_from"]["continued_from"] == gone
+    # the earlier weights survive without their run folder: found in the chain by checksum
+    (tmp_path / "runs" / "words2").mkdir()
+    (tmp_path / "runs" / "words2" / "w.safetensors").write_bytes(b"words2")
+    gone["sha256"] = weights.file_digest(tmp_path / "runs" / "words2" / "w.safetensors", "sha256")
+    gone["command"] = f"{CMD} size=renamed ship=false"  # so that only the checksum can match
+    (tmp_path / "weights.json").write_text(json.dumps({"otter-emb-x": {"continued_from": gone}}))
+    assert lineage(str(third), f"{CMD} size=words4")["regenerate"] == (
+        f"{CMD} size=scratch ship=false && {CMD} size=renamed ship=false && {CMD} size=words3 ship=false && "
+        f"{CMD} size=words4")
+    (tmp_path / "runs" / "words2" / "w.safetensors").unlink()
+    # nothing recorded under that name: the chain starts at the run that still exists
+    (tmp_path / "weights.json").write_text(json.dumps({}))
+    assert lineage(str(third), f"{CMD} size=words4")["regenerate"] == (
+        f"{CMD} size=words3 ship=false && {CMD} size=words4")
+
+
 @pytest.mark.parametrize("init", [None, "none", "shipped", "otter-emb-small"])
 def test_weights_not_from_a_run_folder_regenerate_with_their_own_command(init, tmp_path):
     assert lineage(init, f"{CMD} size=small") == {"regenerate": f"{CMD} size=small"}
