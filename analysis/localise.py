@@ -56,6 +56,9 @@ class LocaliseError(RuntimeError):
     """A run the probe cannot read: it names the stage or setting that provides what is missing."""
 
 
+TRAIN_EPISODES = 180  # demos whose layouts the probe fits; the rest are the new layouts it is tested on
+STEPS = 800  # probe training steps
+
 TOKENS = ("all", "eot", "no_colour")  # --tokens: which of Eq. 4's text-token rows the probe's pooler reads
 
 
@@ -200,8 +203,8 @@ def _features(cache, rows: torch.Tensor, camera: str) -> torch.Tensor:
     return cache.gather(rows[:, None], views)["patches", camera][:, 0].float()  # (M, N, D)
 
 
-def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = 180, steps: int = 800,
-              batch_size: int = 128, lr: float = 1e-3, seed: int = 0,
+def probe_one(data: RunData, fusion: str, camera: str, *, train_episodes: int = TRAIN_EPISODES,
+              steps: int = STEPS, batch_size: int = 128, lr: float = 1e-3, seed: int = 0,
               groups: torch.Tensor | None = None) -> dict:
     """Train one probe and return its test errors (cm) next to guess-the-mean (per ``groups`` (N,) long
     of LAYOUT_GROUPS when given)."""
@@ -327,7 +330,7 @@ def _targets(ds, cache, camera: str, train_rows: torch.Tensor):
     return y, keep, mean, frame_text
 
 
-def centre_one(data: RunData, camera: str, *, train_episodes: int = 180, ridge: float = 1e-2,
+def centre_one(data: RunData, camera: str, *, train_episodes: int = TRAIN_EPISODES, ridge: float = 1e-2,
                groups: torch.Tensor | None = None, **_) -> dict:
     """The ``centre`` readout: each text token's Eq. 4 attention centre at the policy's initial 1/tau
     (nothing learned in the perception path), cubic features per token, one ridge fit to the targets."""
@@ -418,7 +421,7 @@ def localise(run_dir: str | Path, fusions=("otter", "dfp"), cameras=None, overri
     kw["groups"] = layout_groups(data) if by_layout else None
     rows = [centre_one(data, c, **kw) if f == "centre" else probe_one(data, f, c, **kw)
             for f in fusions for c in cameras]
-    _, test_rows = split_frames(data.dataset, kw.get("train_episodes", 180))
+    _, test_rows = split_frames(data.dataset, kw.get("train_episodes", TRAIN_EPISODES))
     keep = phase_masks(data.dataset).repeat_interleave(2, dim=1)  # (N, 4)
     floors = {c: patch_floor(data, c, test_rows, keep) for c in cameras}
     df = pd.DataFrame([r | floors[r["camera"]] for r in rows])
@@ -440,8 +443,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fusions", default="otter,dfp",
                    help=f"comma-separated, of {', '.join(FUSIONS)} (centre: nothing learned but a ridge)")
     p.add_argument("--cameras", default=None, help="comma-separated (default: every cached camera)")
-    p.add_argument("--train-episodes", type=int, default=180)
-    p.add_argument("--steps", type=int, default=800)
+    p.add_argument("--train-episodes", type=int, default=TRAIN_EPISODES)
+    p.add_argument("--steps", type=int, default=STEPS)
     p.add_argument("--batch-size", type=int, default=128)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
@@ -470,8 +473,8 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(previous)
     stem = "-".join(["localise", *(o.replace("=", "_") for o in a.overrides)]
                     + ([f"tokens_{a.tokens}"] if a.tokens != "all" else [])
-                    + ([f"steps_{a.steps}"] if a.steps != 800 else [])
-                    + ([f"train_episodes_{a.train_episodes}"] if a.train_episodes != 180 else []))
+                    + ([f"steps_{a.steps}"] if a.steps != STEPS else [])
+                    + ([f"train_episodes_{a.train_episodes}"] if a.train_episodes != TRAIN_EPISODES else []))
     write_table(df, Path(a.out) if a.out else Path(a.run) / "localise", stem)  # one file per setting
     suffixes = ("_cm", "_train_cm", "_mean_guess_cm", "_patch_floor_cm")
     cols = ["fusion", "camera", "overrides", "tokens"] + [f"{t}{s}" for t in TARGETS for s in suffixes]
