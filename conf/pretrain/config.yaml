@@ -48,6 +48,10 @@ train:
   shape_classes: ${oc.select:size.shape_classes,text}
   shape_weight: ${oc.select:size.shape_weight,1.0}  # the shape term (text + linear when shape_classes=linear)
   word_shape_weight: ${oc.select:size.word_shape_weight,0.0}  # shape word + EOT through the linear shape head
+  # Repainted copies per batch (every object in an off-catalog hue, pretrain/recolour.py) and the weight
+  # of the shape term on them: shape that colour cannot answer (docs/encoder.md, "Repainted objects")
+  recolour_images: ${oc.select:size.recolour_images,0}
+  recolour_weight: ${oc.select:size.recolour_weight,1.0}
 
 eval_root: data_cache/pretrain/eval  # held-out point / probe renders (fixed seeds 1, 2)
 run_dir: data_cache/pretrain/runs/${size.name}

@@ -10,6 +10,9 @@ patch for shape to be learned. A share of the groups is zoomed on one object (a 
 same objects are also seen spanning several patches. The crop's scene record is recomputed from the
 segmentation (visible pixels and centroids in the crop), containers, drawer and gripper included.
 
+Why repainted copies (``n_recolour``): a few images of each batch are also given with every object in
+an off-catalog hue (recolour.py), for a shape term that colour cannot answer.
+
 Why the segmentation travels with the batch (``grid`` set): the dense objective (dense_targets.py,
 loss.py) supervises every patch with the entity that covers it, and the tokens of a real
 instruction with the patches Eq. 4 should select.
@@ -24,9 +27,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from otter_exp.envs import catalog
 from otter_exp.pretrain.captions import LEVEL_P, MIN_PX, positive_matrix, sample_caption
 from otter_exp.pretrain.corpus import CONTAINER_SEG, DENSE_MIN_VERSION, DRAWER_SEG, GRIPPER_SEG, load_records
 from otter_exp.pretrain.dense_targets import build_targets
+from otter_exp.pretrain.recolour import recolour
 
 
 class Corpus:
@@ -81,9 +86,13 @@ class BatchSampler:
         level_p: tuple[float, ...] = LEVEL_P,
         grid: int | None = None,
         words=None,
+        n_recolour: int = 0,
     ):
         if batch_size < 2 or batch_size % 2:
             raise ValueError(f"batch_size={batch_size} must be even and >= 2")
+        if not 0 <= n_recolour <= batch_size:
+            raise ValueError(f"n_recolour={n_recolour} must lie in [0, batch_size={batch_size}]")
+        self.n_recolour = n_recolour
         self.corpus, self.batch_size, self.p_single = corpus, batch_size, p_single
         # 40-72 px at 96 px: the same share of the image at any size
         self.p_crop = p_crop
@@ -164,7 +173,9 @@ class BatchSampler:
 
     def sample(self) -> dict:
         """{"images": uint8 (B, H, W, 3), "captions": list[str], "positive": bool (B, B), "index"},
-        and with ``grid`` set "dense": the DenseTargets of the batch."""
+        with ``grid`` set "dense": the DenseTargets of the batch, and with ``n_recolour`` set
+        "recolour": {"images": uint8 (R, H, W, 3) repainted copies of batch rows "rows" (R,), and
+        "shapes": bool (R, S), the shapes visible in each}."""
         groups = self._next_groups()
         idx = np.array([i for g in groups for i in g])
         recs = [self.corpus.records[i] for i in idx]
@@ -194,4 +205,22 @@ class BatchSampler:
         if self.grid is not None:
             focus = [r.get("changed", -1) for r in recs]
             out["dense"] = build_targets(segs, recs, self.grid, self.rng, self.words, focus)
+        if self.n_recolour:
+            out["recolour"] = self._recoloured(images, segs, recs)
         return out
+
+    def _recoloured(self, images: np.ndarray, segs: np.ndarray, recs: list[dict]) -> dict:
+        """Repainted copies of ``n_recolour`` random rows (drawn after everything else, so a sampler
+        without them draws the same batches as before)."""
+        rows = np.sort(self.rng.choice(len(images), self.n_recolour, replace=False))
+        shapes = list(catalog.SHAPES)  # the order of dense_targets.SHAPE_TEXTS
+        present = np.zeros((len(rows), len(shapes)), dtype=bool)  # (R, S)
+        for a, j in enumerate(rows):
+            for o in recs[j]["objects"]:
+                present[a, shapes.index(o["shape"])] |= o["px"] >= MIN_PX
+        repainted = np.stack([recolour(images[j], segs[j], recs[j]["objects"], self.rng) for j in rows])
+        return {
+            "images": torch.from_numpy(repainted),  # (R, H, W, 3)
+            "rows": torch.from_numpy(rows),  # (R,)
+            "shapes": torch.from_numpy(present),  # (R, S)
+        }

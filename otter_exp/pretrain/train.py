@@ -65,6 +65,10 @@ class TrainSettings:
     # the instruction's shape word and EOT against the batch's (own colour, each shape) centroids of the
     # objects' patch features (word_shape_loss): the text side's shape where Eq. 4 reads the image side's
     word_shape_weight: float = 0.0
+    # repainted copies per batch (recolour.py: every object in an off-catalog hue) and the weight of the
+    # shape term on them (recolour_loss): shape that colour cannot answer
+    recolour_images: int = 0
+    recolour_weight: float = 1.0
     offset_weight: float = 0.0  # each patch's linear read of the offset to its entity's centroid
     centre_weight: float = 0.0  # Eq. 4's softmax-weighted patch centre against the named entity's centroid
     # "text": the texts "the cube", ...; "prototype": learned vectors; "linear": a linear head on each
@@ -97,7 +101,8 @@ def lr_at(step: int, s: TrainSettings, minutes: float = 0.0) -> float:
 
 
 NO_DECAY = ("embedding",)  # CLIP's token and position embeddings: exempt from weight decay
-DENSE_TERMS = ("ce", "mass", "tok", "shape", "offset", "centre", "word_shape")  # the log's column order
+# the log's column order
+DENSE_TERMS = ("ce", "mass", "tok", "shape", "offset", "centre", "word_shape", "recolour")
 
 
 class DenseScales(torch.nn.Module):
@@ -116,28 +121,48 @@ class DenseScales(torch.nn.Module):
         self.shape_head = torch.nn.Linear(dim, len(SHAPE_TEXTS))  # made last, for the same reason
 
 
-def shape_loss(model, patches, batch: dict, scales: DenseScales, s: TrainSettings) -> torch.Tensor:
+def shape_loss(model, patches, batch: dict, scales: DenseScales, s: TrainSettings,
+               shape_cover: torch.Tensor | None = None) -> torch.Tensor:
     """Object patches against six shape classes; with prototypes, also each shape text against them.
+    ``shape_cover`` (B, N, S) defaults to the batch's own (another is given for repainted copies).
 
     Why prototypes: measured in a 6-minute pilot, the embeddings of "the cube", "the sphere", ...
     stayed 0.98-1.00 cosine-similar, so a text-classed shape term sat at chance (loss 1.74, ln 6 =
     1.79): neither tower separated shape first. Learned prototypes give the patches a shape target
     that does not wait for the text tower, and a 6-way term pulls each shape text to its prototype."""
-    d = batch["dense"]
-    keep = d.shape_cover.sum(-1) >= SHAPE_MIN_COVER  # (B, N) patches mostly showing an object
+    cover = batch["dense"].shape_cover if shape_cover is None else shape_cover
+    keep = cover.sum(-1) >= SHAPE_MIN_COVER  # (B, N) patches mostly showing an object
     if not keep.any():
         return patches.sum() * 0
     texts = model.encode_text(batch["shape_tokens"], normalize=True)  # (S, D)
     if s.shape_classes == "text":
-        return patch_entity_loss(patches, texts, d.shape_cover, scales.ce, weight=keep.float())
+        return patch_entity_loss(patches, texts, cover, scales.ce, weight=keep.float())
     if s.shape_classes == "linear":
-        text = patch_entity_loss(patches, texts, d.shape_cover, scales.ce, weight=keep.float())
-        return text + object_shape_loss(patches, d.shape_cover, scales.shape_head)
+        text = patch_entity_loss(patches, texts, cover, scales.ce, weight=keep.float())
+        return text + object_shape_loss(patches, cover, scales.shape_head)
     proto = torch.nn.functional.normalize(scales.shape_proto, dim=-1)  # (S, D)
-    vision = patch_entity_loss(patches, proto, d.shape_cover, scales.ce, weight=keep.float())
+    vision = patch_entity_loss(patches, proto, cover, scales.ce, weight=keep.float())
     logits = scales.ce.exp() * texts @ proto.T  # (S, S)
     text = torch.nn.functional.cross_entropy(logits, torch.arange(len(texts)))
     return vision + text
+
+
+def recolour_loss(model, batch: dict, scales: DenseScales, s: TrainSettings) -> torch.Tensor:
+    """The shape term on the batch's repainted copies (recolour.py), on the patches and on the global
+    embedding (against "the cube", ... : each copy's visible shapes are its positives).
+
+    Why both: zero-shot shape is read from the global embedding, Eq. 4 selects from the patches; in the
+    repainted copies neither can name the shape through the colour."""
+    r = batch["recolour"]
+    img, patches = image_and_patches(model, preprocess(r["images"], model), s.readout)  # (R, D), (R, N, D)
+    term = shape_loss(model, patches, batch, scales, s, batch["dense"].shape_cover[r["rows"]])
+    shown = r["shapes"].any(1)  # (R,)
+    if shown.any():
+        texts = model.encode_text(batch["shape_tokens"], normalize=True)  # (S, D)
+        logits = model.logit_scale.exp() * img[shown] @ texts.T  # (R', S)
+        pos = logits.masked_fill(~r["shapes"][shown], torch.finfo(logits.dtype).min)
+        term = term + (torch.logsumexp(logits, 1) - torch.logsumexp(pos, 1)).mean()
+    return term
 
 
 def object_shape_loss(patches: torch.Tensor, shape_cover: torch.Tensor, head: torch.nn.Linear,
@@ -221,6 +246,7 @@ def dense_losses(model, patches: torch.Tensor, batch: dict, scales: DenseScales,
     offset = patch_offset_loss(patches, scales.offset, d.offset, d.offset_w) if s.offset_weight else zero
     out["offset"] = offset
     out["shape"] = shape_loss(model, patches, batch, scales, s) if s.shape_weight else zero
+    out["recolour"] = recolour_loss(model, batch, scales, s) if s.recolour_images else zero
     return out
 
 
@@ -276,6 +302,11 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
         raise ValueError(f"shape_classes {s.shape_classes!r} is not one of text, prototype, linear")
     if s.word_shape_weight and not s.dense:
         raise ValueError("word_shape_weight is a term of the dense objective: it needs dense=true")
+    if s.recolour_images and not s.dense:
+        raise ValueError("recolour_images feeds the dense objective's shape term: it needs dense=true")
+    if s.recolour_images < 0 or s.recolour_weight < 0:
+        raise ValueError(f"train.recolour_images={s.recolour_images} and train.recolour_weight="
+                         f"{s.recolour_weight} must be >= 0")
     if not s.twin_weight > 0:
         raise ValueError(f"train.twin_weight={s.twin_weight} must be > 0 (1 weighs every token query alike)")
     scales = DenseScales(model.visual.output_dim)
@@ -294,6 +325,7 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
         level_p=tuple(s.level_p),
         grid=grid,
         words=tokenizer.words,
+        n_recolour=s.recolour_images,
     )
     max_scale = math.log(100.0)
     rows, t0, seen = [], time.time(), 0
@@ -326,6 +358,7 @@ def _train(corpus: Corpus, s: TrainSettings, log_path, tokenizer) -> tuple[torch
             loss = loss + s.dense_weight * dl["ce"] + s.mass_weight * dl["mass"] + s.token_weight * dl["tok"]
             loss = loss + s.shape_weight * dl["shape"] + s.word_shape_weight * dl["word_shape"]
             loss = loss + s.offset_weight * dl["offset"] + s.centre_weight * dl["centre"]
+            loss = loss + s.recolour_weight * dl["recolour"]
             for k, v in dl.items():
                 dense_ema[k] = v.item() if k not in dense_ema else 0.95 * dense_ema[k] + 0.05 * v.item()
         opt.zero_grad(set_to_none=True)

@@ -39,10 +39,13 @@ def test_schedule_warms_up_then_decays():
     assert lr_at(50, s) < lr_at(20, s)
 
 
-@pytest.mark.parametrize("shape_classes,position,twin,words",
-                         [("text", 0.0, 1.0, 0.0), ("prototype", 1.0, 1.0, 0.0), ("linear", 0.0, 4.0, 2.0)])
-def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes, position, twin, words):
+@pytest.mark.parametrize("shape_classes,position,twin,words,hues",
+                         [("text", 0.0, 1.0, 0.0, 0), ("prototype", 1.0, 1.0, 0.0, 4),
+                          ("linear", 0.0, 4.0, 2.0, 6)])
+def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_classes, position, twin, words,
+                                                hues):
     s = TrainSettings(
+        recolour_images=hues,
         twin_weight=twin,
         word_shape_weight=words,
         offset_weight=position,
@@ -58,8 +61,9 @@ def test_dense_training_runs_and_logs_its_terms(train_corpus, tmp_path, shape_cl
     )
     _, summary = train(Corpus(train_corpus), s, log_path=tmp_path / "log.csv")
     ema = summary["final_dense_ema"]
-    assert set(ema) == {"ce", "mass", "tok", "shape", "offset", "centre", "word_shape"}
+    assert set(ema) == {"ce", "mass", "tok", "shape", "offset", "centre", "word_shape", "recolour"}
     assert all(ema[k] > 0 for k in ("ce", "mass", "tok", "shape"))
+    assert ema["recolour"] > 0 if hues else ema["recolour"] == 0  # the repainted copies' shape term
     assert ema["word_shape"] > 0 if words else ema["word_shape"] == 0  # computed only when weighted
     # the position terms are computed only when weighted (0 in the log otherwise)
     assert (ema["offset"] > 0 and ema["centre"] > 0) if position else ema["offset"] == ema["centre"] == 0
@@ -141,6 +145,12 @@ def test_unknown_dense_settings_are_refused(train_corpus):
         train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, readout="cls"))
     with pytest.raises(ValueError, match="word_shape_weight.*dense=true"):
         bad = TrainSettings(model="otter-emb-tiny", steps=1, dense=False, word_shape_weight=1)
+        train(Corpus(train_corpus), bad)
+    with pytest.raises(ValueError, match="recolour_images.*dense=true"):
+        train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, recolour_images=4))
+    with pytest.raises(ValueError, match="recolour_weight"):
+        bad = TrainSettings(model="otter-emb-tiny", steps=1, dense=True, recolour_images=4,
+                            recolour_weight=-1.0)
         train(Corpus(train_corpus), bad)
     with pytest.raises(ValueError, match="twin_weight"):
         train(Corpus(train_corpus), TrainSettings(model="otter-emb-tiny", steps=1, dense=True, twin_weight=0))
