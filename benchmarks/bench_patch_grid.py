@@ -2,7 +2,7 @@
 below one patch (docs/diagnosis.md, "How far can one patch go?").
 
     python -m benchmarks.bench_patch_grid [--model otter-emb-small-conv] [--grids 96/8,96/4,128/8,160/8]
-                                          [--threads 1] [--repeats 40]
+                                          [--wrist 96/8] [--threads 1] [--repeats 40]
 
 Each grid "SIZE/PATCH" is the model's architecture with that image size and patch size (a conv stem
 gets one stride-2 convolution per halving of the patch, with the model's widths from the end), random
@@ -10,6 +10,8 @@ weights (speed does not depend on them), encoding the output the policy reads (X
 two cameras of one step, batch 1, interleaved so that every grid sees the same machine load. Printed:
 median wall and CPU ms per step, the ratio to the first grid, the token count and the one-patch
 position floor on the table (cm, ``projection.patch_floor`` over a grid of object positions).
+With ``--wrist SIZE/PATCH`` only the primary camera takes each grid and the wrist camera keeps that
+one (the floor is the primary camera's, the one the localisation target reads).
 """
 
 from __future__ import annotations
@@ -75,24 +77,33 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                 description=__doc__.split("\n")[0])
     p.add_argument("--model", default="otter-emb-small-conv")
     p.add_argument("--grids", default="96/8,96/4,128/8,160/8")
+    p.add_argument("--wrist", default=None,
+                   help="SIZE/PATCH of the wrist camera, kept fixed (default: both cameras take each grid)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--repeats", type=int, default=40)
     p.add_argument("--rounds", type=int, default=3,
                    help="interleaved rounds; each grid reports the median of its rounds")
     a = p.parse_args(argv)
     grids = parse_grids(a.grids)
+    wrist = parse_grids(a.wrist)[0] if a.wrist else None
     torch.set_num_threads(a.threads)
     cam = PRIMARY_PLACEMENTS["default"]
     pts = np.column_stack([FLOOR_POINTS, np.full(len(FLOOR_POINTS), 0.02)])
     with tempfile.TemporaryDirectory() as tmp:
-        models = {g: build(a.model, *g, Path(tmp)) for g in grids}
-    inputs = {g: torch.randn(2, 3, g[0], g[0]) for g in grids}  # (2 cameras, 3, H, W)
+        models = {g: build(a.model, *g, Path(tmp)) for g in {*grids, *([wrist] if wrist else [])}}
+    cams = 1 if wrist else 2
+    inputs = {g: torch.randn(cams, 3, g[0], g[0]) for g in grids}  # (cameras, 3, H, W)
+    wrist_x = torch.randn(1, 3, wrist[0], wrist[0]) if wrist else None  # (1, 3, H, W)
+
+    def step(g):
+        out = patch_features(models[g], inputs[g], "attn")
+        return (out, patch_features(models[wrist], wrist_x, "attn")) if wrist else out
+
     times: dict = {g: [] for g in grids}
     with torch.no_grad():
         for _ in range(a.rounds):
             for g in grids:
-                step = lambda g=g: patch_features(models[g], inputs[g], "attn")  # noqa: E731
-                times[g].append(time_call(step, a.repeats))
+                times[g].append(time_call(lambda g=g: step(g), a.repeats))
     rows = []
     for g in grids:
         wall = float(np.median([t["median_ms"] for t in times[g]]))
@@ -102,7 +113,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                      "cpu ms": round(cpu, 2), "floor cm": round(floor_cm, 2)})
     for r in rows:
         r["x first (cpu)"] = round(r["cpu ms"] / rows[0]["cpu ms"], 2)
-    print(f"{a.model}, X_attn patches of 2 cameras, batch 1; {machine()}; {load()}")
+    what = f"the primary camera at each grid + the wrist at {a.wrist}" if wrist else "2 cameras"
+    print(f"{a.model}, X_attn patches of {what}, batch 1; {machine()}; {load()}")
     print(table(rows, list(rows[0])))
     return rows
 

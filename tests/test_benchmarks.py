@@ -38,6 +38,15 @@ def test_bench_patch_grid_builds_each_grid_and_prices_it():
         bench_patch_grid.main(["--grids", "96/6"])
 
 
+def test_bench_patch_grid_can_hold_the_wrist_camera_fixed():
+    both = bench_patch_grid.main(["--model", "otter-emb-tiny-conv", "--grids", "64/8,32/8", "--repeats", "3",
+                                  "--rounds", "1"])
+    one = bench_patch_grid.main(["--model", "otter-emb-tiny-conv", "--grids", "64/8,32/8", "--repeats", "3",
+                                 "--rounds", "1", "--wrist", "32/8"])
+    assert [r["floor cm"] for r in one] == [r["floor cm"] for r in both]  # the primary camera's floor
+    assert one[1]["tokens"] == both[1]["tokens"] == 16
+
+
 def test_bench_inference():
     rows = bench_inference.main(["--encoders", "emb_tiny", "--batches", "1", "--contexts", "2",
                                  "--threads", "1", "--seconds", "0.01", "--window-encoders", "emb_tiny",
