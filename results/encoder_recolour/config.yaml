@@ -1,0 +1,57 @@
+size:
+  name: small-conv-hues
+  model: otter-emb-small-conv
+  init: shipped
+  corpus_path: data_cache/pretrain/train_s4
+  corpus_seed: 4
+  shape_classes: linear
+  shape_weight: 5.0
+  word_shape_weight: 1.0
+  recolour_images: 32
+  recolour_weight: 5.0
+  steps: 20000
+  batch_size: 128
+  lr: 0.0003
+  weight_decay: 0.1
+  max_minutes: 50
+corpus:
+  path: data_cache/pretrain/train_s4
+  'n': 100000
+  seed: 4
+  workers: 1
+  image_size: 96
+train:
+  p_single: 0.7
+  p_focus: 0.75
+  level_p:
+  - 0.55
+  - 0.25
+  - 0.05
+  - 0.15
+  p_crop: 0.3
+  threads: 1
+  seed: 4
+  log_every: 20
+  init: shipped
+  min_lr_ratio: 0.02
+  grad_clip: 1.0
+  warmup_steps: 50
+  dense: true
+  readout: attn
+  dense_weight: 1.0
+  mass_weight: 1.0
+  token_weight: 1.0
+  twin_weight: 1.0
+  background_weight: 0.25
+  offset_weight: 0.0
+  centre_weight: 0.0
+  shape_classes: linear
+  shape_weight: 5.0
+  word_shape_weight: 1.0
+  recolour_images: 32
+  recolour_weight: 5.0
+eval_root: data_cache/pretrain/eval
+run_dir: data_cache/pretrain/runs/small-conv-hues
+ship: false
+evaluate: true
+reship: false
