@@ -45,7 +45,12 @@ def lineage(init: str | None, command: str, model: str | None = None) -> dict:
     run = path.parent if path is not None else None
     files = ("config.yaml", "summary.json")
     if run is None or not path.is_file():
-        # The init file is gone (a lost data cache): a shipped chain may still record the run that made it.
+        # The init file is gone (a lost data cache): a shipped chain may still record the run that made it,
+        # as a shipped model's own entry or as a link further down a chain.
+        top = _shipped_entry(run.name) if run is not None and run.name else None
+        if top is not None:
+            entry, chain = _as_link(top)
+            return {"continued_from": entry, "regenerate": f"{chain} && {command}"}
         rec = _recorded_run(name=run.name) if run is not None and run.name else None
         if rec is None:
             return {"regenerate": command}
@@ -94,6 +99,32 @@ def _chain(node: dict) -> str:
     return " && ".join(reversed(commands))
 
 
+def _shipped_entry(name: str) -> dict | None:
+    """The manifest entry of the model shipped by run ``size=name`` (with or without ``ship=false``)."""
+    commands = {f"python -m otter_exp.pretrain_encoder size={name}" + tail for tail in ("", " ship=false")}
+    manifest = json.loads(MANIFEST.read_text()) if MANIFEST.exists() else {}
+    match = [e for e in manifest.values() if isinstance(e, dict) and e.get("command") in commands]
+    return match[0] if match else None
+
+
+def _as_link(rec: dict) -> tuple[dict, str]:
+    """A shipped manifest entry as a link of another run's chain (its command with ``ship=false``, so that
+    regenerating does not ship it) and the chain of commands that ends with it."""
+    done = rec.get("train_summary", {})
+    own = rec["command"] if "ship=false" in rec["command"] else f"{rec['command']} ship=false"
+    entry = {
+        "sha256": rec.get("sha256"),
+        "command": own,
+        "images_seen": done.get("images_seen"),
+        "minutes": done.get("minutes"),
+    }
+    if "continued_from" in rec:
+        entry["continued_from"] = rec["continued_from"]
+    chain = rec.get("regenerate", rec["command"])
+    chain = chain[: -len(rec["command"])] + own if chain.endswith(rec["command"]) else chain
+    return entry, chain
+
+
 def _shipped_lineage(path: Path, command: str) -> dict:
     """Lineage of an init file that is a copy of shipped weights (a fresh clone has the asset but not the
     run folder that made it): the manifest entry with the same checksum holds that run's record."""
@@ -105,19 +136,7 @@ def _shipped_lineage(path: Path, command: str) -> dict:
         if rec is None:
             return {"regenerate": command}
         return {"continued_from": rec, "regenerate": f"{_chain(rec)} && {command}"}
-    rec = match[0]
-    done = rec.get("train_summary", {})
-    own = rec["command"] if "ship=false" in rec["command"] else f"{rec['command']} ship=false"
-    entry = {
-        "sha256": digest,
-        "command": own,
-        "images_seen": done.get("images_seen"),
-        "minutes": done.get("minutes"),
-    }
-    if "continued_from" in rec:
-        entry["continued_from"] = rec["continued_from"]
-    chain = rec.get("regenerate", rec["command"])
-    chain = chain[: -len(rec["command"])] + own if chain.endswith(rec["command"]) else chain
+    entry, chain = _as_link(match[0])
     return {"continued_from": entry, "regenerate": f"{chain} && {command}"}
 
 

@@ -68,6 +68,24 @@ def test_a_run_whose_init_file_is_gone_keeps_the_chain_the_manifest_recorded(tmp
         f"{CMD} size=words3 ship=false && {CMD} size=words4")
 
 
+def test_a_lost_init_file_of_a_shipped_run_takes_that_models_chain(tmp_path, monkeypatch):
+    """size=hues continues from the run folder of size=words4, the shipped model; on a fresh clone that
+    folder is gone, and the shipped entry (the manifest's top level, not a link) holds the chain."""
+    from otter_exp.pretrain import weights
+
+    entry = {"sha256": "c" * 64, "command": f"{CMD} size=words4", "train_summary": {"images_seen": 5},
+             "regenerate": f"{CMD} size=words3 ship=false && {CMD} size=words4"}
+    (tmp_path / "weights.json").write_text(json.dumps({"otter-emb-x": entry}))
+    monkeypatch.setattr(weights, "MANIFEST", tmp_path / "weights.json")
+    got = lineage(str(tmp_path / "runs" / "words4" / "w.safetensors"), f"{CMD} size=hues")
+    assert got["regenerate"] == (f"{CMD} size=words3 ship=false && {CMD} size=words4 ship=false && "
+                                 f"{CMD} size=hues")
+    assert got["continued_from"]["sha256"] == "c" * 64 and got["continued_from"]["images_seen"] == 5
+    # another run name matches nothing shipped: its own command only
+    assert lineage(str(tmp_path / "runs" / "other" / "w.safetensors"), f"{CMD} size=hues") == {
+        "regenerate": f"{CMD} size=hues"}
+
+
 @pytest.mark.parametrize("init", [None, "none", "shipped", "otter-emb-small"])
 def test_weights_not_from_a_run_folder_regenerate_with_their_own_command(init, tmp_path):
     assert lineage(init, f"{CMD} size=small") == {"regenerate": f"{CMD} size=small"}
